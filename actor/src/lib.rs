@@ -1,0 +1,1 @@
+//! Actor (filled by the actors issue).

@@ -1,0 +1,5 @@
+//! Shared pieces every warpzone component needs: where the ROM lives and whether it is the
+//! dump the project is built against, and the data contracts between components.
+
+pub mod batch;
+pub mod rom;

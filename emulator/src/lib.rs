@@ -1,0 +1,1 @@
+//! Headless NES emulator core (filled by the emulator issue).

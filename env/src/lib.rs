@@ -1,0 +1,1 @@
+//! Super Mario Bros environment (filled by the emulator issue).

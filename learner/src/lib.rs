@@ -1,0 +1,37 @@
+//! Learner: models, losses and the training loop on tch (filled by the learner issue).
+//!
+//! For now it owns the libtorch facts `warpzone doctor` reports.
+
+/// libtorch directory this build linked against (set by `build-support/torch_link.rs`).
+pub const LIBTORCH_DIR: &str = env!("WARPZONE_LIBTORCH_DIR");
+/// libtorch version this build linked against.
+pub const LIBTORCH_VERSION: &str = env!("WARPZONE_LIBTORCH_VERSION");
+
+/// What libtorch reports about the devices it can use.
+#[derive(Debug, Clone)]
+pub struct TorchInfo {
+    pub cuda_available: bool,
+    pub cuda_devices: i64,
+    pub cudnn_available: bool,
+    pub threads: i32,
+}
+
+/// Queries libtorch; cheap, no device memory allocated.
+pub fn torch_info() -> TorchInfo {
+    TorchInfo {
+        cuda_available: tch::Cuda::is_available(),
+        cuda_devices: tch::Cuda::device_count(),
+        cudnn_available: tch::Cuda::cudnn_is_available(),
+        threads: tch::get_num_threads(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn libtorch_computes_on_cpu() {
+        let t = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0]);
+        let s: f64 = (&t * &t).sum(tch::Kind::Float).double_value(&[]);
+        assert_eq!(s, 14.0);
+    }
+}

@@ -1,0 +1,1 @@
+//! Prioritised replay (filled by the replay-server issue).
