@@ -29,7 +29,9 @@ fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-env-changed=LIBTORCH_BYPASS_VERSION_CHECK");
     let Ok(dir) = std::env::var("LIBTORCH") else {
-        fail("LIBTORCH is not set: run scripts/setup.sh, or set LIBTORCH to a libtorch 2.11.0 directory");
+        fail(
+            "LIBTORCH is not set: run scripts/setup.sh, or set LIBTORCH to a libtorch 2.11.0 directory",
+        );
     };
     let dir = PathBuf::from(dir);
     let lib = dir.join("lib");

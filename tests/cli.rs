@@ -27,7 +27,12 @@ fn doctor_fails_on_rom_with_bad_header() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.nes");
     std::fs::write(&p, b"definitely not a rom").unwrap();
-    let out = warpzone().arg("doctor").arg("--rom").arg(&p).output().unwrap();
+    let out = warpzone()
+        .arg("doctor")
+        .arg("--rom")
+        .arg(&p)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let s = String::from_utf8_lossy(&out.stdout);
     assert!(s.contains("is not an iNES ROM"), "{s}");
@@ -46,9 +51,25 @@ fn doctor_fails_on_missing_rom_and_names_fix() {
 }
 
 #[test]
-fn subcommand_without_implementation_refuses_clearly() {
-    let out = warpzone().arg("learner").output().unwrap();
-    assert_eq!(out.status.code(), Some(2));
+fn unknown_preset_and_misspelt_key_are_named() {
+    let out = warpzone()
+        .args(["train", "--preset", "nope"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
     let s = String::from_utf8_lossy(&out.stderr);
-    assert!(s.contains("not available in this build yet"), "{s}");
+    assert!(s.contains("unknown preset 'nope'"), "{s}");
+    let out = warpzone()
+        .args([
+            "train",
+            "--preset",
+            "smoke",
+            "--set",
+            "learner.optimizer.lrate=1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let s = String::from_utf8_lossy(&out.stderr);
+    assert!(s.contains("lrate"), "{s}");
 }

@@ -1,1 +1,27 @@
-//! Actor (filled by the actors issue).
+//! Actors and evaluators.
+//!
+//! - [`run_actor`]: N vectorised envs acting with one batched CPU forward pass of the latest
+//!   policy, Ape-X exploration and initial priorities, chunks streamed to the replay server
+//!   with backpressure and reconnection, weights pulled from the learner, episode stats
+//!   reported back.
+//! - [`eval`]: greedy evaluation against a learner, a checkpoint or the random baseline,
+//!   with a JSON / Markdown / PNG / GIF report and a continuous mode.
+//! - [`bench`]: agent steps/s per core of the whole actor, streaming included.
+//!
+//! Layout: [`config`], [`transitions`] (n-step priorities, chunking; sans I/O), [`net`]
+//! (tokio tasks), [`actor`] (the acting thread and `run_actor`), [`stats`].
+
+pub mod actor;
+pub mod bench;
+pub mod config;
+pub mod eval;
+pub mod net;
+pub mod plot;
+pub mod rng;
+pub mod stats;
+pub mod transitions;
+pub mod welch;
+
+pub use actor::{ActorError, run_actor, run_actor_with, stream_id};
+pub use config::{ActorConfig, Backoff, ConfigError, WeightSync};
+pub use stats::{ActorStats, ActorSummary, EpisodeRecord};

@@ -100,7 +100,10 @@ pub fn run(explicit_rom: Option<&Path>) -> ExitCode {
             if version.split('+').next() == Some("2.11.0") {
                 r.ok(
                     "libtorch",
-                    &format!("{version} loaded from {} (built against {built})", dir.display()),
+                    &format!(
+                        "{version} loaded from {} (built against {built})",
+                        dir.display()
+                    ),
                 );
             } else {
                 r.fail(
@@ -132,7 +135,11 @@ pub fn run(explicit_rom: Option<&Path>) -> ExitCode {
             &format!(
                 "available, {} device(s): {names}; cudnn {}",
                 info.cuda_devices,
-                if info.cudnn_available { "available" } else { "unavailable" }
+                if info.cudnn_available {
+                    "available"
+                } else {
+                    "unavailable"
+                }
             ),
         );
     } else if !gpus.is_empty() {
@@ -144,7 +151,10 @@ pub fn run(explicit_rom: Option<&Path>) -> ExitCode {
             ),
         );
     } else {
-        r.ok("cuda", "no NVIDIA GPU on this machine; training runs on CPU");
+        r.ok(
+            "cuda",
+            "no NVIDIA GPU on this machine; training runs on CPU",
+        );
     }
 
     match command_output("docker", &["version", "--format", "{{.Server.Version}}"]) {
@@ -159,7 +169,9 @@ pub fn run(explicit_rom: Option<&Path>) -> ExitCode {
                 Some(c) => r.ok("docker", &format!("engine {v}, {c}")),
                 None => r.warn(
                     "docker",
-                    &format!("engine {v} but no Compose: install the compose plugin to use deploy/"),
+                    &format!(
+                        "engine {v} but no Compose: install the compose plugin to use deploy/"
+                    ),
                 ),
             }
         }
@@ -173,7 +185,10 @@ pub fn run(explicit_rom: Option<&Path>) -> ExitCode {
         println!("all checks passed");
         ExitCode::SUCCESS
     } else {
-        println!("{} problem(s) found; fix them as described above", r.problems);
+        println!(
+            "{} problem(s) found; fix them as described above",
+            r.problems
+        );
         ExitCode::FAILURE
     }
 }

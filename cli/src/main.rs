@@ -1,6 +1,12 @@
 //! The `warpzone` binary: one entry point per component, plus set-up checks and benchmarks.
 
+mod config;
 mod doctor;
+mod env_cmd;
+mod overrides;
+mod record;
+mod services;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -19,15 +25,15 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Train on one machine: replay server, learner, actors and evaluator over loopback.
-    Train,
+    Train(train::TrainArgs),
     /// Run the prioritised replay server.
-    ReplayServer,
+    ReplayServer(services::ReplayArgs),
     /// Run the learner and its weight service.
-    Learner,
+    Learner(services::LearnerArgs),
     /// Run an actor: vectorised envs streaming transitions to replay.
-    Actor,
+    Actor(services::ActorArgs),
     /// Evaluate a policy and write a report.
-    Eval,
+    Eval(services::EvalArgs),
     /// Environment tools: trace, bench, play, record.
     Env {
         #[command(subcommand)]
@@ -45,59 +51,61 @@ enum Command {
 #[derive(Subcommand, Debug)]
 enum EnvCommand {
     /// Step the env with actions from a file or stdin, one JSON line per step.
-    Trace,
+    Trace(env_cmd::TraceArgs),
     /// Emulator and pipeline throughput.
-    Bench,
-    /// Run a policy or action file and write a GIF and a PNG.
-    Play,
+    Bench(env_cmd::BenchArgs),
+    /// Run a policy (random by default) or an action file and write a GIF and a PNG.
+    Play(record::RecordArgs),
     /// Record an action file to a GIF and a PNG.
-    Record,
+    Record(record::RecordArgs),
 }
 
 #[derive(Subcommand, Debug)]
 enum BenchCommand {
     /// Replay server insert and sample rates.
-    Replay,
+    Replay(services::BenchReplayArgs),
     /// Learner updates per second.
-    Learner,
+    Learner(services::BenchLearnerArgs),
     /// Actor agent steps per second per core.
-    Actor,
+    Actor(services::BenchActorArgs),
 }
 
-/// Subcommands whose issue has not landed yet say so instead of pretending to work.
-fn not_yet(what: &str, issue: u32) -> ExitCode {
-    eprintln!(
-        "error: `warpzone {what}` is not available in this build yet (tracked as issue {issue}); run `warpzone doctor` to check the set-up"
-    );
-    ExitCode::from(2)
+/// Prints an error chain in one line and maps it to a non-zero exit.
+fn report(r: anyhow::Result<()>) -> ExitCode {
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
         .init();
     match cli.command {
         Command::Doctor => doctor::run(cli.rom.as_deref()),
-        Command::Train => not_yet("train", 7),
-        Command::ReplayServer => not_yet("replay-server", 4),
-        Command::Learner => not_yet("learner", 5),
-        Command::Actor => not_yet("actor", 6),
-        Command::Eval => not_yet("eval", 6),
+        Command::Train(a) => report(train::train(cli.rom.as_deref(), &a)),
+        Command::ReplayServer(a) => report(services::replay_server(&a)),
+        Command::Learner(a) => report(services::learner(&a)),
+        Command::Actor(a) => report(services::actor(cli.rom.as_deref(), &a)),
+        Command::Eval(a) => report(services::eval(cli.rom.as_deref(), &a)),
         Command::Env { command } => match command {
-            EnvCommand::Trace => not_yet("env trace", 3),
-            EnvCommand::Bench => not_yet("env bench", 3),
-            EnvCommand::Play => not_yet("env play", 3),
-            EnvCommand::Record => not_yet("env record", 3),
+            EnvCommand::Trace(a) => report(env_cmd::trace(cli.rom.as_deref(), &a)),
+            EnvCommand::Bench(a) => report(env_cmd::bench(cli.rom.as_deref(), &a)),
+            EnvCommand::Play(a) => report(record::run(cli.rom.as_deref(), &a, false)),
+            EnvCommand::Record(a) => report(record::run(cli.rom.as_deref(), &a, true)),
         },
         Command::Bench { command } => match command {
-            BenchCommand::Replay => not_yet("bench replay", 4),
-            BenchCommand::Learner => not_yet("bench learner", 5),
-            BenchCommand::Actor => not_yet("bench actor", 6),
+            BenchCommand::Replay(a) => report(services::bench_replay(&a)),
+            BenchCommand::Learner(a) => report(services::bench_learner(&a)),
+            BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
         },
     }
 }

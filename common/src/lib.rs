@@ -2,4 +2,5 @@
 //! dump the project is built against, and the data contracts between components.
 
 pub mod batch;
+pub mod nstep;
 pub mod rom;

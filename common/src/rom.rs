@@ -73,7 +73,10 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// Checks the 16-byte iNES header enough to tell a ROM from any other file.
 pub fn check_ines_header(bytes: &[u8]) -> Result<(), String> {
     if bytes.len() < 16 {
-        return Err(format!("{} bytes, shorter than the 16-byte header", bytes.len()));
+        return Err(format!(
+            "{} bytes, shorter than the 16-byte header",
+            bytes.len()
+        ));
     }
     if &bytes[0..4] != b"NES\x1a" {
         return Err("magic bytes missing".to_owned());
@@ -183,7 +186,11 @@ mod tests {
         assert!(check_ines_header(&bad).unwrap_err().contains("magic"));
         let rom = fake_rom();
         assert!(check_ines_header(&rom).is_ok());
-        assert!(check_ines_header(&rom[..1000]).unwrap_err().contains("truncated"));
+        assert!(
+            check_ines_header(&rom[..1000])
+                .unwrap_err()
+                .contains("truncated")
+        );
     }
 
     #[test]

@@ -1,0 +1,415 @@
+//! The actor's configuration: one serde struct (unknown keys rejected) with cross-field
+//! rules in [`ActorConfig::validate`].
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use warpzone_env::EnvConfig;
+use warpzone_env::config::ObsKind;
+use warpzone_learner::config::Exploration;
+use warpzone_learner::model::ModelConfig;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("invalid actor config: {field} {problem}")]
+    Invalid {
+        field: &'static str,
+        problem: String,
+    },
+    #[error("invalid actor config: env: {0}")]
+    Env(String),
+}
+
+fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        problem: problem.into(),
+    }
+}
+
+/// When the actor looks for newer weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum WeightSync {
+    /// Poll every `every` agent steps of this actor (all envs together). Ape-X pulls every
+    /// 400 frames, i.e. 100 agent steps at frame skip 4.
+    Steps { every: u64 },
+    /// Poll every `every` seconds.
+    Seconds { every: f64 },
+    /// Subscribe to the learner's watch stream: every published version is pushed.
+    Watch,
+}
+
+impl Default for WeightSync {
+    fn default() -> Self {
+        WeightSync::Steps { every: 100 }
+    }
+}
+
+/// Reconnection backoff: the delay doubles from `initial_ms` to `max_ms`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Backoff {
+    pub initial_ms: u64,
+    pub max_ms: u64,
+    /// Give up after this many consecutive failed attempts (`None`: retry until shut down).
+    pub max_attempts: Option<u32>,
+}
+
+impl Default for Backoff {
+    fn default() -> Self {
+        Backoff {
+            initial_ms: 100,
+            max_ms: 5_000,
+            max_attempts: None,
+        }
+    }
+}
+
+impl Backoff {
+    /// Delay before retry number `attempt` (0-based).
+    pub fn delay(&self, attempt: u32) -> Duration {
+        let ms = self
+            .initial_ms
+            .saturating_mul(1u64 << attempt.min(30))
+            .min(self.max_ms.max(self.initial_ms));
+        Duration::from_millis(ms)
+    }
+}
+
+/// Everything one actor process needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// Index i of this actor among `actors` (Ape-X epsilon, stream ids, logs).
+    pub actor_index: usize,
+    /// Number N of actors in the run.
+    pub actors: usize,
+    /// Vectorised envs this actor steps; one batched forward pass acts for all of them.
+    pub num_envs: usize,
+    /// Threads stepping the envs.
+    pub env_threads: usize,
+    /// libtorch intra-op threads for inference. 1 so that many actor processes share a
+    /// machine without each spawning a thread per core.
+    pub torch_threads: i32,
+    /// Replay server, `host:port` or `http://host:port`.
+    pub replay_addr: String,
+    /// Learner weight and stats service, `host:port` or `http://host:port`.
+    pub learner_addr: String,
+    /// When to look for newer weights.
+    pub weight_sync: WeightSync,
+    /// Exploration schedule (the learner presets' settings).
+    pub exploration: Exploration,
+    /// Ape-X only: spread epsilons over all envs of all actors (env j of actor i is virtual
+    /// actor `i * num_envs + j` of `actors * num_envs`) instead of one epsilon per actor.
+    pub epsilon_per_env: bool,
+    /// Agent steps (all envs together) of uniformly random actions before the policy acts.
+    pub warmup_steps: u64,
+    /// n of the n-step returns the initial priorities use; must match the replay server.
+    pub n_step: u32,
+    /// Discount of the n-step returns; must match the replay server.
+    pub gamma: f64,
+    /// Compute Ape-X initial priorities from the actor's own Q-values; off leaves the
+    /// server's max priority.
+    pub priorities: bool,
+    /// Most steps per chunk sent to replay.
+    pub chunk_len: usize,
+    /// Chunks sent but not yet acknowledged by the replay server.
+    pub max_in_flight: usize,
+    /// Chunks queued between the acting thread and the network task; when full, acting
+    /// waits (backpressure).
+    pub queue_chunks: usize,
+    /// Reconnection backoff for the replay server and the learner.
+    pub backoff: Backoff,
+    /// Seconds a graceful shutdown may spend flushing unacknowledged chunks.
+    pub shutdown_timeout_s: f64,
+    /// Stop after this many agent steps (all envs together); `None` runs until shut down.
+    pub max_steps: Option<u64>,
+    /// Expected model; weights for any other model are refused. `None` accepts the
+    /// learner's model if it fits the env's observation and action set.
+    pub model: Option<ModelConfig>,
+    /// Append one JSON line per finished episode here (the evaluator's training curves).
+    pub episodes_log: Option<PathBuf>,
+    /// Seed of exploration draws (mixed with the actor index).
+    pub seed: u64,
+    /// The environment every env of this actor runs.
+    pub env: EnvConfig,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        ActorConfig {
+            actor_index: 0,
+            actors: 1,
+            num_envs: 8,
+            env_threads: 1,
+            torch_threads: 1,
+            replay_addr: "127.0.0.1:50051".into(),
+            learner_addr: "127.0.0.1:50052".into(),
+            weight_sync: WeightSync::default(),
+            exploration: Exploration::ApeX {
+                base: 0.4,
+                alpha: 7.0,
+            },
+            epsilon_per_env: false,
+            warmup_steps: 0,
+            n_step: 3,
+            gamma: 0.99,
+            priorities: true,
+            chunk_len: 64,
+            max_in_flight: 16,
+            queue_chunks: 64,
+            backoff: Backoff::default(),
+            shutdown_timeout_s: 10.0,
+            max_steps: None,
+            model: None,
+            episodes_log: None,
+            seed: 0,
+            env: EnvConfig::default(),
+        }
+    }
+}
+
+impl ActorConfig {
+    /// Parses a TOML config; missing fields take the defaults.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let c: ActorConfig = toml_from_str(text)?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Checks every field the actor depends on; errors name the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.actors == 0 {
+            return Err(invalid("actors", "is 0, must be at least 1"));
+        }
+        if self.actor_index >= self.actors {
+            return Err(invalid(
+                "actor_index",
+                format!(
+                    "is {}, must be below actors ({})",
+                    self.actor_index, self.actors
+                ),
+            ));
+        }
+        if self.num_envs == 0 || self.num_envs > 4096 {
+            return Err(invalid(
+                "num_envs",
+                format!("is {}, must be in 1..=4096", self.num_envs),
+            ));
+        }
+        if self.env_threads == 0 {
+            return Err(invalid("env_threads", "is 0, must be at least 1"));
+        }
+        if self.torch_threads < 1 {
+            return Err(invalid(
+                "torch_threads",
+                format!("is {}, must be at least 1", self.torch_threads),
+            ));
+        }
+        if self.replay_addr.trim().is_empty() {
+            return Err(invalid("replay_addr", "is empty"));
+        }
+        if self.learner_addr.trim().is_empty() {
+            return Err(invalid("learner_addr", "is empty"));
+        }
+        match self.weight_sync {
+            WeightSync::Steps { every: 0 } => {
+                return Err(invalid("weight_sync.every", "is 0, must be at least 1"));
+            }
+            WeightSync::Seconds { every } if !(every.is_finite() && every > 0.0) => {
+                return Err(invalid(
+                    "weight_sync.every",
+                    format!("is {every}, must be a positive number of seconds"),
+                ));
+            }
+            _ => {}
+        }
+        check_exploration(&self.exploration)?;
+        if !(1..=64).contains(&self.n_step) {
+            return Err(invalid(
+                "n_step",
+                format!("is {}, must be in 1..=64", self.n_step),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(invalid(
+                "gamma",
+                format!("is {}, must be in [0, 1]", self.gamma),
+            ));
+        }
+        if !(1..=1024).contains(&self.chunk_len) {
+            return Err(invalid(
+                "chunk_len",
+                format!(
+                    "is {}, must be in 1..=1024 (the server's default max_chunk_steps)",
+                    self.chunk_len
+                ),
+            ));
+        }
+        if self.max_in_flight == 0 || self.queue_chunks == 0 {
+            return Err(invalid("max_in_flight/queue_chunks", "must be at least 1"));
+        }
+        if self.backoff.initial_ms == 0 {
+            return Err(invalid("backoff.initial_ms", "is 0, must be at least 1"));
+        }
+        if !(self.shutdown_timeout_s.is_finite() && self.shutdown_timeout_s >= 0.0) {
+            return Err(invalid(
+                "shutdown_timeout_s",
+                "must be a finite number >= 0",
+            ));
+        }
+        self.env
+            .validate()
+            .map_err(|e| ConfigError::Env(e.to_string()))?;
+        if self.env.observation == ObsKind::Pixels && !self.env.grayscale {
+            return Err(invalid(
+                "env.grayscale",
+                "is false, but replay stores one uint8 plane per frame; use grayscale pixels or tiles",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Epsilon of env `env` at this actor's agent step `step` (all envs counted).
+    pub fn epsilon(&self, step: u64, env: usize) -> f64 {
+        if step < self.warmup_steps {
+            return 1.0;
+        }
+        match self.exploration {
+            Exploration::ApeX { .. } if self.epsilon_per_env => self.exploration.epsilon(
+                step,
+                self.actor_index * self.num_envs + env,
+                self.actors * self.num_envs,
+            ),
+            _ => self
+                .exploration
+                .epsilon(step, self.actor_index, self.actors),
+        }
+    }
+
+    /// Identifier used in logs and stats reports.
+    pub fn actor_id(&self) -> String {
+        format!("actor-{}", self.actor_index)
+    }
+}
+
+/// Epsilon-greedy settings shared with the evaluator's checks.
+pub(crate) fn check_exploration(e: &Exploration) -> Result<(), ConfigError> {
+    let unit = |f: &'static str, v: f64| {
+        if (0.0..=1.0).contains(&v) {
+            Ok(())
+        } else {
+            Err(invalid(f, format!("is {v}, must be in [0, 1]")))
+        }
+    };
+    match *e {
+        Exploration::Linear { start, end, .. } => {
+            unit("exploration.start", start)?;
+            unit("exploration.end", end)
+        }
+        Exploration::Exponential { start, decay, min } => {
+            unit("exploration.start", start)?;
+            unit("exploration.decay", decay)?;
+            unit("exploration.min", min)
+        }
+        Exploration::ApeX { base, alpha } => {
+            unit("exploration.base", base)?;
+            if alpha.is_finite() && alpha >= 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(
+                    "exploration.alpha",
+                    format!("is {alpha}, must be >= 0"),
+                ))
+            }
+        }
+        Exploration::Noisy => Ok(()),
+    }
+}
+
+fn toml_from_str(text: &str) -> Result<ActorConfig, ConfigError> {
+    toml::from_str(text).map_err(|e| invalid("config", format!("does not parse: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_rules_name_the_field() {
+        ActorConfig::default().validate().unwrap();
+        let c = ActorConfig {
+            actor_index: 3,
+            actors: 2,
+            ..Default::default()
+        };
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("actor_index")
+        );
+        let c = ActorConfig {
+            weight_sync: WeightSync::Seconds { every: -1.0 },
+            ..Default::default()
+        };
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("weight_sync")
+        );
+        let mut c = ActorConfig::default();
+        c.env.grayscale = false;
+        assert!(c.validate().unwrap_err().to_string().contains("grayscale"));
+    }
+
+    #[test]
+    fn apex_epsilons_follow_the_paper() {
+        let mut c = ActorConfig {
+            actors: 8,
+            ..Default::default()
+        };
+        c.actor_index = 0;
+        assert!((c.epsilon(0, 0) - 0.4).abs() < 1e-12);
+        c.actor_index = 7;
+        assert!((c.epsilon(0, 0) - 0.4f64.powf(8.0)).abs() < 1e-12);
+        c.warmup_steps = 10;
+        assert_eq!(c.epsilon(5, 0), 1.0);
+        let c = ActorConfig {
+            actors: 2,
+            num_envs: 4,
+            epsilon_per_env: true,
+            ..Default::default()
+        };
+        assert!((c.epsilon(0, 0) - 0.4).abs() < 1e-12);
+        let last = ActorConfig {
+            actor_index: 1,
+            ..c
+        };
+        assert!((last.epsilon(0, 3) - 0.4f64.powf(8.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected() {
+        let e = ActorConfig::from_toml("num_env = 4\n").unwrap_err();
+        assert!(e.to_string().contains("num_env"), "{e}");
+        let c =
+            ActorConfig::from_toml("num_envs = 4\nweight_sync = { kind = \"watch\" }\n").unwrap();
+        assert_eq!(c.weight_sync, WeightSync::Watch);
+    }
+
+    #[test]
+    fn backoff_doubles_to_the_cap() {
+        let b = Backoff {
+            initial_ms: 100,
+            max_ms: 1000,
+            max_attempts: None,
+        };
+        assert_eq!(b.delay(0), Duration::from_millis(100));
+        assert_eq!(b.delay(2), Duration::from_millis(400));
+        assert_eq!(b.delay(40), Duration::from_millis(1000));
+    }
+}

@@ -1,0 +1,128 @@
+//! Counters an actor exposes while it runs (tests and the bench poll them) and the summary
+//! it returns.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Live counters; every field only grows except `weights_version`.
+#[derive(Debug, Default)]
+pub struct ActorStats {
+    /// Agent steps taken, all envs together.
+    pub agent_steps: AtomicU64,
+    pub episodes: AtomicU64,
+    /// Chunks handed to the replay server's insert stream.
+    pub chunks_sent: AtomicU64,
+    /// Chunks the server acknowledged (stored).
+    pub chunks_acked: AtomicU64,
+    /// Steps in acknowledged chunks.
+    pub steps_acked: AtomicU64,
+    /// Replay items the server reported creating from our chunks.
+    pub items_acked: AtomicU64,
+    /// Steps dropped without being sent: built while the server was unreachable, or the
+    /// unsent rest of a segment abandoned at a reconnection.
+    pub dropped_steps: AtomicU64,
+    /// Steps sent but never acknowledged when a connection broke: the server may or may not
+    /// have stored them; they are never resent, so nothing is stored twice.
+    pub unconfirmed_steps: AtomicU64,
+    /// Acknowledged steps the server still held back for their n-step return when their
+    /// segment was restarted after a reconnection (they never become items).
+    pub abandoned_steps: AtomicU64,
+    /// Items acknowledged on the current replay connection (reset at each connection): what
+    /// a freshly restarted server holds from this actor.
+    pub items_acked_connection: AtomicU64,
+    /// Successful (re)connections to the replay server after the first.
+    pub reconnects: AtomicU64,
+    /// Version of the weights the actor acts with.
+    pub weights_version: AtomicU64,
+    /// Weight versions loaded after the first.
+    pub weight_updates: AtomicU64,
+    /// Weights refused (another model config) or failing to load.
+    pub weights_refused: AtomicU64,
+    pub episodes_reported: AtomicU64,
+    /// Episode reports dropped (stats queue full or the learner unreachable too long).
+    pub episodes_unreported: AtomicU64,
+}
+
+impl ActorStats {
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn add(c: &AtomicU64, n: u64) {
+        c.fetch_add(n, Ordering::Relaxed);
+    }
+}
+
+/// What a finished actor run did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ActorSummary {
+    pub actor_id: String,
+    pub agent_steps: u64,
+    pub episodes: u64,
+    pub seconds: f64,
+    pub agent_steps_per_s: f64,
+    pub chunks_sent: u64,
+    pub chunks_acked: u64,
+    pub steps_acked: u64,
+    pub items_acked: u64,
+    pub dropped_steps: u64,
+    pub unconfirmed_steps: u64,
+    pub abandoned_steps: u64,
+    pub reconnects: u64,
+    pub weights_version: u64,
+    pub weight_updates: u64,
+    pub weights_refused: u64,
+    pub episodes_reported: u64,
+    pub episodes_unreported: u64,
+}
+
+impl ActorSummary {
+    pub fn from_stats(actor_id: String, s: &ActorStats, seconds: f64) -> Self {
+        let g = ActorStats::get;
+        let steps = g(&s.agent_steps);
+        ActorSummary {
+            actor_id,
+            agent_steps: steps,
+            episodes: g(&s.episodes),
+            seconds,
+            agent_steps_per_s: if seconds > 0.0 {
+                steps as f64 / seconds
+            } else {
+                0.0
+            },
+            chunks_sent: g(&s.chunks_sent),
+            chunks_acked: g(&s.chunks_acked),
+            steps_acked: g(&s.steps_acked),
+            items_acked: g(&s.items_acked),
+            dropped_steps: g(&s.dropped_steps),
+            unconfirmed_steps: g(&s.unconfirmed_steps),
+            abandoned_steps: g(&s.abandoned_steps),
+            reconnects: g(&s.reconnects),
+            weights_version: g(&s.weights_version),
+            weight_updates: g(&s.weight_updates),
+            weights_refused: g(&s.weights_refused),
+            episodes_reported: g(&s.episodes_reported),
+            episodes_unreported: g(&s.episodes_unreported),
+        }
+    }
+}
+
+/// One finished episode as the actor records it (a line of `episodes_log`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeRecord {
+    pub actor_id: String,
+    pub env: usize,
+    pub unix_ms: i64,
+    /// Agent steps of the actor when the episode ended.
+    pub actor_step: u64,
+    #[serde(rename = "return")]
+    pub ret: f64,
+    pub length: u64,
+    pub max_x: u32,
+    pub flag: bool,
+    pub world: u8,
+    pub stage: u8,
+    pub frames: u64,
+    pub policy_version: u64,
+    pub terminated: bool,
+    pub truncated: bool,
+}

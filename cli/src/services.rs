@@ -1,0 +1,407 @@
+//! The component subcommands: `replay-server`, `learner`, `actor`, `eval`, and the
+//! component benchmarks. Each reads its section of the run configuration, binds where it
+//! is told, prints `listening on ADDR` once it serves (so `train` and scripts can find
+//! ports chosen with :0), and shuts down cleanly on Ctrl-C or SIGTERM.
+
+use crate::config::{ConfigArgs, RunConfig};
+use crate::env_cmd::load_rom;
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = ctrl_c => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = ctrl_c.await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = ctrl_c.await;
+    }
+    tracing::info!("shutdown requested");
+}
+
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .worker_threads(2)
+        .build()
+        .context("cannot start the async runtime")
+}
+
+async fn bind(addr: &str, what: &str) -> Result<tokio::net::TcpListener> {
+    let l = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("cannot listen on {addr} for {what}: is the port in use?"))?;
+    Ok(l)
+}
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// gRPC address to serve on.
+    #[arg(
+        long,
+        default_value = "127.0.0.1:50051",
+        env = "WARPZONE_REPLAY_LISTEN"
+    )]
+    listen: String,
+    /// Prometheus /metrics address (default: none).
+    #[arg(long, env = "WARPZONE_REPLAY_METRICS")]
+    metrics_listen: Option<String>,
+    /// Folder for replay checkpoints (restored at start when present).
+    #[arg(long)]
+    checkpoint_dir: Option<PathBuf>,
+}
+
+pub fn replay_server(a: &ReplayArgs) -> Result<()> {
+    let mut cfg = RunConfig::load(&a.config, Some("smoke"))?;
+    if let Some(d) = &a.checkpoint_dir {
+        cfg.replay.checkpoint.dir = Some(d.clone());
+    }
+    runtime()?.block_on(async {
+        let listener = bind(&a.listen, "the replay server").await?;
+        let metrics = match &a.metrics_listen {
+            Some(m) => Some(bind(m, "replay metrics").await?),
+            None => None,
+        };
+        println!("replay-server listening on {}", listener.local_addr()?);
+        if let Some(m) = &metrics {
+            println!(
+                "replay-server metrics on http://{}/metrics",
+                m.local_addr()?
+            );
+        }
+        let s =
+            warpzone_replay::server::serve_with(cfg.replay, listener, metrics, shutdown_signal())
+                .await?;
+        tracing::info!(restored = s.restored_items, "replay server stopped");
+        Ok(())
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Weight service address to serve on.
+    #[arg(
+        long,
+        default_value = "127.0.0.1:50052",
+        env = "WARPZONE_LEARNER_LISTEN"
+    )]
+    listen: String,
+    /// Replay server to sample from.
+    #[arg(
+        long,
+        default_value = "http://127.0.0.1:50051",
+        env = "WARPZONE_REPLAY_ADDR"
+    )]
+    replay_addr: String,
+    /// Prometheus /metrics address (default: none).
+    #[arg(long, env = "WARPZONE_LEARNER_METRICS")]
+    metrics_listen: Option<String>,
+    /// Folder for checkpoints, TensorBoard events and metrics.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Continue from the newest checkpoint in the run directory.
+    #[arg(long)]
+    resume: bool,
+}
+
+pub fn learner(a: &LearnerArgs) -> Result<()> {
+    let mut cfg = RunConfig::load(&a.config, Some("smoke"))?;
+    if let Some(d) = &a.run_dir {
+        cfg.learner.checkpoint.dir = Some(d.join("checkpoints"));
+        cfg.learner.metrics.log_dir = Some(d.join("tensorboard"));
+    }
+    if a.resume {
+        cfg.learner.checkpoint.resume = true;
+    }
+    runtime()?.block_on(async {
+        let weights = bind(&a.listen, "the weight service").await?;
+        let metrics = match &a.metrics_listen {
+            Some(m) => Some(bind(m, "learner metrics").await?),
+            None => None,
+        };
+        println!("learner listening on {}", weights.local_addr()?);
+        let listeners = warpzone_learner::Listeners { weights, metrics };
+        let s = warpzone_learner::run_with_replay(
+            cfg.learner,
+            &a.replay_addr,
+            listeners,
+            shutdown_signal(),
+        )
+        .await?;
+        tracing::info!(
+            updates = s.updates,
+            version = s.weights_version,
+            "learner stopped"
+        );
+        Ok(())
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Replay server to stream to (also WARPZONE_REPLAY_ADDR).
+    #[arg(long)]
+    replay_addr: Option<String>,
+    /// Learner weight service (also WARPZONE_LEARNER_ADDR).
+    #[arg(long)]
+    learner_addr: Option<String>,
+    /// This actor's index i of `--actors N` (Ape-X epsilon).
+    #[arg(long, env = "WARPZONE_ACTOR_INDEX")]
+    index: Option<usize>,
+    /// Number of actors N.
+    #[arg(long, env = "WARPZONE_ACTORS")]
+    actors: Option<usize>,
+    /// Append one JSON line per episode here.
+    #[arg(long)]
+    episodes_log: Option<PathBuf>,
+}
+
+pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
+    let mut cfg = RunConfig::load(&a.config, Some("smoke"))?;
+    if let Some(r) = &a.replay_addr {
+        cfg.actor.replay_addr = r.clone();
+    }
+    if let Some(l) = &a.learner_addr {
+        cfg.actor.learner_addr = l.clone();
+    }
+    if let Some(i) = a.index {
+        cfg.actor.actor_index = i;
+    }
+    if let Some(n) = a.actors {
+        cfg.actor.actors = n;
+    }
+    if let Some(p) = &a.episodes_log {
+        cfg.actor.episodes_log = Some(p.clone());
+    }
+    cfg.actor.validate().context("invalid [actor] section")?;
+    let rom = load_rom(rom)?;
+    runtime()?.block_on(async {
+        let s = warpzone_actor::run_actor(cfg.actor, rom, shutdown_signal()).await?;
+        tracing::info!(summary = ?s, "actor stopped");
+        Ok(())
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Fetch weights from a running learner, e.g. http://127.0.0.1:50052.
+    #[arg(long, conflicts_with_all = ["checkpoint", "policy"])]
+    from: Option<String>,
+    /// With --from: wait for this weight version.
+    #[arg(long, requires = "from")]
+    version: Option<u64>,
+    /// Evaluate exported weights or a learner checkpoint file.
+    #[arg(long, conflicts_with = "policy")]
+    checkpoint: Option<PathBuf>,
+    /// `random` evaluates the random baseline.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Episodes to run.
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Comma-separated stages, e.g. 1-1,1-2 (default: the config's env stage).
+    #[arg(long)]
+    stages: Option<String>,
+    /// Exploration during evaluation.
+    #[arg(long)]
+    epsilon: Option<f64>,
+    /// Baseline report (JSON) for the t-test (default: a random agent run alongside).
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+    /// Folder for report.json, report.md, plots and GIFs.
+    #[arg(long, default_value = "eval-report")]
+    out: PathBuf,
+    /// Keep evaluating new weight versions (every Nth) until stopped.
+    #[arg(long)]
+    continuous: Option<u64>,
+}
+
+pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
+    use warpzone_actor::eval::{Baseline, Continuous, PolicySource, parse_stages};
+    let cfg = RunConfig::load(&a.config, Some("smoke"))?;
+    let mut e = cfg.eval;
+    e.policy = match (&a.from, &a.checkpoint, a.policy.as_deref()) {
+        (Some(addr), _, _) => PolicySource::Learner {
+            addr: addr.clone(),
+            version: a.version,
+        },
+        (None, Some(p), _) => PolicySource::Checkpoint { path: p.clone() },
+        (None, None, Some("random")) => PolicySource::Random,
+        (None, None, Some(other)) => {
+            anyhow::bail!(
+                "--policy '{other}' is not known: use --policy random, --from URL or --checkpoint FILE"
+            )
+        }
+        (None, None, None) => e.policy,
+    };
+    if let Some(n) = a.episodes {
+        e.episodes = n;
+    }
+    if let Some(s) = &a.stages {
+        e.stages = parse_stages(s)?;
+    }
+    if let Some(x) = a.epsilon {
+        e.epsilon = x;
+    }
+    if let Some(b) = &a.baseline {
+        e.baseline = Baseline::Report { path: b.clone() };
+    }
+    if let Some(n) = a.continuous {
+        e.continuous = Some(Continuous {
+            every_nth: n.max(1),
+            tensorboard_dir: Some(a.out.join("tensorboard")),
+            max_evaluations: None,
+        });
+    }
+    e.out_dir = Some(a.out.clone());
+    let rom = load_rom(rom)?;
+    runtime()?.block_on(async {
+        let r = warpzone_actor::eval::run_eval(e, rom, shutdown_signal()).await?;
+        println!(
+            "{} episodes: reward {:.1} +- {:.1}, final x {:.0}, win rate {:.2}; report in {}",
+            r.episodes,
+            r.reward.mean,
+            r.reward.std,
+            r.final_x.mean,
+            r.win_rate,
+            a.out.display()
+        );
+        Ok(())
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct BenchReplayArgs {
+    /// Concurrent inserting actor clients.
+    #[arg(long, default_value_t = 2)]
+    actors: usize,
+    /// Seconds to measure.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Transitions per sampled batch.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Print a JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn bench_replay(a: &BenchReplayArgs) -> Result<()> {
+    let opts = warpzone_replay::bench::BenchOptions {
+        actors: a.actors,
+        duration_s: a.seconds,
+        batch_size: a.batch,
+        ..Default::default()
+    };
+    let r = warpzone_replay::bench::run(&opts)?;
+    let json = serde_json::to_value(&r)?;
+    if let Some(o) = json.as_object() {
+        for (k, v) in o {
+            println!("{k:>28}: {v}");
+        }
+    }
+    if a.json {
+        println!("{json}");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct BenchLearnerArgs {
+    /// cpu, cuda, cuda:N or auto.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Batch size (32 and 256 are the reported ones).
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Seconds to measure.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// libtorch intra-op threads (default: all cores).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// Also run the PyTorch peer (scripts/bench/learner_peer.py) with this python.
+    #[arg(long)]
+    peer_python: Option<PathBuf>,
+    /// Mixed precision on CUDA.
+    #[arg(long)]
+    amp: bool,
+    /// Print a JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn bench_learner(a: &BenchLearnerArgs) -> Result<()> {
+    let opts = warpzone_learner::bench::BenchOptions {
+        device: a.device.clone(),
+        batch: a.batch,
+        seconds: a.seconds,
+        threads: a.threads,
+        peer_python: a.peer_python.clone(),
+        amp: a.amp,
+        ..Default::default()
+    };
+    let r = warpzone_learner::bench::run(&opts)?;
+    let json = serde_json::to_value(&r)?;
+    if let Some(o) = json.as_object() {
+        for (k, v) in o {
+            println!("{k:>20}: {v}");
+        }
+    }
+    if a.json {
+        println!("{json}");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct BenchActorArgs {
+    /// Envs per actor (one batched forward for all of them).
+    #[arg(long, default_value_t = 16)]
+    envs: usize,
+    /// Seconds to measure per model.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Print a JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn bench_actor(rom: Option<&Path>, a: &BenchActorArgs) -> Result<()> {
+    let rom = load_rom(rom)?;
+    let opts = warpzone_actor::bench::BenchOptions {
+        num_envs: a.envs,
+        seconds: a.seconds,
+        ..Default::default()
+    };
+    let r = warpzone_actor::bench::run(&opts, &rom)?;
+    let json = serde_json::to_value(&r)?;
+    println!("{}", serde_json::to_string_pretty(&json)?);
+    if a.json {
+        println!("{json}");
+    }
+    Ok(())
+}

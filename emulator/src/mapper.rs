@@ -1,0 +1,169 @@
+//! Cartridge boards. Owns the [`Mapper`] trait (CPU $4020-$FFFF, PPU pattern tables,
+//! mirroring) and the concrete boards. Dispatch goes through the [`Cartridge`] enum, so
+//! every memory access is a `match` the optimiser can inline, never a virtual call.
+
+use std::sync::Arc;
+
+use crate::rom::{Mirroring, Rom};
+
+/// What a cartridge board does with the buses it sees.
+pub trait Mapper {
+    /// CPU read in $4020-$FFFF; `None` means nothing drives the bus (open bus).
+    fn cpu_read(&self, addr: u16) -> Option<u8>;
+    /// CPU write in $4020-$FFFF.
+    fn cpu_write(&mut self, addr: u16, value: u8);
+    /// PPU read in $0000-$1FFF (pattern tables).
+    fn ppu_read(&self, addr: u16) -> u8;
+    /// PPU write in $0000-$1FFF (ignored for CHR ROM).
+    fn ppu_write(&mut self, addr: u16, value: u8);
+    /// Current nametable mirroring.
+    fn mirroring(&self) -> Mirroring;
+    /// The board's mutable state (banks, CHR RAM...) for snapshots.
+    fn save_state(&self) -> MapperState;
+    /// Restores what [`Mapper::save_state`] produced; mismatched state is ignored.
+    fn load_state(&mut self, state: &MapperState);
+}
+
+/// Mutable state of a board, separated from the shared ROM data.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MapperState {
+    /// NROM; `chr_ram` is present only when the board has CHR RAM.
+    Nrom { chr_ram: Option<Box<[u8; 8192]>> },
+}
+
+/// NROM (mapper 0): 16 or 32 KiB PRG (16 KiB mirrored), 8 KiB CHR ROM or CHR RAM.
+#[derive(Debug, Clone)]
+pub struct Nrom {
+    /// Always 32 KiB: a 16 KiB image is stored twice so `addr & 0x7FFF` needs no check.
+    prg: Arc<[u8; 32768]>,
+    chr_rom: Arc<[u8; 8192]>,
+    chr_ram: Option<Box<[u8; 8192]>>,
+    mirroring: Mirroring,
+}
+
+impl Nrom {
+    fn new(rom: &Rom) -> Nrom {
+        let mut prg = Box::new([0u8; 32768]);
+        for (i, b) in prg.iter_mut().enumerate() {
+            *b = rom.prg[i % rom.prg.len()];
+        }
+        let mut chr_rom = Box::new([0u8; 8192]);
+        let chr_ram = if rom.chr.is_empty() {
+            Some(Box::new([0u8; 8192]))
+        } else {
+            let n = rom.chr.len().min(8192);
+            chr_rom[..n].copy_from_slice(&rom.chr[..n]);
+            None
+        };
+        let mirroring = match rom.mirroring() {
+            Mirroring::FourScreen => Mirroring::Vertical,
+            m => m,
+        };
+        Nrom {
+            prg: Arc::from(prg),
+            chr_rom: Arc::from(chr_rom),
+            chr_ram,
+            mirroring,
+        }
+    }
+}
+
+impl Mapper for Nrom {
+    #[inline(always)]
+    fn cpu_read(&self, addr: u16) -> Option<u8> {
+        if addr >= 0x8000 {
+            Some(self.prg[(addr & 0x7FFF) as usize])
+        } else {
+            None
+        }
+    }
+    #[inline(always)]
+    fn cpu_write(&mut self, _addr: u16, _value: u8) {}
+    #[inline(always)]
+    fn ppu_read(&self, addr: u16) -> u8 {
+        match &self.chr_ram {
+            None => self.chr_rom[(addr & 0x1FFF) as usize],
+            Some(ram) => ram[(addr & 0x1FFF) as usize],
+        }
+    }
+    #[inline(always)]
+    fn ppu_write(&mut self, addr: u16, value: u8) {
+        if let Some(ram) = &mut self.chr_ram {
+            ram[(addr & 0x1FFF) as usize] = value;
+        }
+    }
+    #[inline(always)]
+    fn mirroring(&self) -> Mirroring {
+        self.mirroring
+    }
+    fn save_state(&self) -> MapperState {
+        MapperState::Nrom {
+            chr_ram: self.chr_ram.clone(),
+        }
+    }
+    fn load_state(&mut self, state: &MapperState) {
+        let MapperState::Nrom { chr_ram } = state;
+        if let (Some(dst), Some(src)) = (&mut self.chr_ram, chr_ram) {
+            dst.copy_from_slice(&src[..]);
+        }
+    }
+}
+
+/// All supported boards (static dispatch).
+#[derive(Debug, Clone)]
+pub enum Cartridge {
+    Nrom(Nrom),
+}
+
+impl Cartridge {
+    /// Builds the board for `rom`; `Err(mapper number)` when the board is not supported.
+    pub fn new(rom: &Rom) -> Result<Cartridge, u16> {
+        match rom.mapper() {
+            0 => Ok(Cartridge::Nrom(Nrom::new(rom))),
+            n => Err(n),
+        }
+    }
+}
+
+impl Mapper for Cartridge {
+    #[inline(always)]
+    fn cpu_read(&self, addr: u16) -> Option<u8> {
+        match self {
+            Cartridge::Nrom(m) => m.cpu_read(addr),
+        }
+    }
+    #[inline(always)]
+    fn cpu_write(&mut self, addr: u16, value: u8) {
+        match self {
+            Cartridge::Nrom(m) => m.cpu_write(addr, value),
+        }
+    }
+    #[inline(always)]
+    fn ppu_read(&self, addr: u16) -> u8 {
+        match self {
+            Cartridge::Nrom(m) => m.ppu_read(addr),
+        }
+    }
+    #[inline(always)]
+    fn ppu_write(&mut self, addr: u16, value: u8) {
+        match self {
+            Cartridge::Nrom(m) => m.ppu_write(addr, value),
+        }
+    }
+    #[inline(always)]
+    fn mirroring(&self) -> Mirroring {
+        match self {
+            Cartridge::Nrom(m) => m.mirroring(),
+        }
+    }
+    fn save_state(&self) -> MapperState {
+        match self {
+            Cartridge::Nrom(m) => m.save_state(),
+        }
+    }
+    fn load_state(&mut self, state: &MapperState) {
+        match self {
+            Cartridge::Nrom(m) => m.load_state(state),
+        }
+    }
+}

@@ -1,0 +1,403 @@
+//! Machine snapshots. Owns the [`Snapshot`] value (an in-memory copy of every mutable
+//! part of the machine, taken and restored as plain clones) and its byte format:
+//! `"WZSN"`, format version (u16 LE), payload length (u32 LE), CRC-32 of the payload
+//! (u32 LE), payload. Decoding validates everything and never panics.
+
+use crate::cpu::{Cpu, CpuError};
+use crate::mapper::MapperState;
+use crate::nes::Core;
+use crate::ppu::{LineSprite, Ppu};
+
+const MAGIC: &[u8; 4] = b"WZSN";
+const VERSION: u16 = 1;
+const HEADER: usize = 14;
+
+/// Problems decoding or applying a snapshot.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SnapshotError {
+    #[error(
+        "snapshot is {len} bytes, shorter than its 14-byte header; pass bytes made by Snapshot::to_bytes"
+    )]
+    TooShort { len: usize },
+    #[error("snapshot magic is not \"WZSN\"; these bytes are not a warpzone snapshot")]
+    BadMagic,
+    #[error(
+        "snapshot format version {found} is not supported (this build reads version {expected}); re-create the snapshot"
+    )]
+    BadVersion { found: u16, expected: u16 },
+    #[error(
+        "snapshot payload length {declared} does not match the {actual} bytes present; the data is truncated or padded"
+    )]
+    BadLength { declared: usize, actual: usize },
+    #[error(
+        "snapshot checksum mismatch (stored {stored:#010x}, computed {computed:#010x}); the data is corrupt"
+    )]
+    BadCrc { stored: u32, computed: u32 },
+    #[error("snapshot field {field} is invalid; the data is corrupt or from an incompatible build")]
+    BadField { field: &'static str },
+    #[error(
+        "snapshot was taken with rom {found:#010x}, this machine runs rom {expected:#010x}; restore it on a machine built from the same rom"
+    )]
+    WrongRom { expected: u32, found: u32 },
+}
+
+/// The whole machine state. CHR/PRG ROM are not part of it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Snapshot {
+    pub(crate) cpu: Cpu,
+    pub(crate) core: Box<Core>,
+    pub(crate) mapper: MapperState,
+    pub(crate) rom_fingerprint: u32,
+}
+
+const fn crc_table() -> [u32; 256] {
+    let mut t = [0u32; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u32;
+        let mut k = 0;
+        while k < 8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+            k += 1;
+        }
+        t[i] = c;
+        i += 1;
+    }
+    t
+}
+static CRC_TABLE: [u32; 256] = crc_table();
+
+/// CRC-32 (IEEE) running update; start with `!0`, finish with `!`.
+pub(crate) fn crc32_update(mut c: u32, data: &[u8]) -> u32 {
+    for &b in data {
+        c = CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
+    }
+    c
+}
+
+pub(crate) fn crc32(data: &[u8]) -> u32 {
+    !crc32_update(!0, data)
+}
+
+struct W(Vec<u8>);
+impl W {
+    fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    fn b(&mut self, v: bool) {
+        self.0.push(v as u8);
+    }
+    fn u16(&mut self, v: u16) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn bytes(&mut self, v: &[u8]) {
+        self.0.extend_from_slice(v);
+    }
+}
+
+struct R<'a>(&'a [u8]);
+type Res<T> = Result<T, SnapshotError>;
+const TRUNC: SnapshotError = SnapshotError::BadField {
+    field: "payload (ends early)",
+};
+impl R<'_> {
+    fn take(&mut self, n: usize) -> Res<&[u8]> {
+        if self.0.len() < n {
+            return Err(TRUNC);
+        }
+        let (a, b) = self.0.split_at(n);
+        self.0 = b;
+        Ok(a)
+    }
+    fn u8(&mut self) -> Res<u8> {
+        Ok(self.take(1)?[0])
+    }
+    fn b(&mut self, field: &'static str) -> Res<bool> {
+        match self.u8()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(SnapshotError::BadField { field }),
+        }
+    }
+    fn u16(&mut self) -> Res<u16> {
+        let s = self.take(2)?;
+        Ok(u16::from_le_bytes([s[0], s[1]]))
+    }
+    fn u32(&mut self) -> Res<u32> {
+        let s = self.take(4)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn u64(&mut self) -> Res<u64> {
+        let s = self.take(8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn fill(&mut self, dst: &mut [u8]) -> Res<()> {
+        let s = self.take(dst.len())?;
+        dst.copy_from_slice(s);
+        Ok(())
+    }
+}
+
+fn check(ok: bool, field: &'static str) -> Res<()> {
+    if ok {
+        Ok(())
+    } else {
+        Err(SnapshotError::BadField { field })
+    }
+}
+
+impl Snapshot {
+    /// CPU cycle counter of the snapshotted machine.
+    pub fn cpu_cycles(&self) -> u64 {
+        self.core.cycles
+    }
+    /// RAM of the snapshotted machine.
+    pub fn ram(&self) -> &[u8; 2048] {
+        &self.core.ram
+    }
+
+    /// Encodes the snapshot (about 77 KB, mostly the frame buffer).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut w = W(Vec::with_capacity(80 * 1024));
+        w.u32(self.rom_fingerprint);
+        let c = &self.cpu;
+        for v in [c.a, c.x, c.y, c.s, c.p] {
+            w.u8(v);
+        }
+        w.u16(c.pc);
+        match c.jam {
+            None => w.u8(0),
+            Some(CpuError::Jam { opcode, pc }) => {
+                w.u8(1);
+                w.u8(opcode);
+                w.u16(pc);
+            }
+        }
+        let k = &*self.core;
+        w.bytes(&k.ram);
+        for v in [k.cycles, k.target, k.nmi_cycle, k.next_event] {
+            w.u64(v);
+        }
+        w.u8(k.open_bus);
+        w.bytes(&k.pads);
+        w.bytes(&k.shift);
+        w.b(k.strobe);
+        w.b(k.render);
+        let p = &k.ppu;
+        for v in [p.ctrl, p.mask, p.status, p.oam_addr] {
+            w.u8(v);
+        }
+        w.bytes(&p.oam);
+        w.u16(p.v);
+        w.u16(p.t);
+        w.u8(p.fine_x);
+        w.b(p.w);
+        w.u8(p.read_buf);
+        w.u8(p.latch);
+        w.bytes(&p.vram);
+        w.bytes(&p.pal);
+        w.u16(p.scanline);
+        w.u16(p.dot);
+        w.b(p.odd);
+        w.u64(p.clock);
+        for (list, n, has0) in [
+            (&p.next_spr, p.next_n, p.next_has0),
+            (&p.cur_spr, p.cur_n, p.cur_has0),
+        ] {
+            for s in list.iter() {
+                w.bytes(&[s.x, s.attr, s.lo, s.hi]);
+            }
+            w.u8(n);
+            w.b(has0);
+        }
+        w.b(p.line_ready);
+        w.u16(p.s0_dot);
+        w.bytes(&p.bg);
+        w.bytes(&p.spr_line);
+        w.b(p.suppress_vbl);
+        w.u64(p.nmi_clock);
+        w.b(p.vblank_hit);
+        w.u64(p.frames);
+        w.bytes(&p.frame);
+        match &self.mapper {
+            MapperState::Nrom { chr_ram: None } => w.u8(0),
+            MapperState::Nrom { chr_ram: Some(r) } => {
+                w.u8(1);
+                w.bytes(&r[..]);
+            }
+        }
+        let payload = w.0;
+        let mut out = Vec::with_capacity(HEADER + payload.len());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        out.extend_from_slice(&crc32(&payload).to_le_bytes());
+        out.extend_from_slice(&payload);
+        out
+    }
+
+    /// Decodes bytes made by [`Snapshot::to_bytes`]; any other input is an error.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Snapshot, SnapshotError> {
+        if bytes.len() < HEADER {
+            return Err(SnapshotError::TooShort { len: bytes.len() });
+        }
+        if &bytes[0..4] != MAGIC {
+            return Err(SnapshotError::BadMagic);
+        }
+        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+        if version != VERSION {
+            return Err(SnapshotError::BadVersion {
+                found: version,
+                expected: VERSION,
+            });
+        }
+        let declared = u32::from_le_bytes([bytes[6], bytes[7], bytes[8], bytes[9]]) as usize;
+        let payload = &bytes[HEADER..];
+        if declared != payload.len() {
+            return Err(SnapshotError::BadLength {
+                declared,
+                actual: payload.len(),
+            });
+        }
+        let stored = u32::from_le_bytes([bytes[10], bytes[11], bytes[12], bytes[13]]);
+        let computed = crc32(payload);
+        if stored != computed {
+            return Err(SnapshotError::BadCrc { stored, computed });
+        }
+        let mut r = R(payload);
+        let rom_fingerprint = r.u32()?;
+        let mut cpu = Cpu {
+            a: r.u8()?,
+            x: r.u8()?,
+            y: r.u8()?,
+            s: r.u8()?,
+            p: r.u8()?,
+            pc: r.u16()?,
+            jam: None,
+        };
+        check(cpu.p & 0x30 == 0x20, "cpu.p")?;
+        cpu.jam = match r.u8()? {
+            0 => None,
+            1 => Some(CpuError::Jam {
+                opcode: r.u8()?,
+                pc: r.u16()?,
+            }),
+            _ => return Err(SnapshotError::BadField { field: "cpu.jam" }),
+        };
+        let mut core = Box::new(Core {
+            ram: [0; 2048],
+            ppu: Ppu::default(),
+            cycles: 0,
+            target: 0,
+            nmi_cycle: 0,
+            next_event: 0,
+            open_bus: 0,
+            pads: [0; 2],
+            shift: [0; 2],
+            strobe: false,
+            render: true,
+        });
+        let k = &mut *core;
+        r.fill(&mut k.ram)?;
+        k.cycles = r.u64()?;
+        k.target = r.u64()?;
+        k.nmi_cycle = r.u64()?;
+        k.next_event = r.u64()?;
+        const LIMIT: u64 = 1 << 60;
+        check(
+            k.cycles < LIMIT && k.target < LIMIT && k.next_event < LIMIT,
+            "cycle counters",
+        )?;
+        check(k.nmi_cycle == u64::MAX || k.nmi_cycle < LIMIT, "nmi_cycle")?;
+        k.open_bus = r.u8()?;
+        r.fill(&mut k.pads)?;
+        r.fill(&mut k.shift)?;
+        k.strobe = r.b("strobe")?;
+        k.render = r.b("render")?;
+        let p = &mut k.ppu;
+        p.ctrl = r.u8()?;
+        p.mask = r.u8()?;
+        p.status = r.u8()?;
+        p.oam_addr = r.u8()?;
+        r.fill(&mut p.oam)?;
+        p.v = r.u16()?;
+        p.t = r.u16()?;
+        check(p.v < 0x8000 && p.t < 0x8000, "ppu.v/t")?;
+        p.fine_x = r.u8()?;
+        check(p.fine_x < 8, "ppu.fine_x")?;
+        p.w = r.b("ppu.w")?;
+        p.read_buf = r.u8()?;
+        p.latch = r.u8()?;
+        r.fill(&mut p.vram)?;
+        r.fill(&mut p.pal)?;
+        check(p.pal.iter().all(|&c| c < 64), "ppu.palette")?;
+        p.scanline = r.u16()?;
+        p.dot = r.u16()?;
+        check(p.scanline < 262 && p.dot < 341, "ppu.position")?;
+        p.odd = r.b("ppu.odd")?;
+        p.clock = r.u64()?;
+        check(p.clock < LIMIT, "ppu.clock")?;
+        for which in 0..2 {
+            let mut list = [LineSprite::default(); 8];
+            for s in list.iter_mut() {
+                let b = r.take(4)?;
+                *s = LineSprite {
+                    x: b[0],
+                    attr: b[1],
+                    lo: b[2],
+                    hi: b[3],
+                };
+            }
+            let n = r.u8()?;
+            check(n <= 8, "ppu.sprite_count")?;
+            let has0 = r.b("ppu.sprite0")?;
+            if which == 0 {
+                (p.next_spr, p.next_n, p.next_has0) = (list, n, has0);
+            } else {
+                (p.cur_spr, p.cur_n, p.cur_has0) = (list, n, has0);
+            }
+        }
+        p.line_ready = r.b("ppu.line_ready")?;
+        p.s0_dot = r.u16()?;
+        r.fill(&mut p.bg)?;
+        r.fill(&mut p.spr_line)?;
+        p.suppress_vbl = r.b("ppu.suppress_vbl")?;
+        p.nmi_clock = r.u64()?;
+        check(
+            p.nmi_clock == u64::MAX || p.nmi_clock < LIMIT,
+            "ppu.nmi_clock",
+        )?;
+        p.vblank_hit = r.b("ppu.vblank_hit")?;
+        p.frames = r.u64()?;
+        r.fill(&mut p.frame)?;
+        check(p.frame.iter().all(|&c| c < 64), "ppu.frame")?;
+        let mapper = match r.u8()? {
+            0 => MapperState::Nrom { chr_ram: None },
+            1 => {
+                let mut ram = Box::new([0u8; 8192]);
+                r.fill(&mut ram[..])?;
+                MapperState::Nrom { chr_ram: Some(ram) }
+            }
+            _ => return Err(SnapshotError::BadField { field: "mapper" }),
+        };
+        check(r.0.is_empty(), "payload (trailing bytes)")?;
+        Ok(Snapshot {
+            cpu,
+            core,
+            mapper,
+            rom_fingerprint,
+        })
+    }
+}

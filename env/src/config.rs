@@ -1,0 +1,276 @@
+//! Serde configuration of an environment pipeline: which game, which actions, which
+//! wrappers. Unknown keys are rejected; `validate` checks cross-field rules.
+
+use crate::EnvError;
+use crate::actions::ActionSet;
+use crate::ram::Stage;
+use serde::{Deserialize, Serialize};
+
+/// Which part of the game an episode plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum GameMode {
+    /// One stage (`stage`); episodes end on death or flag, like `SuperMarioBros-W-S-v0`.
+    #[default]
+    Stage,
+    /// The whole game from 1-1; episodes end on game over, like `SuperMarioBros-v0`.
+    FullGame,
+    /// A stage drawn per episode from `stages`, like `SuperMarioBrosRandomStages`.
+    RandomStages,
+}
+
+/// A built-in action set by name, or a list of button combinations.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ActionSpec {
+    Named(String),
+    Custom(Vec<Vec<String>>),
+}
+
+impl Default for ActionSpec {
+    fn default() -> Self {
+        ActionSpec::Named("simple".to_owned())
+    }
+}
+
+impl ActionSpec {
+    pub fn build(&self) -> Result<ActionSet, EnvError> {
+        match self {
+            ActionSpec::Named(n) => ActionSet::named(n),
+            ActionSpec::Custom(c) => ActionSet::from_combos("custom", c),
+        }
+    }
+}
+
+/// What the agent sees.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObsKind {
+    /// Screen pixels, max-pooled, grayscale (or RGB), resized, stacked.
+    #[default]
+    Pixels,
+    /// The screen as a 13x16 grid read from RAM: 0 empty, 85 solid tile, 170 enemy,
+    /// 255 Mario (uint8 so that pixels and tiles share the replay and the /255 scaling).
+    Tiles,
+}
+
+/// Reward variants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardKind {
+    /// The peer's reward summed over the skipped frames.
+    #[default]
+    Peer,
+    /// The clipped table of the DQN-vs-NEAT seed (+2 flag, -3 death, +1/+0.5/-0.1/-1/-1.5
+    /// by the summed peer reward).
+    Clipped,
+    /// The shaped reward of the DQN/Rainbow/PPO seed (speed, stuck penalty with jump
+    /// bonus, flag bonus by time left, death penalty).
+    Shaped,
+}
+
+/// Parameters of the shaped reward.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShapedReward {
+    /// x increase per agent step at or above which movement counts as fast.
+    pub fast_dx: f32,
+    /// Reward per pixel of x increase when fast.
+    pub fast_scale: f32,
+    /// Reward per pixel of x increase when slow.
+    pub slow_scale: f32,
+    /// Agent steps without x increase after which Mario counts as stuck.
+    pub stuck_after: u32,
+    /// Reward per stuck step when not jumping (negative).
+    pub stuck_penalty: f32,
+    /// Reward per stuck step when the action jumps (A pressed).
+    pub jump_bonus: f32,
+    /// Flat reward on reaching the flag.
+    pub flag_bonus: f32,
+    /// Reward per unit of in-game time left on reaching the flag.
+    pub time_bonus: f32,
+    /// Reward on death (negative).
+    pub death_penalty: f32,
+    /// Add to the peer's reward (the seed's DQN) instead of replacing it (the seed's PPO).
+    pub add_to_peer: bool,
+}
+
+impl Default for ShapedReward {
+    fn default() -> Self {
+        Self {
+            fast_dx: 8.0,
+            fast_scale: 0.2,
+            slow_scale: 0.05,
+            stuck_after: 8,
+            stuck_penalty: -0.5,
+            jump_bonus: 0.2,
+            flag_bonus: 50.0,
+            time_bonus: 0.1,
+            death_penalty: -50.0,
+            add_to_peer: true,
+        }
+    }
+}
+
+/// The whole environment pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Which part of the game an episode plays.
+    pub mode: GameMode,
+    /// The stage of `mode = "stage"`, as W-S.
+    pub stage: Stage,
+    /// The stages `mode = "random-stages"` draws from.
+    pub stages: Vec<Stage>,
+    /// Built-in action set (right-only, simple, complex, right-jump, neat-14) or a list of
+    /// button combinations such as [["right"], ["right", "A"]].
+    pub actions: ActionSpec,
+    /// NES steps per agent step; the action repeats and rewards sum.
+    pub frame_skip: u32,
+    /// Max-pool the last two frames of each agent step (hides sprite flicker).
+    pub max_pool: bool,
+    /// What the agent sees.
+    pub observation: ObsKind,
+    /// Grayscale pixels; false keeps RGB (3 channels a frame).
+    pub grayscale: bool,
+    /// Observation width after resizing (pixels only).
+    pub width: usize,
+    /// Observation height after resizing (pixels only).
+    pub height: usize,
+    /// Frames stacked into one observation.
+    pub stack: usize,
+    /// End the episode at the first life lost (only changes full-game mode; stage episodes
+    /// already end on death).
+    pub one_life: bool,
+    /// Truncate (not terminate) episodes after this many agent steps; 0 = never.
+    pub max_episode_steps: u32,
+    /// Truncate when the best x position has not grown for this many agent steps; 0 = never.
+    pub stuck_steps: u32,
+    /// Reward variant.
+    pub reward: RewardKind,
+    /// Parameters of `reward = "shaped"`.
+    pub shaped: ShapedReward,
+    /// Seed for random-stage draws.
+    pub seed: u64,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            mode: GameMode::Stage,
+            stage: Stage { world: 1, stage: 1 },
+            stages: vec![],
+            actions: ActionSpec::default(),
+            frame_skip: 4,
+            max_pool: true,
+            observation: ObsKind::Pixels,
+            grayscale: true,
+            width: 84,
+            height: 84,
+            stack: 4,
+            one_life: true,
+            max_episode_steps: 0,
+            stuck_steps: 0,
+            reward: RewardKind::Peer,
+            shaped: ShapedReward::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Cross-field checks, each naming the key at fault.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |m: String| Err(EnvError::Config(m));
+        if self.frame_skip == 0 {
+            return bad("frame_skip must be at least 1".into());
+        }
+        if self.stack == 0 || self.stack > 16 {
+            return bad(format!("stack must be 1..=16, got {}", self.stack));
+        }
+        if self.observation == ObsKind::Pixels
+            && (self.width == 0 || self.height == 0 || self.width > 256 || self.height > 240)
+        {
+            return bad(format!(
+                "width x height must be within 1..=256 x 1..=240 (a shrinking resize), got {}x{}",
+                self.width, self.height
+            ));
+        }
+        if self.mode == GameMode::RandomStages && self.stages.is_empty() {
+            return bad("mode = \"random-stages\" needs a non-empty stages list".into());
+        }
+        if self.observation == ObsKind::Tiles && !self.grayscale {
+            return bad("grayscale = false has no meaning for observation = \"tiles\"".into());
+        }
+        self.actions.build()?;
+        Ok(())
+    }
+
+    /// Channels of one processed frame.
+    pub fn channels(&self) -> usize {
+        if self.observation == ObsKind::Pixels && !self.grayscale {
+            3
+        } else {
+            1
+        }
+    }
+
+    /// (height, width) of one processed frame.
+    pub fn frame_hw(&self) -> (usize, usize) {
+        match self.observation {
+            ObsKind::Pixels => (self.height, self.width),
+            ObsKind::Tiles => (crate::tiles::ROWS, crate::tiles::COLS),
+        }
+    }
+
+    /// Bytes of one processed frame (all channels).
+    pub fn frame_len(&self) -> usize {
+        let (h, w) = self.frame_hw();
+        self.channels() * h * w
+    }
+
+    /// Bytes of one stacked observation.
+    pub fn obs_len(&self) -> usize {
+        self.stack * self.frame_len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_toml_and_rejects_unknown_keys() {
+        let c: EnvConfig = toml::from_str(
+            "stage = \"4-2\"\nactions = [[\"right\"], [\"right\", \"A\"]]\nframe_skip = 4\nwidth = 96\n",
+        )
+        .unwrap();
+        assert_eq!(c.stage, Stage { world: 4, stage: 2 });
+        assert_eq!(c.actions.build().unwrap().pads(), &[0x80, 0x81]);
+        assert_eq!(c.width, 96);
+        c.validate().unwrap();
+        let err = toml::from_str::<EnvConfig>("framskip = 4\n").unwrap_err();
+        assert!(err.to_string().contains("framskip"), "{err}");
+        let err = toml::from_str::<EnvConfig>("stage = \"9-9\"\n").unwrap_err();
+        assert!(err.to_string().contains("9-9"), "{err}");
+    }
+
+    #[test]
+    fn validate_names_the_key() {
+        let c = EnvConfig {
+            frame_skip: 0,
+            ..EnvConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("frame_skip"));
+        let c = EnvConfig {
+            mode: GameMode::RandomStages,
+            ..EnvConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("stages"));
+        let c = EnvConfig {
+            width: 300,
+            ..EnvConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("width"));
+    }
+}

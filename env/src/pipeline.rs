@@ -1,0 +1,414 @@
+//! The agent-facing environment: the peer game plus the composable wrappers of
+//! [`EnvConfig`] (frame skip with max-pool, grayscale/RGB, resize, frame stack, tiles,
+//! one life, truncation by time limit or stuck detection, reward variants).
+//!
+//! Pixels are drawn only for the frames that become observations: with skip k and
+//! max-pool, the last two of every k; with tiles, none at all.
+
+use crate::actions::{ActionSet, button};
+use crate::config::{EnvConfig, GameMode, ObsKind, RewardKind};
+use crate::preprocess::{Preprocessor, SRC_H, SRC_W};
+use crate::ram::{self, Info, Stage};
+use crate::smb::{EnvState, SmbEnv};
+use crate::{EnvError, tiles};
+use warpzone_emu::Rom;
+
+/// Statistics of a finished episode.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeStats {
+    /// Sum of the agent's (configured) rewards.
+    pub ret: f32,
+    /// Agent steps.
+    pub length: u32,
+    pub max_x: u32,
+    pub flag: bool,
+    pub world: u8,
+    pub stage: u8,
+    /// NES frames emulated, hidden frames included.
+    pub frames: u64,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// What one agent step returns; the observation is [`MarioEnv::obs`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentStep {
+    pub reward: f32,
+    /// The episode ended for good (death, flag, game over): do not bootstrap.
+    pub terminated: bool,
+    /// The episode was cut off (time limit, stuck): bootstrap from the observation.
+    pub truncated: bool,
+    pub info: Info,
+    /// Set on the step that ends an episode.
+    pub episode: Option<EpisodeStats>,
+}
+
+impl AgentStep {
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+struct Episode {
+    ret: f32,
+    length: u32,
+    max_x: u32,
+    best_x_step: u32,
+    frames: u64,
+    lives: u8,
+    last_x: u32,
+    stuck: u32,
+}
+
+impl Episode {
+    fn new(info: &Info) -> Self {
+        Self {
+            ret: 0.0,
+            length: 0,
+            max_x: info.x_pos,
+            best_x_step: 0,
+            frames: 0,
+            lives: info.life,
+            last_x: info.x_pos,
+            stuck: 0,
+        }
+    }
+}
+
+/// One environment with its wrappers.
+pub struct MarioEnv {
+    cfg: EnvConfig,
+    rom: Rom,
+    actions: ActionSet,
+    /// The game being played.
+    game: SmbEnv,
+    /// Games of the other stages in random-stage mode, built on first use.
+    parked: Vec<Option<SmbEnv>>,
+    stages: Vec<Option<Stage>>,
+    current: usize,
+    rng: u64,
+    pre: Preprocessor,
+    prev_frame: Vec<u8>,
+    last_frame: Vec<u8>,
+    saved: Option<EnvState>,
+    stack: Vec<u8>,
+    episode: Episode,
+    needs_reset: bool,
+}
+
+impl std::fmt::Debug for MarioEnv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MarioEnv")
+            .field("cfg", &self.cfg)
+            .field("current", &self.current)
+            .finish_non_exhaustive()
+    }
+}
+
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl MarioEnv {
+    /// Builds the env and resets it; `obs()` holds the first observation.
+    pub fn new(rom: &Rom, cfg: EnvConfig) -> Result<Self, EnvError> {
+        cfg.validate()?;
+        let actions = cfg.actions.build()?;
+        let stages: Vec<Option<Stage>> = match cfg.mode {
+            GameMode::Stage => vec![Some(cfg.stage)],
+            GameMode::FullGame => vec![None],
+            GameMode::RandomStages => cfg.stages.iter().copied().map(Some).collect(),
+        };
+        let game = SmbEnv::new(rom, stages[0])?;
+        let mut env = Self {
+            game,
+            parked: stages.iter().map(|_| None).collect(),
+            pre: Preprocessor::new(cfg.width.max(1), cfg.height.max(1)),
+            rom: rom.clone(),
+            actions,
+            stages,
+            current: 0,
+            rng: cfg.seed ^ 0x5EED,
+            prev_frame: vec![0; SRC_W * SRC_H],
+            last_frame: vec![0; SRC_W * SRC_H],
+            saved: None,
+            stack: vec![0; cfg.obs_len()],
+            episode: Episode::new(&Info {
+                coins: 0,
+                flag_get: false,
+                life: 0,
+                score: 0,
+                stage: 0,
+                status: ram::Status::Small,
+                time: 0,
+                world: 0,
+                x_pos: 0,
+                y_pos: 0,
+            }),
+            needs_reset: true,
+            cfg,
+        };
+        env.reset()?;
+        Ok(env)
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+    pub fn actions(&self) -> &ActionSet {
+        &self.actions
+    }
+    /// The stacked observation, oldest frame first.
+    pub fn obs(&self) -> &[u8] {
+        &self.stack
+    }
+    /// The newest processed frame (what an actor sends to replay each step).
+    pub fn latest_frame(&self) -> &[u8] {
+        let n = self.cfg.frame_len();
+        &self.stack[self.stack.len() - n..]
+    }
+    /// The raw 256x240 palette indices of the newest drawn frame (for recording).
+    pub fn screen(&self) -> &[u8] {
+        self.game().frame()
+    }
+    pub fn info(&self) -> Info {
+        self.game().info()
+    }
+    pub fn ram(&self) -> &ram::Ram {
+        self.game().ram()
+    }
+    pub fn stage(&self) -> Option<Stage> {
+        self.stages[self.current]
+    }
+
+    fn game(&self) -> &SmbEnv {
+        &self.game
+    }
+
+    /// Makes stage `i` the one being played, building its game on first use.
+    fn switch_to(&mut self, i: usize) -> Result<(), EnvError> {
+        if i == self.current {
+            return Ok(());
+        }
+        let next = match self.parked[i].take() {
+            Some(g) => g,
+            None => SmbEnv::new(&self.rom, self.stages[i])?,
+        };
+        let prev = std::mem::replace(&mut self.game, next);
+        self.parked[self.current] = Some(prev);
+        self.current = i;
+        Ok(())
+    }
+
+    /// Starts a new episode (a stage drawn at random in random-stage mode).
+    pub fn reset(&mut self) -> Result<&[u8], EnvError> {
+        if self.stages.len() > 1 {
+            let i = (splitmix(&mut self.rng) % self.stages.len() as u64) as usize;
+            self.switch_to(i)?;
+        }
+        self.game.reset();
+        let info = self.game.info();
+        self.episode = Episode::new(&info);
+        let n = self.cfg.frame_len();
+        let mut first = vec![0u8; n];
+        self.process(&mut first, false);
+        for chunk in self.stack.chunks_exact_mut(n) {
+            chunk.copy_from_slice(&first);
+        }
+        self.needs_reset = false;
+        Ok(&self.stack)
+    }
+
+    /// Processes the current screen (and the previous one when `pooled`) into `out`.
+    fn process(&mut self, out: &mut [u8], pooled: bool) {
+        match self.cfg.observation {
+            ObsKind::Tiles => tiles::tiles(self.game().ram(), out),
+            ObsKind::Pixels => {
+                self.last_frame.copy_from_slice(self.game.frame());
+                let prev = pooled.then_some(self.prev_frame.as_slice());
+                if self.cfg.grayscale {
+                    self.pre.gray(&self.last_frame, prev, out);
+                } else {
+                    self.pre.rgb_planar(&self.last_frame, prev, out);
+                }
+            }
+        }
+    }
+
+    /// One agent step: `frame_skip` NES steps with the same action.
+    pub fn step(&mut self, action: usize) -> Result<AgentStep, EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::StepAfterDone);
+        }
+        let pad = self.actions.pad(action)?;
+        let k = self.cfg.frame_skip;
+        let pixels = self.cfg.observation == ObsKind::Pixels;
+        let render_from = if !pixels {
+            k
+        } else if self.cfg.max_pool && k >= 2 {
+            k - 2
+        } else {
+            k - 1
+        };
+        let mut peer_reward = 0.0f32;
+        let mut done = false;
+        let mut info = self.info();
+        let mut have_prev = false;
+        let mut frames = 0u64;
+        for i in 0..k {
+            let render = i >= render_from;
+            // An episode can end on a frame we chose not to draw; keep the state so that
+            // frame can be replayed with drawing and the terminal observation is real.
+            if pixels && !render {
+                self.saved = Some(self.game().save());
+            }
+            let mut out = self.game.step(pad, render)?;
+            if out.done
+                && pixels
+                && !render
+                && let Some(s) = self.saved.take()
+            {
+                self.game.load(&s);
+                out = self.game.step(pad, true)?;
+            }
+            peer_reward += out.reward;
+            frames += out.frames as u64;
+            info = out.info;
+            if render && i + 1 < k && !out.done {
+                self.prev_frame.copy_from_slice(self.game.frame());
+                have_prev = true;
+            }
+            if out.done {
+                done = true;
+                if i + 1 < k {
+                    have_prev = false;
+                }
+                break;
+            }
+        }
+        let n = self.cfg.frame_len();
+        let mut frame = vec![0u8; n];
+        self.process(&mut frame, have_prev && self.cfg.max_pool);
+        let s = self.stack.len();
+        self.stack.copy_within(n..s, 0);
+        self.stack[s - n..].copy_from_slice(&frame);
+
+        let ep = &mut self.episode;
+        ep.length += 1;
+        ep.frames += frames;
+        let life_lost = info.life != ep.lives && (info.life < ep.lives || info.life == 0xFF);
+        ep.lives = info.life;
+        let died = done && !info.flag_get || (self.cfg.one_life && life_lost);
+        let terminated = done || (self.cfg.one_life && life_lost);
+        let reward = match self.cfg.reward {
+            RewardKind::Peer => peer_reward,
+            RewardKind::Clipped => clipped_reward(peer_reward, info.flag_get, died),
+            RewardKind::Shaped => {
+                let p = &self.cfg.shaped;
+                let mut dx = info.x_pos as i64 - ep.last_x as i64;
+                if dx.abs() > 64 {
+                    dx = 0; // a warp or a respawn, not movement
+                }
+                let mut r = 0.0f32;
+                if dx as f32 >= p.fast_dx {
+                    r += p.fast_scale * dx as f32;
+                } else if dx > 0 {
+                    r += p.slow_scale * dx as f32;
+                }
+                ep.stuck = if dx > 0 { 0 } else { ep.stuck + 1 };
+                if ep.stuck >= p.stuck_after {
+                    r += if pad & button::A != 0 {
+                        p.jump_bonus
+                    } else {
+                        p.stuck_penalty
+                    };
+                }
+                if info.flag_get {
+                    r += p.flag_bonus + p.time_bonus * info.time as f32;
+                }
+                if died {
+                    r += p.death_penalty;
+                }
+                if p.add_to_peer {
+                    r += peer_reward;
+                }
+                r
+            }
+        };
+        ep.last_x = info.x_pos;
+        if info.x_pos > ep.max_x {
+            ep.max_x = info.x_pos;
+            ep.best_x_step = ep.length;
+        }
+        ep.ret += reward;
+        let mut truncated = false;
+        if !terminated {
+            if self.cfg.max_episode_steps > 0 && ep.length >= self.cfg.max_episode_steps {
+                truncated = true;
+            }
+            if self.cfg.stuck_steps > 0 && ep.length - ep.best_x_step >= self.cfg.stuck_steps {
+                truncated = true;
+            }
+        }
+        let episode = (terminated || truncated).then_some(EpisodeStats {
+            ret: ep.ret,
+            length: ep.length,
+            max_x: ep.max_x,
+            flag: info.flag_get,
+            world: info.world,
+            stage: info.stage,
+            frames: ep.frames,
+            terminated,
+            truncated,
+        });
+        if episode.is_some() {
+            self.needs_reset = true;
+        }
+        Ok(AgentStep {
+            reward,
+            terminated,
+            truncated,
+            info,
+            episode,
+        })
+    }
+}
+
+/// The DQN-vs-NEAT seed's clipped reward table.
+pub fn clipped_reward(r: f32, flag: bool, died: bool) -> f32 {
+    if flag {
+        2.0
+    } else if died {
+        -3.0
+    } else if r >= 8.0 {
+        1.0
+    } else if r > 0.0 {
+        0.5
+    } else if r == 0.0 {
+        -0.1
+    } else if r > -8.0 {
+        -1.0
+    } else {
+        -1.5
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipped_table() {
+        assert_eq!(clipped_reward(12.0, true, false), 2.0);
+        assert_eq!(clipped_reward(12.0, false, true), -3.0);
+        assert_eq!(clipped_reward(8.0, false, false), 1.0);
+        assert_eq!(clipped_reward(3.0, false, false), 0.5);
+        assert_eq!(clipped_reward(0.0, false, false), -0.1);
+        assert_eq!(clipped_reward(-2.0, false, false), -1.0);
+        assert_eq!(clipped_reward(-8.0, false, false), -1.5);
+    }
+}

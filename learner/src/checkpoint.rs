@@ -1,0 +1,279 @@
+//! Checkpoints: one safetensors file holding online and target networks, Adam moments
+//! and, in its metadata, counters, the RNG description and the full config. Written
+//! atomically (temp file, fsync, rename, fsync dir); the last K are kept plus the best by
+//! evaluation return.
+
+use std::collections::HashMap;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::LearnerConfig;
+use crate::model::{HostTensor, ModelError, encode_safetensors};
+use crate::trainer::{TrainError, Trainer};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("checkpoint i/o failed on {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is not a warpzone checkpoint: {problem}")]
+    Format { path: PathBuf, problem: String },
+    #[error(
+        "checkpoint {path} was written for a different model: {problem}; resume with the config it was written with or start a fresh run directory"
+    )]
+    Mismatch { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// Metadata key holding [`CheckpointMeta`] as JSON.
+pub const META_CHECKPOINT: &str = "warpzone.checkpoint";
+
+/// How the learner's randomness is derived; recorded so a reader knows the RNG state is
+/// (seed, updates) and nothing else.
+pub const RNG_SCHEME: &str =
+    "noise of update k drawn from splitmix64(mix(seed, k)); no other learner randomness";
+
+/// Counters and settings a checkpoint restores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    pub updates: u64,
+    pub adam_steps: u64,
+    /// Last published weights version.
+    pub weights_version: u64,
+    /// Transitions sampled so far.
+    pub samples: u64,
+    pub seed: u64,
+    pub rng: String,
+    /// Mean evaluation return when this checkpoint was written, if known.
+    pub eval_return: Option<f64>,
+    pub created_unix_ms: i64,
+    pub config: LearnerConfig,
+}
+
+pub fn unix_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// Tensors plus metadata: what the training thread hands the checkpoint writer.
+#[derive(Debug, Clone)]
+pub struct CheckpointData {
+    pub tensors: Vec<HostTensor>,
+    pub meta: CheckpointMeta,
+}
+
+impl CheckpointData {
+    /// Copies the trainer's state to the host (on the training thread).
+    pub fn capture(
+        trainer: &Trainer,
+        weights_version: u64,
+        samples: u64,
+        eval_return: Option<f64>,
+    ) -> Result<Self, CheckpointError> {
+        let meta = CheckpointMeta {
+            updates: trainer.updates(),
+            adam_steps: trainer.adam_steps(),
+            weights_version,
+            samples,
+            seed: trainer.config().seed,
+            rng: RNG_SCHEME.to_owned(),
+            eval_return,
+            created_unix_ms: unix_ms(),
+            config: trainer.config().clone(),
+        };
+        Ok(Self {
+            tensors: trainer.checkpoint_tensors()?,
+            meta,
+        })
+    }
+
+    pub fn encode(&self) -> Result<Vec<u8>, CheckpointError> {
+        let mut m = HashMap::new();
+        let json = serde_json::to_string(&self.meta).map_err(|e| CheckpointError::Format {
+            path: PathBuf::new(),
+            problem: format!("metadata does not serialise: {e}"),
+        })?;
+        m.insert(META_CHECKPOINT.to_owned(), json);
+        m.insert("format".to_owned(), "pt".to_owned());
+        Ok(encode_safetensors(&self.tensors, m)?)
+    }
+}
+
+/// Reads a checkpoint's metadata.
+pub fn read_meta(bytes: &[u8], path: &Path) -> Result<CheckpointMeta, CheckpointError> {
+    let fmt = |problem: String| CheckpointError::Format {
+        path: path.to_owned(),
+        problem,
+    };
+    let (_, md) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| fmt(e.to_string()))?;
+    let json = md
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(META_CHECKPOINT))
+        .ok_or_else(|| fmt(format!("no {META_CHECKPOINT} metadata")))?;
+    serde_json::from_str(json).map_err(|e| fmt(format!("metadata does not parse: {e}")))
+}
+
+/// Restores `trainer` from checkpoint bytes; the model config must match exactly.
+pub fn restore(
+    trainer: &mut Trainer,
+    bytes: &[u8],
+    path: &Path,
+) -> Result<CheckpointMeta, CheckpointError> {
+    let meta = read_meta(bytes, path)?;
+    if meta.config.model != trainer.config().model {
+        return Err(CheckpointError::Mismatch {
+            path: path.to_owned(),
+            problem: format!(
+                "checkpoint model {} vs configured {}",
+                meta.config.model.to_json(),
+                trainer.config().model.to_json()
+            ),
+        });
+    }
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| CheckpointError::Format {
+        path: path.to_owned(),
+        problem: e.to_string(),
+    })?;
+    trainer.restore(&st, meta.updates, meta.adam_steps)?;
+    Ok(meta)
+}
+
+/// Writes `bytes` to `path` so a crash leaves either the old file or the new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).map_err(io(dir))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = fs::File::create(&tmp).map_err(io(&tmp))?;
+        f.write_all(bytes).map_err(io(&tmp))?;
+        f.sync_all().map_err(io(&tmp))?;
+    }
+    fs::rename(&tmp, path).map_err(io(path))?;
+    // Persist the rename itself.
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// A directory of checkpoints `ckpt-<updates>.safetensors` plus `best.safetensors`.
+#[derive(Debug, Clone)]
+pub struct CheckpointDir {
+    dir: PathBuf,
+    keep_last: usize,
+}
+
+impl CheckpointDir {
+    pub fn new(dir: impl Into<PathBuf>, keep_last: usize) -> Self {
+        Self {
+            dir: dir.into(),
+            keep_last: keep_last.max(1),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Periodic checkpoints, oldest first.
+    pub fn list(&self) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
+        let rd = match fs::read_dir(&self.dir) {
+            Ok(rd) => rd,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => {
+                return Err(CheckpointError::Io {
+                    path: self.dir.clone(),
+                    source: e,
+                });
+            }
+        };
+        let mut out: Vec<(u64, PathBuf)> = rd
+            .filter_map(|e| e.ok())
+            .filter_map(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let n = name
+                    .strip_prefix("ckpt-")?
+                    .strip_suffix(".safetensors")?
+                    .parse()
+                    .ok()?;
+                Some((n, e.path()))
+            })
+            .collect();
+        out.sort();
+        Ok(out)
+    }
+
+    pub fn latest(&self) -> Result<Option<PathBuf>, CheckpointError> {
+        Ok(self.list()?.pop().map(|(_, p)| p))
+    }
+
+    pub fn best_path(&self) -> PathBuf {
+        self.dir.join("best.safetensors")
+    }
+
+    /// Writes a periodic checkpoint and deletes all but the newest `keep_last`.
+    pub fn save(&self, data: &CheckpointData) -> Result<PathBuf, CheckpointError> {
+        let _span = tracing::info_span!("checkpoint", updates = data.meta.updates).entered();
+        let path = self
+            .dir
+            .join(format!("ckpt-{:012}.safetensors", data.meta.updates));
+        write_atomic(&path, &data.encode()?)?;
+        let all = self.list()?;
+        if all.len() > self.keep_last {
+            for (_, old) in &all[..all.len() - self.keep_last] {
+                let _ = fs::remove_file(old);
+            }
+        }
+        tracing::info!(path = %path.display(), "checkpoint written");
+        Ok(path)
+    }
+
+    /// Replaces `best.safetensors`.
+    pub fn save_best(&self, data: &CheckpointData) -> Result<PathBuf, CheckpointError> {
+        let path = self.best_path();
+        write_atomic(&path, &data.encode()?)?;
+        Ok(path)
+    }
+
+    /// Loads the newest periodic checkpoint into `trainer`, if any.
+    pub fn resume(&self, trainer: &mut Trainer) -> Result<Option<CheckpointMeta>, CheckpointError> {
+        let Some(path) = self.latest()? else {
+            return Ok(None);
+        };
+        let bytes = fs::read(&path).map_err(io(&path))?;
+        let meta = restore(trainer, &bytes, &path)?;
+        tracing::info!(path = %path.display(), updates = meta.updates, "resumed");
+        Ok(Some(meta))
+    }
+}
+
+/// Writes the online network as a standalone weights file (PyTorch-loadable safetensors
+/// with the model config in its metadata).
+pub fn export_weights(trainer: &Trainer, version: u64, path: &Path) -> Result<(), CheckpointError> {
+    let tensors = trainer.export_online()?;
+    let bytes = crate::model::encode_weights(&tensors, &trainer.config().model, version)?;
+    write_atomic(path, &bytes)
+}

@@ -1,0 +1,656 @@
+//! Learner configuration: serde structs, named presets, validation.
+//!
+//! Every section has `deny_unknown_fields` so a typo in a TOML file is an error, not a
+//! silently ignored setting. Sections default to the `ddqn` preset's values, so a file
+//! only needs the fields it changes.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use warpzone_common::batch::ObsShape;
+
+use crate::model::{C51Config, ConvLayer, HeadConfig, ModelConfig, NoisyConfig, Torso};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown learner preset {name:?}: use one of {known}")]
+    UnknownPreset { name: String, known: String },
+    #[error("invalid learner config: {field} {problem}")]
+    Invalid {
+        field: &'static str,
+        problem: String,
+    },
+    #[error("invalid device {spec:?}: {problem}")]
+    Device { spec: String, problem: String },
+}
+
+fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        problem: problem.into(),
+    }
+}
+
+/// Names accepted by [`LearnerConfig::preset`].
+pub const PRESETS: &[&str] = &["dqn", "ddqn", "rainbow", "ddqn-blog", "dqn-neat"];
+
+/// Everything the learner needs to train and serve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Preset this config started from (for logs and checkpoint metadata).
+    pub name: String,
+    /// Network shape; travels with the weights so receivers can refuse mismatches.
+    pub model: ModelConfig,
+    /// Targets and losses.
+    pub algo: AlgoConfig,
+    /// Adam and gradient clipping.
+    pub optimizer: OptimizerConfig,
+    /// How the target network follows the online one.
+    pub target: TargetSync,
+    /// Batch size, prefetching and the replay settings the learner asks for.
+    pub replay: ReplayConfig,
+    /// Exploration the actors should use with this learner's weights.
+    pub exploration: Exploration,
+    /// `auto`, `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// Mixed precision (autocast) on CUDA; ignored on CPU.
+    pub amp: bool,
+    /// libtorch intra-op threads; `None` leaves libtorch's default (all cores).
+    pub threads: Option<i32>,
+    /// Seeds parameter init and every random draw of the learner.
+    pub seed: u64,
+    /// Stop after this many updates (`None`: run until shut down).
+    pub max_updates: Option<u64>,
+    /// Publish weights to the weight service every this many updates.
+    pub publish_every: u64,
+    /// Periodic checkpoints and resume.
+    pub checkpoint: CheckpointConfig,
+    /// TensorBoard and Prometheus.
+    pub metrics: MetricsConfig,
+}
+
+/// Loss on the TD error (ignored for distributional heads, which use cross-entropy).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Huber with delta 1 (PyTorch's SmoothL1Loss).
+    Huber,
+    /// Squared error, halved so its gradient is the TD error.
+    Mse,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlgoConfig {
+    /// Double Q-learning: the online net picks the next action, the target net scores it.
+    pub double: bool,
+    pub loss: LossKind,
+    /// Discount; the replay server applies it when it builds n-step returns.
+    pub gamma: f32,
+    /// n of the n-step returns the replay server should build.
+    pub n_step: usize,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        Self {
+            double: true,
+            loss: LossKind::Huber,
+            gamma: 0.99,
+            n_step: 1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerConfig {
+    /// Adam learning rate.
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    /// Adam epsilon (Rainbow uses 1.5e-4, PyTorch's default is 1e-8).
+    pub eps: f64,
+    /// Clip the global gradient L2 norm to this (`None`: no clipping).
+    pub grad_clip: Option<f64>,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1.5e-4,
+            grad_clip: Some(10.0),
+        }
+    }
+}
+
+/// Target network updates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum TargetSync {
+    /// Copy the online weights every `every` updates.
+    Hard { every: u64 },
+    /// target = (1 - tau) target + tau online after every update.
+    Polyak { tau: f64 },
+}
+
+impl Default for TargetSync {
+    fn default() -> Self {
+        TargetSync::Hard { every: 2500 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    pub batch_size: usize,
+    /// Batches the sampler threads keep ready ahead of the training thread.
+    pub prefetch: usize,
+    /// Sampler threads (each holds one replay stream).
+    pub samplers: usize,
+    /// Prioritised replay: the learner sends |TD| (or the C51 KL) back as priorities.
+    pub prioritized: bool,
+    /// Priority exponent alpha (replay server setting, recorded here).
+    pub priority_exponent: f64,
+    /// Importance-sampling exponent beta at the start, annealed to `beta_end`.
+    pub beta_start: f64,
+    pub beta_end: f64,
+    /// Updates over which beta anneals linearly.
+    pub beta_anneal_updates: u64,
+    /// Replay capacity in transitions (replay server setting, recorded here).
+    pub capacity: u64,
+    /// Burn-in: transitions in replay before the first sample.
+    pub min_size: u64,
+    /// Samples drawn per inserted transition (batch / learn-every-k-steps).
+    pub samples_per_insert: f64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 32,
+            prefetch: 8,
+            samplers: 2,
+            prioritized: false,
+            priority_exponent: 0.6,
+            beta_start: 0.4,
+            beta_end: 1.0,
+            beta_anneal_updates: 1_000_000,
+            capacity: 1_000_000,
+            min_size: 50_000,
+            samples_per_insert: 8.0,
+        }
+    }
+}
+
+impl ReplayConfig {
+    /// IS exponent beta after `updates` updates.
+    pub fn beta_at(&self, updates: u64) -> f64 {
+        if self.beta_anneal_updates == 0 {
+            return self.beta_end;
+        }
+        let f = (updates as f64 / self.beta_anneal_updates as f64).min(1.0);
+        self.beta_start + f * (self.beta_end - self.beta_start)
+    }
+}
+
+/// Exploration schedule, in agent steps, for the actors using these weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Exploration {
+    /// Epsilon decays linearly from `start` to `end` over `steps` after `warmup` steps.
+    Linear {
+        start: f64,
+        end: f64,
+        steps: u64,
+        warmup: u64,
+    },
+    /// Epsilon multiplies by `decay` every step, floored at `min`.
+    Exponential { start: f64, decay: f64, min: f64 },
+    /// Ape-X: actor i of N uses base^(1 + alpha i / (N - 1)).
+    ApeX { base: f64, alpha: f64 },
+    /// Noisy nets explore; actors act greedily on a fresh noise sample.
+    Noisy,
+}
+
+impl Default for Exploration {
+    fn default() -> Self {
+        Exploration::Linear {
+            start: 1.0,
+            end: 0.01,
+            steps: 250_000,
+            warmup: 0,
+        }
+    }
+}
+
+impl Exploration {
+    /// Epsilon at agent step `step` for actor `actor` of `actors`.
+    pub fn epsilon(&self, step: u64, actor: usize, actors: usize) -> f64 {
+        match *self {
+            Exploration::Linear {
+                start,
+                end,
+                steps,
+                warmup,
+            } => {
+                let t = step.saturating_sub(warmup);
+                if steps == 0 || t >= steps {
+                    end
+                } else {
+                    start + (end - start) * (t as f64 / steps as f64)
+                }
+            }
+            Exploration::Exponential { start, decay, min } => {
+                (start * decay.powf(step as f64)).max(min)
+            }
+            Exploration::ApeX { base, alpha } => {
+                let i = actor as f64;
+                let n = actors.max(2) as f64;
+                base.powf(1.0 + alpha * i / (n - 1.0))
+            }
+            Exploration::Noisy => 0.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Directory for checkpoints (`None`: no checkpoints).
+    pub dir: Option<PathBuf>,
+    /// Checkpoint every this many updates.
+    pub every_updates: Option<u64>,
+    /// Checkpoint every this many seconds.
+    pub every_seconds: Option<u64>,
+    /// Periodic checkpoints kept; older ones are deleted.
+    pub keep_last: usize,
+    /// Also keep `best.safetensors`, the checkpoint with the best evaluation return.
+    pub keep_best: bool,
+    /// Continue from the newest checkpoint in `dir` if there is one.
+    pub resume: bool,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self {
+            dir: None,
+            every_updates: Some(10_000),
+            every_seconds: Some(900),
+            keep_last: 3,
+            keep_best: true,
+            resume: false,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsConfig {
+    /// TensorBoard event-file directory (`None`: no event files).
+    pub log_dir: Option<PathBuf>,
+    /// Write scalars every this many updates.
+    pub log_every: u64,
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        Self {
+            log_dir: None,
+            log_every: 100,
+        }
+    }
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        ddqn()
+    }
+}
+
+fn nature_obs() -> ObsShape {
+    ObsShape {
+        stack: 4,
+        height: 84,
+        width: 84,
+    }
+}
+
+fn base(name: &str, model: ModelConfig) -> LearnerConfig {
+    LearnerConfig {
+        name: name.to_owned(),
+        model,
+        algo: AlgoConfig::default(),
+        optimizer: OptimizerConfig::default(),
+        target: TargetSync::default(),
+        replay: ReplayConfig::default(),
+        exploration: Exploration::default(),
+        device: "auto".to_owned(),
+        amp: false,
+        threads: None,
+        seed: 0,
+        max_updates: None,
+        publish_every: 100,
+        checkpoint: CheckpointConfig::default(),
+        metrics: MetricsConfig::default(),
+    }
+}
+
+/// Nature DQN (Mnih et al. 2015) with Huber loss and Adam.
+fn dqn() -> LearnerConfig {
+    let mut c = base("dqn", ModelConfig::nature(nature_obs(), 7));
+    c.algo.double = false;
+    c
+}
+
+/// Double DQN (van Hasselt et al. 2016) on the Nature CNN, uniform replay.
+fn ddqn() -> LearnerConfig {
+    base("ddqn", ModelConfig::nature(nature_obs(), 7))
+}
+
+/// Rainbow (Hessel et al. 2018): double + dueling + noisy + C51 + 3-step + PER.
+fn rainbow() -> LearnerConfig {
+    let mut model = ModelConfig::nature(nature_obs(), 7);
+    model.head = HeadConfig {
+        hidden: 512,
+        dueling: true,
+        noisy: Some(NoisyConfig { sigma0: 0.5 }),
+        distributional: Some(C51Config {
+            atoms: 51,
+            v_min: -10.0,
+            v_max: 10.0,
+        }),
+    };
+    let mut c = base("rainbow", model);
+    c.algo = AlgoConfig {
+        double: true,
+        loss: LossKind::Huber,
+        gamma: 0.99,
+        n_step: 3,
+    };
+    c.optimizer.lr = 6.25e-5;
+    c.optimizer.eps = 1.5e-4;
+    // 32k frames at 4 frames a step and one update every 4 steps.
+    c.target = TargetSync::Hard { every: 2_000 };
+    c.replay.prioritized = true;
+    c.replay.priority_exponent = 0.5;
+    c.replay.min_size = 80_000;
+    c.exploration = Exploration::Noisy;
+    c
+}
+
+/// The DDQN blog seed (PyTorch Mario tutorial settings): gamma 0.9, Adam 2.5e-4,
+/// batch 32, target sync every 1e4 agent steps, burn-in 1e4, learn every 3 steps,
+/// the 2-action (right, right+jump) model of its first run.
+fn ddqn_blog() -> LearnerConfig {
+    let mut c = base("ddqn-blog", ModelConfig::nature(nature_obs(), 2));
+    c.algo = AlgoConfig {
+        double: true,
+        loss: LossKind::Huber,
+        gamma: 0.9,
+        n_step: 1,
+    };
+    c.optimizer = OptimizerConfig {
+        lr: 2.5e-4,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        grad_clip: None,
+    };
+    // The blog counts agent steps and learns every 3rd: 1e4 steps = 3333 updates.
+    c.target = TargetSync::Hard { every: 3_333 };
+    c.replay.batch_size = 32;
+    c.replay.capacity = 100_000;
+    c.replay.min_size = 10_000;
+    c.replay.samples_per_insert = 32.0 / 3.0;
+    c.exploration = Exploration::Exponential {
+        start: 1.0,
+        decay: 0.999_999_75,
+        min: 0.1,
+    };
+    c
+}
+
+/// The DQN-vs-NEAT seed: 32/64/128-filter CNN on 4x84x96, 14 actions, Huber loss,
+/// Adam 1e-3, epsilon linear from 1 to 0.15 after a random warm-up.
+fn dqn_neat() -> LearnerConfig {
+    let obs = ObsShape {
+        stack: 4,
+        height: 84,
+        width: 96,
+    };
+    let mut c = base("dqn-neat", ModelConfig::seed_cnn(obs, 14));
+    c.algo = AlgoConfig {
+        double: false,
+        loss: LossKind::Huber,
+        gamma: 0.99,
+        n_step: 1,
+    };
+    c.optimizer = OptimizerConfig {
+        lr: 1e-3,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        grad_clip: None,
+    };
+    c.target = TargetSync::Hard { every: 10_000 };
+    c.replay.min_size = 10_000;
+    c.exploration = Exploration::Linear {
+        start: 1.0,
+        end: 0.15,
+        steps: 1_000_000,
+        warmup: 10_000,
+    };
+    c
+}
+
+impl LearnerConfig {
+    /// A named preset: one of [`PRESETS`].
+    pub fn preset(name: &str) -> Result<Self, ConfigError> {
+        let c = match name {
+            "dqn" => dqn(),
+            "ddqn" => ddqn(),
+            "rainbow" => rainbow(),
+            "ddqn-blog" => ddqn_blog(),
+            "dqn-neat" => dqn_neat(),
+            _ => {
+                return Err(ConfigError::UnknownPreset {
+                    name: name.to_owned(),
+                    known: PRESETS.join(", "),
+                });
+            }
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Parses a TOML config; missing sections and fields take the `ddqn` defaults.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let c = toml_like(text)?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Checks every field a run depends on; errors name the field and the fix.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.model
+            .validate()
+            .map_err(|e| invalid("model", e.to_string()))?;
+        let a = &self.algo;
+        if !(a.gamma > 0.0 && a.gamma <= 1.0) {
+            return Err(invalid(
+                "algo.gamma",
+                format!("is {}, must be in (0, 1]", a.gamma),
+            ));
+        }
+        if a.n_step == 0 {
+            return Err(invalid("algo.n_step", "is 0, must be at least 1"));
+        }
+        let o = &self.optimizer;
+        if !(o.lr.is_finite() && o.lr > 0.0) {
+            return Err(invalid(
+                "optimizer.lr",
+                format!("is {}, must be positive", o.lr),
+            ));
+        }
+        if !(0.0..1.0).contains(&o.beta1) || !(0.0..1.0).contains(&o.beta2) {
+            return Err(invalid("optimizer.beta1/beta2", "must be in [0, 1)"));
+        }
+        if !(o.eps.is_finite() && o.eps > 0.0) {
+            return Err(invalid("optimizer.eps", "must be positive"));
+        }
+        if let Some(g) = o.grad_clip
+            && !(g.is_finite() && g > 0.0)
+        {
+            return Err(invalid(
+                "optimizer.grad_clip",
+                format!("is {g}, must be positive or absent"),
+            ));
+        }
+        match self.target {
+            TargetSync::Hard { every: 0 } => {
+                return Err(invalid("target.every", "is 0, must be at least 1"));
+            }
+            TargetSync::Polyak { tau } if !(tau > 0.0 && tau <= 1.0) => {
+                return Err(invalid(
+                    "target.tau",
+                    format!("is {tau}, must be in (0, 1]"),
+                ));
+            }
+            _ => {}
+        }
+        let r = &self.replay;
+        if r.batch_size == 0 {
+            return Err(invalid("replay.batch_size", "is 0, must be at least 1"));
+        }
+        if r.prefetch == 0 || r.samplers == 0 {
+            return Err(invalid("replay.prefetch/samplers", "must be at least 1"));
+        }
+        if !(0.0..=1.0).contains(&r.beta_start) || !(0.0..=1.0).contains(&r.beta_end) {
+            return Err(invalid("replay.beta_start/beta_end", "must be in [0, 1]"));
+        }
+        if self.publish_every == 0 {
+            return Err(invalid("publish_every", "is 0, must be at least 1"));
+        }
+        if let Some(t) = self.threads
+            && t < 1
+        {
+            return Err(invalid("threads", format!("is {t}, must be at least 1")));
+        }
+        if self.checkpoint.dir.is_some() && self.checkpoint.keep_last == 0 {
+            return Err(invalid("checkpoint.keep_last", "is 0, must be at least 1"));
+        }
+        if self.metrics.log_every == 0 {
+            return Err(invalid("metrics.log_every", "is 0, must be at least 1"));
+        }
+        parse_device_spec(&self.device)?;
+        Ok(())
+    }
+}
+
+fn toml_like(text: &str) -> Result<LearnerConfig, ConfigError> {
+    toml::from_str(text).map_err(|e| invalid("config", format!("does not parse: {e}")))
+}
+
+/// Where the learner runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceSpec {
+    Auto,
+    Cpu,
+    Cuda(usize),
+}
+
+/// Parses `auto`, `cpu`, `cuda` or `cuda:N` without touching libtorch.
+pub fn parse_device_spec(spec: &str) -> Result<DeviceSpec, ConfigError> {
+    let bad = |problem: &str| ConfigError::Device {
+        spec: spec.to_owned(),
+        problem: problem.to_owned(),
+    };
+    match spec {
+        "auto" => Ok(DeviceSpec::Auto),
+        "cpu" => Ok(DeviceSpec::Cpu),
+        "cuda" => Ok(DeviceSpec::Cuda(0)),
+        s => match s.strip_prefix("cuda:") {
+            Some(n) => n.parse::<usize>().map(DeviceSpec::Cuda).map_err(|_| {
+                bad("the index after cuda: is not a number; use auto, cpu, cuda or cuda:N")
+            }),
+            None => Err(bad("use auto, cpu, cuda or cuda:N")),
+        },
+    }
+}
+
+/// Resolves a device spec against the machine: `auto` picks CUDA when available.
+pub fn resolve_device(spec: &str) -> Result<tch::Device, ConfigError> {
+    match parse_device_spec(spec)? {
+        DeviceSpec::Auto => Ok(tch::Device::cuda_if_available()),
+        DeviceSpec::Cpu => Ok(tch::Device::Cpu),
+        DeviceSpec::Cuda(i) => {
+            let n = tch::Cuda::device_count();
+            if (i as i64) < n {
+                Ok(tch::Device::Cuda(i))
+            } else {
+                Err(ConfigError::Device {
+                    spec: spec.to_owned(),
+                    problem: format!(
+                        "{n} cuda device(s) visible (libtorch {}); pass --device cpu, or run `warpzone doctor` to see why cuda is missing",
+                        crate::LIBTORCH_VERSION
+                    ),
+                })
+            }
+        }
+    }
+}
+
+/// Layers of the Nature CNN (Mnih et al. 2015).
+pub fn nature_layers() -> Vec<ConvLayer> {
+    vec![
+        ConvLayer {
+            channels: 32,
+            kernel: 8,
+            stride: 4,
+        },
+        ConvLayer {
+            channels: 64,
+            kernel: 4,
+            stride: 2,
+        },
+        ConvLayer {
+            channels: 64,
+            kernel: 3,
+            stride: 1,
+        },
+    ]
+}
+
+/// Layers of the DQN-vs-NEAT seed's CNN (third layer has 128 filters).
+pub fn seed_layers() -> Vec<ConvLayer> {
+    vec![
+        ConvLayer {
+            channels: 32,
+            kernel: 8,
+            stride: 4,
+        },
+        ConvLayer {
+            channels: 64,
+            kernel: 4,
+            stride: 2,
+        },
+        ConvLayer {
+            channels: 128,
+            kernel: 3,
+            stride: 1,
+        },
+    ]
+}
+
+/// The torso used for the tiles observation (13x16 grid): an MLP.
+pub fn tiles_torso(hidden: Vec<usize>) -> Torso {
+    Torso::Mlp {
+        hidden,
+        input_scale: 1.0,
+    }
+}

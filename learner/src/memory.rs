@@ -1,0 +1,368 @@
+//! In-process batch sources: a small prioritised replay with n-step returns (tests,
+//! single-machine experiments) and a synthetic source (benchmarks). Both implement the
+//! same [`BatchSource`]/[`PrioritySink`] traits as the gRPC replay adapter.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::{Arc, Mutex};
+
+use warpzone_common::batch::{ObsShape, SampledBatch};
+
+use crate::pipeline::{BatchSource, PrioritySink, ReplayConnector, SourceError};
+use crate::targets::nstep_return;
+
+/// SplitMix64: tiny, seedable, good enough for sampling; its whole state is one u64.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(pub u64);
+
+impl SplitMix64 {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Standard normal (Box-Muller).
+    pub fn next_gaussian(&mut self) -> f32 {
+        let u1 = (self.next_f64()).max(f64::MIN_POSITIVE);
+        let u2 = self.next_f64();
+        ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
+    }
+    /// Uniform in 0..n (n > 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_f64() * n as f64) as usize % n.max(1)
+    }
+}
+
+/// One stored n-step transition.
+#[derive(Debug, Clone)]
+struct Item {
+    obs: Vec<u8>,
+    next_obs: Vec<u8>,
+    action: u32,
+    ret: f32,
+    discount: f32,
+    priority: f64,
+    version: u64,
+}
+
+#[derive(Debug)]
+struct Inner {
+    shape: ObsShape,
+    capacity: usize,
+    alpha: f64,
+    next_key: u64,
+    order: VecDeque<u64>,
+    items: HashMap<u64, Item>,
+    max_priority: f64,
+    rng: SplitMix64,
+}
+
+/// A FIFO prioritised replay in memory. Items are keyed by an increasing u64 so a late
+/// priority update for an evicted item is ignored instead of landing on its successor.
+#[derive(Debug, Clone)]
+pub struct MemoryReplay {
+    inner: Arc<Mutex<Inner>>,
+}
+
+impl MemoryReplay {
+    /// `alpha` 0 gives uniform sampling.
+    pub fn new(shape: ObsShape, capacity: usize, alpha: f64, seed: u64) -> Self {
+        Self {
+            inner: Arc::new(Mutex::new(Inner {
+                shape,
+                capacity: capacity.max(1),
+                alpha,
+                next_key: 0,
+                order: VecDeque::new(),
+                items: HashMap::new(),
+                max_priority: 1.0,
+                rng: SplitMix64(seed),
+            })),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Inner> {
+        // A panic while holding the lock leaves plain data; keep using it.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn len(&self) -> usize {
+        self.lock().items.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Inserts an already n-step transition at max priority; returns its key.
+    pub fn insert(
+        &self,
+        obs: &[u8],
+        action: u32,
+        ret: f32,
+        discount: f32,
+        next_obs: &[u8],
+        version: u64,
+    ) -> u64 {
+        let mut g = self.lock();
+        let key = g.next_key;
+        g.next_key += 1;
+        let priority = g.max_priority;
+        g.items.insert(
+            key,
+            Item {
+                obs: obs.to_vec(),
+                next_obs: next_obs.to_vec(),
+                action,
+                ret,
+                discount,
+                priority,
+                version,
+            },
+        );
+        g.order.push_back(key);
+        while g.order.len() > g.capacity {
+            if let Some(old) = g.order.pop_front() {
+                g.items.remove(&old);
+            }
+        }
+        key
+    }
+
+    /// Samples proportionally to priority^alpha with IS weights (N P)^-beta / max.
+    pub fn sample(&self, batch: usize, beta: f64) -> SampledBatch {
+        let mut g = self.lock();
+        let shape = g.shape;
+        let n = g.order.len();
+        let mut out = SampledBatch {
+            shape: Some(shape),
+            ..Default::default()
+        };
+        if n == 0 {
+            return out;
+        }
+        let alpha = g.alpha;
+        let ps: Vec<f64> = g
+            .order
+            .iter()
+            .map(|k| g.items[k].priority.powf(alpha))
+            .collect();
+        let total: f64 = ps.iter().sum();
+        let mut cum = Vec::with_capacity(n);
+        let mut acc = 0.0;
+        for p in &ps {
+            acc += p;
+            cum.push(acc);
+        }
+        let mut weights = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let u = g.rng.next_f64() * total;
+            let idx = cum.partition_point(|&c| c <= u).min(n - 1);
+            let key = g.order[idx];
+            let it = &g.items[&key];
+            out.keys.push(key);
+            out.obs.extend_from_slice(&it.obs);
+            out.next_obs.extend_from_slice(&it.next_obs);
+            out.actions.push(it.action);
+            out.returns.push(it.ret);
+            out.discounts.push(it.discount);
+            out.policy_versions.push(it.version);
+            let prob = ps[idx] / total;
+            weights.push((n as f64 * prob).powf(-beta));
+        }
+        let max = weights.iter().cloned().fold(f64::MIN_POSITIVE, f64::max);
+        out.weights = weights.iter().map(|w| (w / max) as f32).collect();
+        out
+    }
+
+    /// Sets priorities of items that still exist.
+    pub fn update_priorities(&self, keys: &[u64], priorities: &[f32]) {
+        let mut g = self.lock();
+        for (k, &p) in keys.iter().zip(priorities) {
+            let p = if p.is_finite() {
+                (p as f64).max(1e-6)
+            } else {
+                continue;
+            };
+            if let Some(it) = g.items.get_mut(k) {
+                it.priority = p;
+            }
+            g.max_priority = g.max_priority.max(p);
+        }
+    }
+}
+
+/// Builds n-step transitions from a single actor's step stream.
+#[derive(Debug)]
+pub struct NStepBuilder {
+    n: usize,
+    gamma: f32,
+    window: VecDeque<(Vec<u8>, u32, f32)>,
+}
+
+impl NStepBuilder {
+    pub fn new(n: usize, gamma: f32) -> Self {
+        Self {
+            n: n.max(1),
+            gamma,
+            window: VecDeque::new(),
+        }
+    }
+
+    /// Records (obs, action, reward) leading to `next_obs`. `terminated` ends the episode
+    /// without bootstrap; `truncated` ends it with bootstrap. Emits finished transitions
+    /// into `replay`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(
+        &mut self,
+        replay: &MemoryReplay,
+        obs: &[u8],
+        action: u32,
+        reward: f32,
+        next_obs: &[u8],
+        terminated: bool,
+        truncated: bool,
+        version: u64,
+    ) {
+        self.window.push_back((obs.to_vec(), action, reward));
+        let emit = |w: &VecDeque<(Vec<u8>, u32, f32)>, term: bool| {
+            let rewards: Vec<f32> = w.iter().map(|x| x.2).collect();
+            let (ret, disc) = nstep_return(&rewards, self.gamma, term);
+            if let Some(first) = w.front() {
+                replay.insert(&first.0, first.1, ret, disc, next_obs, version);
+            }
+        };
+        if terminated || truncated {
+            while !self.window.is_empty() {
+                emit(&self.window, terminated);
+                self.window.pop_front();
+            }
+        } else if self.window.len() == self.n {
+            emit(&self.window, false);
+            self.window.pop_front();
+        }
+    }
+}
+
+/// [`BatchSource`] + [`PrioritySink`] over a [`MemoryReplay`].
+#[derive(Debug, Clone)]
+pub struct MemorySource {
+    pub replay: MemoryReplay,
+    pub batch_size: usize,
+    pub beta: f64,
+}
+
+impl BatchSource for MemorySource {
+    fn next_batch(&mut self) -> Result<Option<SampledBatch>, SourceError> {
+        if self.replay.is_empty() {
+            return Err(SourceError::Unavailable(
+                "in-memory replay is empty: insert transitions before sampling".into(),
+            ));
+        }
+        Ok(Some(self.replay.sample(self.batch_size, self.beta)))
+    }
+}
+
+impl PrioritySink for MemorySource {
+    fn update_priorities(&mut self, keys: &[u64], priorities: &[f32]) -> Result<(), SourceError> {
+        self.replay.update_priorities(keys, priorities);
+        Ok(())
+    }
+}
+
+impl ReplayConnector for MemorySource {
+    fn batch_source(&self, _sampler: usize) -> Result<Box<dyn BatchSource>, SourceError> {
+        Ok(Box::new(self.clone()))
+    }
+    fn priority_sink(&self) -> Result<Box<dyn PrioritySink>, SourceError> {
+        Ok(Box::new(self.clone()))
+    }
+}
+
+/// Random batches of a fixed shape; batch i depends only on (seed, i), so runs that
+/// consume the same number of batches see the same data. Priorities are discarded.
+#[derive(Debug, Clone)]
+pub struct SyntheticSource {
+    pub shape: ObsShape,
+    pub num_actions: usize,
+    pub batch_size: usize,
+    pub seed: u64,
+    pub next_index: u64,
+    /// Stop after this many batches (`None`: endless).
+    pub limit: Option<u64>,
+}
+
+impl SyntheticSource {
+    pub fn new(shape: ObsShape, num_actions: usize, batch_size: usize, seed: u64) -> Self {
+        Self {
+            shape,
+            num_actions,
+            batch_size,
+            seed,
+            next_index: 0,
+            limit: None,
+        }
+    }
+
+    /// Batch number `i`.
+    pub fn batch(&self, i: u64) -> SampledBatch {
+        let mut rng = SplitMix64(self.seed ^ i.wrapping_mul(0xD6E8_FEB8_6659_FD93));
+        let n = self.batch_size;
+        let len = self.shape.len();
+        let mut bytes = |k: usize| {
+            (0..k)
+                .map(|_| (rng.next_u64() >> 56) as u8)
+                .collect::<Vec<u8>>()
+        };
+        let obs = bytes(n * len);
+        let next_obs = bytes(n * len);
+        let mut rng = SplitMix64(self.seed ^ i.wrapping_add(1).wrapping_mul(0xA076_1D64_78BD_642F));
+        SampledBatch {
+            shape: Some(self.shape),
+            keys: (0..n as u64).map(|k| i * n as u64 + k).collect(),
+            obs,
+            next_obs,
+            actions: (0..n).map(|_| rng.below(self.num_actions) as u32).collect(),
+            returns: (0..n).map(|_| rng.next_f64() as f32 * 2.0 - 1.0).collect(),
+            discounts: (0..n)
+                .map(|_| if rng.next_f64() < 0.1 { 0.0 } else { 0.99 })
+                .collect(),
+            weights: (0..n).map(|_| 0.5 + 0.5 * rng.next_f64() as f32).collect(),
+            policy_versions: vec![0; n],
+        }
+    }
+}
+
+impl BatchSource for SyntheticSource {
+    fn next_batch(&mut self) -> Result<Option<SampledBatch>, SourceError> {
+        if self.limit.is_some_and(|l| self.next_index >= l) {
+            return Ok(None);
+        }
+        let b = self.batch(self.next_index);
+        self.next_index += 1;
+        Ok(Some(b))
+    }
+}
+
+impl PrioritySink for SyntheticSource {
+    fn update_priorities(&mut self, _keys: &[u64], _priorities: &[f32]) -> Result<(), SourceError> {
+        Ok(())
+    }
+}
+
+impl ReplayConnector for SyntheticSource {
+    fn batch_source(&self, sampler: usize) -> Result<Box<dyn BatchSource>, SourceError> {
+        // Each sampler draws from its own seed stream.
+        let mut s = self.clone();
+        s.seed ^= (sampler as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        Ok(Box::new(s))
+    }
+    fn priority_sink(&self) -> Result<Box<dyn PrioritySink>, SourceError> {
+        Ok(Box::new(self.clone()))
+    }
+}

@@ -1,0 +1,444 @@
+//! The training step: one thread owns the online and target networks and the optimizer
+//! and turns device batches into updates. No I/O here; the pipeline feeds it.
+
+use tch::{Device, Kind, Tensor, nn};
+use warpzone_common::batch::{ObsShape, SampledBatch};
+
+use crate::config::{ConfigError, LearnerConfig, TargetSync, resolve_device};
+use crate::model::{HostTensor, ModelError, QNetwork, snapshot};
+use crate::optim::{Adam, OptimError, hard_sync, polyak_sync};
+use crate::targets::{LossOut, c51_loss, c51_project, double_q_target, greedy_target, td_loss};
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Optim(#[from] OptimError),
+    #[error("libtorch failed in the training step: {0}")]
+    Torch(#[from] tch::TchError),
+    #[error("checkpoint lacks tensor {0:?}: it was written for a different network")]
+    MissingTensor(String),
+}
+
+/// Why a sampled batch was refused (it came over the network: never trusted).
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BatchError {
+    #[error("batch is empty: the replay server sent no transitions")]
+    Empty,
+    #[error("batch has no observation shape: the replay server must send one")]
+    NoShape,
+    #[error(
+        "batch observations are {got:?}, the model needs {expected:?}: start replay and learner with the same observation config"
+    )]
+    ShapeMismatch { expected: ObsShape, got: ObsShape },
+    #[error("batch field {field} has {got} entries, expected {expected}")]
+    Length {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error(
+        "batch action {action} is out of range for {num_actions} actions: the actors and learner disagree on the action set"
+    )]
+    Action { action: u32, num_actions: usize },
+    #[error("batch field {field} holds a non-finite value")]
+    NonFinite { field: &'static str },
+    #[error("libtorch failed building the batch: {0}")]
+    Torch(String),
+}
+
+/// A batch as tensors (on the host, possibly pinned, or on the device).
+#[derive(Debug)]
+pub struct TensorBatch {
+    /// uint8 `[B, stack, height, width]`.
+    pub obs: Tensor,
+    pub next_obs: Tensor,
+    /// int64 `[B]`.
+    pub actions: Tensor,
+    /// float32 `[B]`.
+    pub returns: Tensor,
+    pub discounts: Tensor,
+    pub weights: Tensor,
+}
+
+impl TensorBatch {
+    /// Copies to `device`; `non_blocking` overlaps the copy when the source is pinned.
+    pub fn to_device(&self, device: Device, non_blocking: bool) -> TensorBatch {
+        let mv = |t: &Tensor| t.to_device_(device, t.kind(), non_blocking, false);
+        TensorBatch {
+            obs: mv(&self.obs),
+            next_obs: mv(&self.next_obs),
+            actions: mv(&self.actions),
+            returns: mv(&self.returns),
+            discounts: mv(&self.discounts),
+            weights: mv(&self.weights),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.actions.size().first().copied().unwrap_or(0) as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// A validated batch on the host plus what goes back to replay.
+#[derive(Debug)]
+pub struct HostBatch {
+    pub keys: Vec<u64>,
+    pub policy_versions: Vec<u64>,
+    pub tensors: TensorBatch,
+}
+
+fn check_len(field: &'static str, expected: usize, got: usize) -> Result<(), BatchError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(BatchError::Length {
+            field,
+            expected,
+            got,
+        })
+    }
+}
+
+impl HostBatch {
+    /// Validates a sampled batch against the model and turns it into host tensors; with
+    /// `pin` (CUDA) the uint8 observations go to page-locked memory so the upload can
+    /// run asynchronously. Runs on sampler threads, off the training thread.
+    pub fn from_sampled(
+        b: SampledBatch,
+        expected: ObsShape,
+        num_actions: usize,
+        pin: bool,
+    ) -> Result<Self, BatchError> {
+        let n = b.len();
+        if n == 0 {
+            return Err(BatchError::Empty);
+        }
+        let shape = b.shape.ok_or(BatchError::NoShape)?;
+        if shape != expected {
+            return Err(BatchError::ShapeMismatch {
+                expected,
+                got: shape,
+            });
+        }
+        check_len("obs", n * shape.len(), b.obs.len())?;
+        check_len("next_obs", n * shape.len(), b.next_obs.len())?;
+        check_len("actions", n, b.actions.len())?;
+        check_len("returns", n, b.returns.len())?;
+        check_len("discounts", n, b.discounts.len())?;
+        let weights = if b.weights.is_empty() {
+            vec![1.0; n]
+        } else {
+            b.weights
+        };
+        check_len("weights", n, weights.len())?;
+        if let Some(&a) = b.actions.iter().find(|&&a| a as usize >= num_actions) {
+            return Err(BatchError::Action {
+                action: a,
+                num_actions,
+            });
+        }
+        for (field, v) in [
+            ("returns", &b.returns),
+            ("discounts", &b.discounts),
+            ("weights", &weights),
+        ] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(BatchError::NonFinite { field });
+            }
+        }
+        let dims = [
+            n as i64,
+            shape.stack as i64,
+            shape.height as i64,
+            shape.width as i64,
+        ];
+        let mk = |v: &[u8]| -> Result<Tensor, tch::TchError> {
+            let t = Tensor::f_from_slice(v)?.f_view(dims)?;
+            if pin {
+                t.f_pin_memory(Device::Cuda(0))
+            } else {
+                Ok(t)
+            }
+        };
+        let torch = |e: tch::TchError| BatchError::Torch(e.to_string());
+        let actions: Vec<i64> = b.actions.iter().map(|&a| a as i64).collect();
+        let tensors = TensorBatch {
+            obs: mk(&b.obs).map_err(torch)?,
+            next_obs: mk(&b.next_obs).map_err(torch)?,
+            actions: Tensor::from_slice(&actions),
+            returns: Tensor::from_slice(&b.returns),
+            discounts: Tensor::from_slice(&b.discounts),
+            weights: Tensor::from_slice(&weights),
+        };
+        let mut policy_versions = b.policy_versions;
+        policy_versions.resize(n, 0);
+        Ok(Self {
+            keys: b.keys,
+            policy_versions,
+            tensors,
+        })
+    }
+}
+
+/// Device scalars of one update; reading them syncs, so the loop reads them only when
+/// it logs.
+#[derive(Debug)]
+pub struct StepOutput {
+    pub loss: Tensor,
+    pub mean_q: Tensor,
+    /// `[B]` priorities for the replay (|TD| or KL).
+    pub priorities: Tensor,
+    /// Gradient norm before clipping (0 when clipping is off).
+    pub grad_norm: Tensor,
+}
+
+/// Mixes the run seed with the update count so the noise of update k is a function of
+/// (seed, k) alone: resuming from a checkpoint at update k replays the same draws, so the
+/// RNG state is fully described by those two numbers.
+fn update_seed(seed: u64, updates: u64) -> i64 {
+    let mut z = seed ^ updates.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)) as i64 & i64::MAX
+}
+
+/// Online + target networks, optimizer and counters.
+#[derive(Debug)]
+pub struct Trainer {
+    config: LearnerConfig,
+    device: Device,
+    online_vs: nn::VarStore,
+    online: QNetwork,
+    target_vs: nn::VarStore,
+    target: QNetwork,
+    adam: Adam,
+    updates: u64,
+    amp: bool,
+    last_mean_q: Option<Tensor>,
+}
+
+impl Trainer {
+    /// Builds on the config's device; parameters are initialised from `config.seed`.
+    pub fn new(config: &LearnerConfig) -> Result<Self, TrainError> {
+        config.validate()?;
+        let device = resolve_device(&config.device)?;
+        Self::with_device(config, device)
+    }
+
+    pub fn with_device(config: &LearnerConfig, device: Device) -> Result<Self, TrainError> {
+        if let Some(t) = config.threads {
+            tch::set_num_threads(t);
+        }
+        if device.is_cuda() {
+            tch::Cuda::cudnn_set_benchmark(true);
+        }
+        // Initialisation draws from libtorch's process-global generator: hold the init
+        // lock so another thread's draws cannot interleave between seeding and init.
+        let (online_vs, online, mut target_vs, target) = {
+            let _guard = crate::model::INIT_LOCK
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            tch::manual_seed(update_seed(config.seed, u64::MAX));
+            let online_vs = nn::VarStore::new(device);
+            let online = QNetwork::new(&online_vs.root(), &config.model)?;
+            let target_vs = nn::VarStore::new(device);
+            let target = QNetwork::new(&target_vs.root(), &config.model)?;
+            (online_vs, online, target_vs, target)
+        };
+        hard_sync(&mut target_vs, &online_vs)?;
+        target_vs.freeze();
+        let adam = Adam::new(&online_vs, &config.optimizer);
+        let amp = config.amp && device.is_cuda();
+        Ok(Self {
+            config: config.clone(),
+            device,
+            online_vs,
+            online,
+            target_vs,
+            target,
+            adam,
+            updates: 0,
+            amp,
+            last_mean_q: None,
+        })
+    }
+
+    pub fn config(&self) -> &LearnerConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    pub fn online(&self) -> &QNetwork {
+        &self.online
+    }
+
+    /// One gradient update on a batch already on the training device.
+    pub fn step(&mut self, b: &TensorBatch) -> Result<StepOutput, TrainError> {
+        let _span = tracing::trace_span!("update", n = self.updates).entered();
+        if self.online.is_noisy() {
+            let mut rng =
+                crate::memory::SplitMix64(update_seed(self.config.seed, self.updates) as u64);
+            self.online.reset_noise(&mut rng);
+            self.target.reset_noise(&mut rng);
+        }
+        let amp = self.amp;
+        let LossOut { loss, priorities } = tch::autocast(amp, || self.loss(b));
+        let mean_q = self
+            .last_mean_q
+            .take()
+            .unwrap_or_else(|| Tensor::zeros([], (Kind::Float, self.device)));
+        self.adam.zero_grad();
+        loss.f_backward()?;
+        let grad_norm = match self.config.optimizer.grad_clip {
+            Some(max) => self.adam.clip_grad_norm(max),
+            None => Tensor::zeros([], (Kind::Float, self.device)),
+        };
+        self.adam.step();
+        self.updates += 1;
+        match self.config.target {
+            TargetSync::Hard { every } => {
+                if self.updates.is_multiple_of(every) {
+                    hard_sync(&mut self.target_vs, &self.online_vs)?;
+                }
+            }
+            TargetSync::Polyak { tau } => polyak_sync(&self.target_vs, &self.online_vs, tau),
+        }
+        Ok(StepOutput {
+            loss: loss.detach(),
+            mean_q,
+            priorities,
+            grad_norm,
+        })
+    }
+
+    fn loss(&mut self, b: &TensorBatch) -> LossOut {
+        let double = self.config.algo.double;
+        let out = self.online.forward(&b.obs, true);
+        self.last_mean_q = Some(out.q.detach().to_kind(Kind::Float).mean(Kind::Float));
+        match (&out.log_probs, self.config.model.head.distributional) {
+            (Some(log_p), Some(c51)) => {
+                let (n, atoms) = (b.len() as i64, c51.atoms as i64);
+                let idx = b.actions.view([n, 1, 1]).expand([n, 1, atoms], false);
+                let log_p_sa = log_p
+                    .gather(1, &idx, false)
+                    .squeeze_dim(1)
+                    .to_kind(Kind::Float);
+                let m = tch::no_grad(|| {
+                    let t = self.target.forward(&b.next_obs, true);
+                    let next_a = if double {
+                        self.online.forward(&b.next_obs, true).q.argmax(1, false)
+                    } else {
+                        t.q.argmax(1, false)
+                    };
+                    let idx = next_a.view([n, 1, 1]).expand([n, 1, atoms], false);
+                    // log_probs is always Some for a distributional network.
+                    let p_next = t
+                        .log_probs
+                        .map(|lp| lp.gather(1, &idx, false).squeeze_dim(1).exp());
+                    p_next.map(|p| {
+                        c51_project(&p.to_kind(Kind::Float), &b.returns, &b.discounts, &c51)
+                    })
+                });
+                match m {
+                    Some(m) => c51_loss(&log_p_sa, &m, &b.weights),
+                    None => td_fallback(&out.q, b),
+                }
+            }
+            _ => {
+                let q_sa = out
+                    .q
+                    .gather(1, &b.actions.unsqueeze(1), false)
+                    .squeeze_dim(1)
+                    .to_kind(Kind::Float);
+                let target = tch::no_grad(|| {
+                    let next_t = self
+                        .target
+                        .forward(&b.next_obs, true)
+                        .q
+                        .to_kind(Kind::Float);
+                    if double {
+                        let next_o = self
+                            .online
+                            .forward(&b.next_obs, true)
+                            .q
+                            .to_kind(Kind::Float);
+                        double_q_target(&next_o, &next_t, &b.returns, &b.discounts)
+                    } else {
+                        greedy_target(&next_t, &b.returns, &b.discounts)
+                    }
+                });
+                td_loss(&q_sa, &target, &b.weights, self.config.algo.loss)
+            }
+        }
+    }
+
+    /// Greedy Q-values of the online network (no noise) for evaluation in tests/tools.
+    pub fn q_values(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.online.forward(&obs.to_device(self.device), false).q)
+    }
+
+    /// The online weights on the host, for publishing.
+    pub fn export_online(&self) -> Result<Vec<HostTensor>, TrainError> {
+        Ok(snapshot(&self.online_vs, "")?)
+    }
+
+    /// Everything a checkpoint holds: online, target, optimizer moments (host copies).
+    pub fn checkpoint_tensors(&self) -> Result<Vec<HostTensor>, TrainError> {
+        let mut out = snapshot(&self.online_vs, "online.")?;
+        out.extend(snapshot(&self.target_vs, "target.")?);
+        for (name, t) in self.adam.state() {
+            out.push(crate::model::tensor_to_host(&name, t)?);
+        }
+        Ok(out)
+    }
+
+    pub fn adam_steps(&self) -> u64 {
+        self.adam.step_count()
+    }
+
+    /// Restores state written by [`Trainer::checkpoint_tensors`].
+    pub fn restore(
+        &mut self,
+        st: &safetensors::SafeTensors<'_>,
+        updates: u64,
+        adam_steps: u64,
+    ) -> Result<(), TrainError> {
+        crate::model::load_into(&self.online_vs, st, "online.", false)?;
+        crate::model::load_into(&self.target_vs, st, "target.", false)?;
+        let device = self.device;
+        self.adam.restore(adam_steps, |name| {
+            let v = st.tensor(name).ok()?;
+            let shape: Vec<i64> = v.shape().iter().map(|&d| d as i64).collect();
+            Tensor::f_from_data_size(v.data(), &shape, Kind::Float)
+                .ok()
+                .map(|t| t.to_device(device))
+        })?;
+        self.updates = updates;
+        Ok(())
+    }
+}
+
+fn td_fallback(q: &Tensor, b: &TensorBatch) -> LossOut {
+    let q_sa = q.gather(1, &b.actions.unsqueeze(1), false).squeeze_dim(1);
+    td_loss(
+        &q_sa,
+        &b.returns,
+        &b.weights,
+        crate::config::LossKind::Huber,
+    )
+}

@@ -1,0 +1,463 @@
+//! The weight service (gRPC): versioned weights as safetensors bytes with the model
+//! config, a poll RPC and a watch stream; the episode-stats RPC actors report to; and
+//! [`WeightsClient`] for actors and evaluators.
+
+use std::collections::VecDeque;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+
+use futures::{Stream, StreamExt};
+use prost::bytes::Bytes;
+use tokio_stream::wrappers::WatchStream;
+use tonic::metadata::MetadataValue;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+use tonic::{Request, Response, Status};
+use warpzone_proto::v1 as pb;
+use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
+
+use crate::metrics::Metrics;
+use crate::model::{ModelConfig, ModelError, Policy};
+
+/// Largest message either side accepts: a Nature CNN is about 7 MB of float32, the
+/// 128-filter seed net about 13 MB; tonic's 4 MB default would refuse both.
+pub const MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
+
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error(
+        "cannot reach the weight service at {addr}: {source}; check the learner is running and --learner-addr"
+    )]
+    Connect {
+        addr: String,
+        source: tonic::transport::Error,
+    },
+    #[error("weight service refused the request: {0}")]
+    Rpc(#[from] Status),
+    #[error("no weights published yet: the learner publishes version 0 at start, retry shortly")]
+    NotPublished,
+    #[error("weight service sent an unusable reply: {0}")]
+    BadReply(String),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("weight service failed: {0}")]
+    Serve(#[from] tonic::transport::Error),
+}
+
+/// One published version.
+#[derive(Debug, Clone)]
+pub struct WeightsSnapshot {
+    pub version: u64,
+    pub updates: u64,
+    pub model_config: ModelConfig,
+    pub model_config_json: String,
+    /// safetensors file bytes (cheap to clone).
+    pub safetensors: Bytes,
+    pub published_unix_ms: i64,
+}
+
+impl WeightsSnapshot {
+    pub fn new(
+        version: u64,
+        updates: u64,
+        model_config: ModelConfig,
+        safetensors: Vec<u8>,
+    ) -> Self {
+        Self {
+            version,
+            updates,
+            model_config_json: model_config.to_json(),
+            model_config,
+            safetensors: Bytes::from(safetensors),
+            published_unix_ms: crate::checkpoint::unix_ms(),
+        }
+    }
+
+    /// A policy from these weights; with `expected`, other model configs are refused.
+    pub fn to_policy(
+        &self,
+        expected: Option<&ModelConfig>,
+        device: tch::Device,
+    ) -> Result<Policy, ModelError> {
+        Policy::from_safetensors(&self.safetensors, expected, device)
+    }
+
+    fn to_reply(&self) -> pb::WeightsReply {
+        pb::WeightsReply {
+            version: self.version,
+            unchanged: false,
+            model_config_json: self.model_config_json.clone(),
+            safetensors: self.safetensors.clone(),
+            learner_updates: self.updates,
+            published_unix_ms: self.published_unix_ms,
+        }
+    }
+
+    fn from_reply(r: pb::WeightsReply) -> Result<Self, WeightsError> {
+        let model_config: ModelConfig = serde_json::from_str(&r.model_config_json)
+            .map_err(|e| WeightsError::BadReply(format!("model config does not parse: {e}")))?;
+        Ok(Self {
+            version: r.version,
+            updates: r.learner_updates,
+            model_config,
+            model_config_json: r.model_config_json,
+            safetensors: r.safetensors,
+            published_unix_ms: r.published_unix_ms,
+        })
+    }
+}
+
+/// The latest published weights; cheap to clone and to read from any thread.
+#[derive(Debug, Clone)]
+pub struct WeightStore {
+    tx: Arc<tokio::sync::watch::Sender<Option<Arc<WeightsSnapshot>>>>,
+    // Set when the service shuts down: ends every watch stream, which graceful shutdown
+    // would otherwise wait on forever.
+    closed: Arc<tokio::sync::watch::Sender<bool>>,
+}
+
+impl Default for WeightStore {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl WeightStore {
+    pub fn new() -> Self {
+        Self {
+            tx: Arc::new(tokio::sync::watch::channel(None).0),
+            closed: Arc::new(tokio::sync::watch::channel(false).0),
+        }
+    }
+
+    /// Ends all watch streams (service shutdown).
+    pub fn close(&self) {
+        self.closed.send_replace(true);
+    }
+
+    /// Resolves once [`WeightStore::close`] was called.
+    pub fn closed(&self) -> impl std::future::Future<Output = ()> + Send + 'static {
+        let mut rx = self.closed.subscribe();
+        async move {
+            let _ = rx.wait_for(|c| *c).await;
+        }
+    }
+
+    /// Makes `s` the latest version (non-blocking; callable from the training threads).
+    pub fn publish(&self, s: WeightsSnapshot) {
+        self.tx.send_replace(Some(Arc::new(s)));
+    }
+
+    pub fn latest(&self) -> Option<Arc<WeightsSnapshot>> {
+        self.tx.borrow().clone()
+    }
+
+    pub fn subscribe(&self) -> tokio::sync::watch::Receiver<Option<Arc<WeightsSnapshot>>> {
+        self.tx.subscribe()
+    }
+}
+
+/// Mean and count of recent evaluation episodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalSummary {
+    pub mean: f64,
+    /// Evaluation episodes received so far (grows monotonically).
+    pub count: u64,
+}
+
+#[derive(Debug, Default)]
+struct StatsInner {
+    returns: VecDeque<f64>,
+    evals: VecDeque<f64>,
+    eval_count: u64,
+}
+
+/// Episode statistics from actors: feeds metrics and best-checkpoint selection.
+#[derive(Debug, Clone)]
+pub struct StatsTracker {
+    inner: Arc<Mutex<StatsInner>>,
+    metrics: Arc<Metrics>,
+}
+
+const RECENT_EPISODES: usize = 100;
+const RECENT_EVALS: usize = 10;
+
+impl StatsTracker {
+    pub fn new(metrics: Arc<Metrics>) -> Self {
+        Self {
+            inner: Arc::default(),
+            metrics,
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, StatsInner> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn record(&self, episodes: &[pb::ActorEpisode]) {
+        let mut g = self.lock();
+        for e in episodes.iter().filter(|e| e.episode_return.is_finite()) {
+            if e.evaluation {
+                g.evals.push_back(e.episode_return);
+                g.eval_count += 1;
+                if g.evals.len() > RECENT_EVALS {
+                    g.evals.pop_front();
+                }
+            } else {
+                g.returns.push_back(e.episode_return);
+                if g.returns.len() > RECENT_EPISODES {
+                    g.returns.pop_front();
+                }
+            }
+        }
+        self.metrics.episodes.add(episodes.len() as u64);
+        let mean = |v: &VecDeque<f64>| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        self.metrics.episode_return.set(mean(&g.returns));
+        self.metrics.eval_return.set(mean(&g.evals));
+    }
+
+    pub fn eval_summary(&self) -> EvalSummary {
+        let g = self.lock();
+        let mean = if g.evals.is_empty() {
+            f64::NEG_INFINITY
+        } else {
+            g.evals.iter().sum::<f64>() / g.evals.len() as f64
+        };
+        EvalSummary {
+            mean,
+            count: g.eval_count,
+        }
+    }
+}
+
+/// Refuses clients speaking another protocol version (the one place this is decided).
+#[allow(clippy::result_large_err)]
+pub fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
+    let got = req
+        .metadata()
+        .get(PROTOCOL_HEADER)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
+    match got.as_deref().map(str::parse::<u32>) {
+        Some(Ok(v)) if v == PROTOCOL_VERSION => Ok(req),
+        _ => Err(Status::failed_precondition(format!(
+            "client speaks protocol {}, this learner speaks {PROTOCOL_VERSION}: run matching warpzone versions",
+            got.unwrap_or_else(|| "none (no warpzone-protocol header)".into())
+        ))),
+    }
+}
+
+/// The service implementation.
+#[derive(Debug, Clone)]
+pub struct WeightService {
+    pub store: WeightStore,
+    pub stats: StatsTracker,
+}
+
+type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::WeightsReply, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl pb::weight_service_server::WeightService for WeightService {
+    async fn get_weights(
+        &self,
+        req: Request<pb::GetWeightsRequest>,
+    ) -> Result<Response<pb::WeightsReply>, Status> {
+        let r = req.into_inner();
+        let Some(s) = self.store.latest() else {
+            return Err(Status::unavailable(
+                "no weights published yet: the learner is starting, retry shortly",
+            ));
+        };
+        if r.any_version || s.version > r.newer_than {
+            Ok(Response::new(s.to_reply()))
+        } else {
+            Ok(Response::new(pb::WeightsReply {
+                version: s.version,
+                unchanged: true,
+                ..Default::default()
+            }))
+        }
+    }
+
+    type WatchWeightsStream = ReplyStream;
+
+    async fn watch_weights(
+        &self,
+        req: Request<pb::WatchWeightsRequest>,
+    ) -> Result<Response<Self::WatchWeightsStream>, Status> {
+        let newer_than = req.into_inner().newer_than;
+        // A watch channel holds only the newest value, so a slow client skips versions
+        // instead of building an unbounded backlog of 7 MB messages.
+        let s = WatchStream::new(self.store.subscribe())
+            .filter_map(move |s| async move {
+                s.filter(|s| s.version > newer_than)
+                    .map(|s| Ok(s.to_reply()))
+            })
+            .take_until(self.store.closed());
+        Ok(Response::new(Box::pin(s)))
+    }
+}
+
+#[tonic::async_trait]
+impl pb::learner_stats_service_server::LearnerStatsService for WeightService {
+    async fn report_episodes(
+        &self,
+        req: Request<pb::ReportEpisodesRequest>,
+    ) -> Result<Response<pb::ReportEpisodesReply>, Status> {
+        let r = req.into_inner();
+        self.stats.record(&r.episodes);
+        let latest_version = self.store.latest().map_or(0, |s| s.version);
+        Ok(Response::new(pb::ReportEpisodesReply { latest_version }))
+    }
+}
+
+/// Serves the weight and stats services on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    service: WeightService,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), WeightsError> {
+    let weights = pb::weight_service_server::WeightServiceServer::new(service.clone())
+        .max_encoding_message_size(MAX_MESSAGE_BYTES)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    let store = service.store.clone();
+    let stats = pb::learner_stats_service_server::LearnerStatsServiceServer::new(service);
+    let shutdown = async move {
+        shutdown.await;
+        store.close();
+    };
+    tonic::transport::Server::builder()
+        .add_service(InterceptedService::new(weights, check_protocol))
+        .add_service(InterceptedService::new(stats, check_protocol))
+        .serve_with_incoming_shutdown(
+            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            shutdown,
+        )
+        .await?;
+    Ok(())
+}
+
+/// Adds the protocol header to every request.
+#[derive(Debug, Clone, Copy)]
+pub struct ProtocolHeader;
+
+impl tonic::service::Interceptor for ProtocolHeader {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        req.metadata_mut()
+            .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
+        Ok(req)
+    }
+}
+
+type Chan = InterceptedService<Channel, ProtocolHeader>;
+
+/// A stream of weight versions.
+pub type WeightsWatch =
+    Pin<Box<dyn Stream<Item = Result<WeightsSnapshot, WeightsError>> + Send + 'static>>;
+
+/// Client for actors and evaluators.
+#[derive(Debug, Clone)]
+pub struct WeightsClient {
+    weights: pb::weight_service_client::WeightServiceClient<Chan>,
+    stats: pb::learner_stats_service_client::LearnerStatsServiceClient<Chan>,
+}
+
+impl WeightsClient {
+    /// Connects to `addr` (`host:port` or a full `http://` URI).
+    pub async fn connect(addr: &str) -> Result<Self, WeightsError> {
+        let uri = if addr.contains("://") {
+            addr.to_owned()
+        } else {
+            format!("http://{addr}")
+        };
+        let endpoint = Channel::from_shared(uri.clone()).map_err(|e| {
+            WeightsError::BadReply(format!("invalid learner address {addr:?}: {e}"))
+        })?;
+        let channel = endpoint
+            .connect()
+            .await
+            .map_err(|source| WeightsError::Connect {
+                addr: addr.to_owned(),
+                source,
+            })?;
+        let weights = pb::weight_service_client::WeightServiceClient::with_interceptor(
+            channel.clone(),
+            ProtocolHeader,
+        )
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let stats = pb::learner_stats_service_client::LearnerStatsServiceClient::with_interceptor(
+            channel,
+            ProtocolHeader,
+        );
+        Ok(Self { weights, stats })
+    }
+
+    /// The latest weights, whatever their version.
+    pub async fn latest(&mut self) -> Result<WeightsSnapshot, WeightsError> {
+        let r = self
+            .weights
+            .get_weights(pb::GetWeightsRequest {
+                newer_than: 0,
+                any_version: true,
+            })
+            .await?;
+        WeightsSnapshot::from_reply(r.into_inner())
+    }
+
+    /// Weights newer than `version`, or `None` if the learner has nothing newer.
+    pub async fn newer_than(
+        &mut self,
+        version: u64,
+    ) -> Result<Option<WeightsSnapshot>, WeightsError> {
+        let r = self
+            .weights
+            .get_weights(pb::GetWeightsRequest {
+                newer_than: version,
+                any_version: false,
+            })
+            .await?
+            .into_inner();
+        if r.unchanged {
+            Ok(None)
+        } else {
+            WeightsSnapshot::from_reply(r).map(Some)
+        }
+    }
+
+    /// Every version newer than `newer_than`, pushed as published (skipping versions
+    /// when this client falls behind).
+    pub async fn watch(&mut self, newer_than: u64) -> Result<WeightsWatch, WeightsError> {
+        let s = self
+            .weights
+            .watch_weights(pb::WatchWeightsRequest { newer_than })
+            .await?
+            .into_inner();
+        Ok(Box::pin(s.map(|r| {
+            r.map_err(WeightsError::from)
+                .and_then(WeightsSnapshot::from_reply)
+        })))
+    }
+
+    /// Reports finished episodes; returns the learner's latest weights version.
+    pub async fn report_episodes(
+        &mut self,
+        actor_id: &str,
+        episodes: Vec<pb::ActorEpisode>,
+    ) -> Result<u64, WeightsError> {
+        let r = self
+            .stats
+            .report_episodes(pb::ReportEpisodesRequest {
+                actor_id: actor_id.to_owned(),
+                episodes,
+            })
+            .await?;
+        Ok(r.into_inner().latest_version)
+    }
+}

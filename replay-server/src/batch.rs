@@ -1,0 +1,257 @@
+//! The wire form of a sampled batch: deduplicated lz4 frames plus, per transition, the frame
+//! indices of its obs and next-obs stacks. Decoding it rebuilds the learner's
+//! [`SampledBatch`] (uint8 stacks), each distinct frame decompressed once.
+
+use bytes::Bytes;
+use warpzone_common::batch::{ObsShape, SampledBatch};
+use warpzone_proto::v1;
+
+use crate::frames::{self, FrameError};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BatchError {
+    #[error(
+        "batch has {got} entries in {field} but {want} were expected; the server sent a malformed batch"
+    )]
+    Length {
+        field: &'static str,
+        got: usize,
+        want: usize,
+    },
+    #[error(
+        "batch refers to frame {index} but carries only {frames} frames; the server sent a malformed batch"
+    )]
+    FrameIndex { index: u32, frames: usize },
+    #[error("batch frame {index}: {source}")]
+    Frame { index: usize, source: FrameError },
+    #[error("a batch decoder thread panicked; this is a bug in warpzone-replay")]
+    DecoderPanicked,
+    #[error("batch obs shape {stack}x{height}x{width} is empty or too large")]
+    Shape { stack: u32, height: u32, width: u32 },
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CompressedBatch {
+    pub shape: Option<ObsShape>,
+    pub keys: Vec<u64>,
+    pub frames: Vec<Bytes>,
+    pub obs_frames: Vec<u32>,
+    pub next_obs_frames: Vec<u32>,
+    pub actions: Vec<u32>,
+    pub returns: Vec<f32>,
+    pub discounts: Vec<f32>,
+    pub weights: Vec<f32>,
+    pub policy_versions: Vec<u64>,
+}
+
+impl CompressedBatch {
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    pub fn into_proto(self) -> v1::SampleResponse {
+        let s = self.shape.unwrap_or(ObsShape {
+            stack: 0,
+            height: 0,
+            width: 0,
+        });
+        v1::SampleResponse {
+            stack: s.stack as u32,
+            height: s.height as u32,
+            width: s.width as u32,
+            keys: self.keys,
+            frames: self.frames,
+            obs_frames: self.obs_frames,
+            next_obs_frames: self.next_obs_frames,
+            actions: self.actions,
+            returns: self.returns,
+            discounts: self.discounts,
+            weights: self.weights,
+            policy_versions: self.policy_versions,
+        }
+    }
+
+    pub fn from_proto(p: v1::SampleResponse) -> Self {
+        CompressedBatch {
+            shape: Some(ObsShape {
+                stack: p.stack as usize,
+                height: p.height as usize,
+                width: p.width as usize,
+            }),
+            keys: p.keys,
+            frames: p.frames,
+            obs_frames: p.obs_frames,
+            next_obs_frames: p.next_obs_frames,
+            actions: p.actions,
+            returns: p.returns,
+            discounts: p.discounts,
+            weights: p.weights,
+            policy_versions: p.policy_versions,
+        }
+    }
+
+    /// Rebuilds uint8 stacks. Each distinct frame is decompressed once, straight into the first
+    /// place it appears; its other appearances are copies of that place.
+    pub fn decode(&self) -> Result<SampledBatch, BatchError> {
+        let shape = self.shape.unwrap_or(ObsShape {
+            stack: 0,
+            height: 0,
+            width: 0,
+        });
+        let fl = shape.frame_len();
+        if shape.stack == 0 || fl == 0 || shape.stack > 64 || fl > (1 << 24) {
+            return Err(BatchError::Shape {
+                stack: shape.stack as u32,
+                height: shape.height as u32,
+                width: shape.width as u32,
+            });
+        }
+        let n = self.keys.len();
+        let want_idx = n * shape.stack;
+        for (field, got, want) in [
+            ("obs_frames", self.obs_frames.len(), want_idx),
+            ("next_obs_frames", self.next_obs_frames.len(), want_idx),
+            ("actions", self.actions.len(), n),
+            ("returns", self.returns.len(), n),
+            ("discounts", self.discounts.len(), n),
+            ("weights", self.weights.len(), n),
+            ("policy_versions", self.policy_versions.len(), n),
+        ] {
+            if got != want {
+                return Err(BatchError::Length { field, got, want });
+            }
+        }
+        for &index in self.obs_frames.iter().chain(&self.next_obs_frames) {
+            if index as usize >= self.frames.len() {
+                return Err(BatchError::FrameIndex {
+                    index,
+                    frames: self.frames.len(),
+                });
+            }
+        }
+
+        let mut obs = vec![0u8; want_idx * fl];
+        let mut next_obs = vec![0u8; want_idx * fl];
+        // Decompression dominates; split large batches across two threads by transition
+        // (each half decompresses the frames it uses, straight into its own rows).
+        if n >= 64 {
+            let half = n / 2;
+            let (o1, o2) = obs.split_at_mut(half * shape.stack * fl);
+            let (n1, n2) = next_obs.split_at_mut(half * shape.stack * fl);
+            let (r1, r2) = std::thread::scope(|s| {
+                let h = s.spawn(|| self.decode_rows(0, half, shape, o1, n1));
+                let r2 = self.decode_rows(half, n, shape, o2, n2);
+                (h.join(), r2)
+            });
+            r1.unwrap_or(Err(BatchError::DecoderPanicked))?;
+            r2?;
+        } else {
+            self.decode_rows(0, n, shape, &mut obs, &mut next_obs)?;
+        }
+        Ok(SampledBatch {
+            shape: Some(shape),
+            keys: self.keys.clone(),
+            obs,
+            next_obs,
+            actions: self.actions.clone(),
+            returns: self.returns.clone(),
+            discounts: self.discounts.clone(),
+            weights: self.weights.clone(),
+            policy_versions: self.policy_versions.clone(),
+        })
+    }
+}
+
+impl CompressedBatch {
+    /// Fills the stacks of transitions `lo..hi` into `obs` / `next_obs` (their rows only).
+    /// Each distinct frame is decompressed once, into the first place it appears; its other
+    /// appearances copy that place.
+    fn decode_rows(
+        &self,
+        lo: usize,
+        hi: usize,
+        shape: ObsShape,
+        obs: &mut [u8],
+        next_obs: &mut [u8],
+    ) -> Result<(), BatchError> {
+        let fl = shape.frame_len();
+        let range = lo * shape.stack..hi * shape.stack;
+        // Where each distinct frame was first decompressed: (in next_obs?, offset).
+        let mut first: std::collections::HashMap<u32, (bool, usize)> =
+            std::collections::HashMap::new();
+        for (pos, &fi) in self.obs_frames[range.clone()].iter().enumerate() {
+            let dst = pos * fl;
+            match first.get(&fi) {
+                Some(&(_, src)) => obs.copy_within(src..src + fl, dst),
+                None => {
+                    frames::decompress_into(&self.frames[fi as usize], &mut obs[dst..dst + fl])
+                        .map_err(|source| BatchError::Frame {
+                            index: fi as usize,
+                            source,
+                        })?;
+                    first.insert(fi, (false, dst));
+                }
+            }
+        }
+        for (pos, &fi) in self.next_obs_frames[range].iter().enumerate() {
+            let dst = pos * fl;
+            match first.get(&fi) {
+                Some(&(false, src)) => next_obs[dst..dst + fl].copy_from_slice(&obs[src..src + fl]),
+                Some(&(true, src)) => next_obs.copy_within(src..src + fl, dst),
+                None => {
+                    frames::decompress_into(
+                        &self.frames[fi as usize],
+                        &mut next_obs[dst..dst + fl],
+                    )
+                    .map_err(|source| BatchError::Frame {
+                        index: fi as usize,
+                        source,
+                    })?;
+                    first.insert(fi, (true, dst));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decode_rebuilds_stacks_and_rejects_bad_indices() {
+        let shape = ObsShape {
+            stack: 2,
+            height: 1,
+            width: 2,
+        };
+        let frames: Vec<Bytes> = (0..3u8).map(|i| frames::compress(&[i, i + 10])).collect();
+        let mut b = CompressedBatch {
+            shape: Some(shape),
+            keys: vec![5],
+            frames,
+            obs_frames: vec![0, 1],
+            next_obs_frames: vec![1, 2],
+            actions: vec![1],
+            returns: vec![0.5],
+            discounts: vec![0.9],
+            weights: vec![1.0],
+            policy_versions: vec![3],
+        };
+        let s = b.decode().unwrap();
+        assert_eq!(s.obs, vec![0, 10, 1, 11]);
+        assert_eq!(s.next_obs, vec![1, 11, 2, 12]);
+        b.next_obs_frames[1] = 9;
+        assert!(matches!(
+            b.decode(),
+            Err(BatchError::FrameIndex { index: 9, .. })
+        ));
+        b.next_obs_frames.pop();
+        assert!(matches!(b.decode(), Err(BatchError::Length { .. })));
+    }
+}

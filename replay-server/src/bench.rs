@@ -1,0 +1,330 @@
+//! End-to-end throughput benchmark: a real server on 127.0.0.1:0, `actors` concurrent
+//! clients inserting synthetic Mario-like frames, and one learner client sampling batches of
+//! `batch_size` with stacked observations (and sending priorities back), for a fixed time.
+//!
+//! Counting matches Reverb's figures in the architecture notes: an insert is one transition
+//! stored, a sample one transition delivered (a batch of 256 counts 256), fully decoded into
+//! uint8 stacks on the learner side.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use tokio::net::TcpListener;
+use warpzone_common::batch::ObsShape;
+
+use crate::chunk::{Chunk, Step};
+use crate::client::ReplayClient;
+use crate::config::ReplayConfig;
+use crate::rate_limiter::RateLimiterConfig;
+use crate::rng::Rng;
+use crate::selector::SelectorKind;
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BenchOptions {
+    /// Concurrent inserting actor clients.
+    pub actors: usize,
+    /// Measured time, after warm-up.
+    pub duration_s: f64,
+    /// Transitions per sampled batch.
+    pub batch_size: usize,
+    /// Steps per inserted chunk.
+    pub chunk_steps: usize,
+    /// Table capacity in transitions.
+    pub capacity: usize,
+    pub n_step: u32,
+    pub stack: usize,
+    /// Batches kept ready for the learner.
+    pub prefetch: usize,
+    /// Send a priority update for every sampled batch, as a learner would.
+    pub update_priorities: bool,
+    pub selector: SelectorKind,
+    /// Couple inserts and samples with this samples-per-insert ratio (a replay ratio, as a
+    /// DQN learner sets); `None` runs both flat out behind Reverb's MinSize limiter, where the
+    /// cheap inserts take most of a small machine's CPU.
+    pub samples_per_insert: Option<f64>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions {
+            actors: 2,
+            duration_s: 10.0,
+            batch_size: 256,
+            chunk_steps: 32,
+            capacity: 200_000,
+            n_step: 3,
+            stack: 4,
+            prefetch: 4,
+            update_priorities: true,
+            selector: SelectorKind::Prioritized,
+            samples_per_insert: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BenchReport {
+    /// Transitions inserted per second.
+    pub inserts_per_s: f64,
+    /// Transitions sampled (delivered decoded to the learner) per second.
+    pub samples_per_s: f64,
+    /// Table bytes (frames + bookkeeping) per stored transition at the end.
+    pub bytes_per_transition: f64,
+    /// Extrapolated table size of 1 M transitions at this density, in GB.
+    pub projected_gb_per_million: f64,
+    /// Raw frame bytes over compressed frame bytes, as sent by the actors.
+    pub frame_compression_ratio: f64,
+    pub duration_s: f64,
+    pub actors: usize,
+    pub batch_size: usize,
+    pub size: u64,
+    pub insert_blocked_s: f64,
+    pub sample_blocked_s: f64,
+    pub samples_per_insert: Option<f64>,
+}
+
+/// Runs the benchmark on its own multi-threaded runtime.
+pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    rt.block_on(run_async(opts))
+}
+
+/// A synthetic Mario-like frame: flat sky, clouds, hills, brick ground, pipes and blocks
+/// scrolling with `x`, a score line of glyphs at the top and a small sprite. Large flat areas
+/// with some texture, so lz4 compresses it roughly as it does real grey-scale frames.
+pub fn synthetic_frame(h: usize, w: usize, x: u64, sprite_y: usize) -> Vec<u8> {
+    let mut f = vec![0u8; h * w];
+    let ground = h - h / 7;
+    let hash = |a: usize, b: usize| {
+        (a.wrapping_mul(0x9E37) ^ b.wrapping_mul(0x85EB)).wrapping_mul(0x2C1B) >> 7
+    };
+    for r in 0..h {
+        for c in 0..w {
+            let wx = (c as u64 + x) as usize;
+            let v = if r < 8 {
+                // Score / coins / world / time glyphs: 3x5 dots in 4-pixel cells.
+                let cell = c / 4;
+                let digit = hash(cell, (x / 16) as usize % 7) % 10;
+                if (1..6).contains(&r)
+                    && c % 4 < 3
+                    && cell % 6 != 5
+                    && (hash(digit, (r - 1) * 3 + c % 4) & 3) != 0
+                {
+                    230
+                } else {
+                    146
+                }
+            } else if r >= ground {
+                // Bricks: mortar lines every 4 rows, staggered every 8 columns, some shading.
+                let stagger = if ((r - ground) / 4).is_multiple_of(2) {
+                    0
+                } else {
+                    4
+                };
+                if (r - ground).is_multiple_of(4) || (wx + stagger).is_multiple_of(8) {
+                    40
+                } else if (wx + r).is_multiple_of(5) {
+                    100
+                } else {
+                    120
+                }
+            } else if wx % 96 >= 70 && wx % 96 < 80 && r >= ground - 14 {
+                [20, 90, 110, 90, 90, 70, 90, 90, 60, 20][wx % 96 - 70] // pipe with highlights
+            } else if wx % 64 >= 30 && wx % 64 < 38 && (ground - 30..ground - 22).contains(&r) {
+                if (r + wx).is_multiple_of(7) { 30 } else { 170 } // question block
+            } else if wx % 128 >= 10 && wx % 128 < 30 && (14..20).contains(&r) {
+                if (wx + r).is_multiple_of(9) { 200 } else { 235 } // cloud
+            } else if r + (wx % 160).abs_diff(80) / 2 > ground + 4
+                && wx % 160 > 40
+                && wx % 160 < 120
+            {
+                if hash(wx, r) % 13 == 0 { 60 } else { 84 } // hill with spots
+            } else {
+                146 // sky
+            };
+            f[r * w + c] = v;
+        }
+    }
+    let (sy, sx) = (sprite_y.min(ground.saturating_sub(16)), w / 3);
+    for r in sy..(sy + 16).min(h) {
+        for c in sx..(sx + 12).min(w) {
+            f[r * w + c] = [200, 60, 180, 30][hash(r - sy, c - sx) % 4];
+        }
+    }
+    f
+}
+
+pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
+    let shape = ObsShape {
+        stack: opts.stack,
+        height: 84,
+        width: 84,
+    };
+    let config = ReplayConfig {
+        capacity: opts.capacity,
+        selector: opts.selector,
+        n_step: opts.n_step,
+        obs: shape,
+        rate_limiter: RateLimiterConfig {
+            min_size: 1000.min(opts.capacity as u64),
+            samples_per_insert: opts.samples_per_insert,
+            // Wide enough that neither side stalls on the other's bursts (chunks, batches).
+            error_buffer: opts
+                .samples_per_insert
+                .map_or(100.0, |spi| (spi * 4096.0).max(8192.0)),
+        },
+        ..Default::default()
+    };
+    let listener = TcpListener::bind("127.0.0.1:0")
+        .await
+        .context("binding the bench server")?;
+    let addr = listener.local_addr()?.to_string();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(crate::server::serve(config, listener, async move {
+        let _ = stop_rx.await;
+    }));
+
+    let deadline = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut actors = Vec::new();
+    for a in 0..opts.actors {
+        let addr = addr.clone();
+        let stop = deadline.clone();
+        let chunk_steps = opts.chunk_steps.max(1);
+        actors.push(tokio::spawn(async move {
+            let client = ReplayClient::connect(&addr).await?;
+            let mut ins = client.insert_stream(8).await?;
+            let mut rng = Rng::new(a as u64 + 1);
+            // A pool of distinct frames, as the Reverb peer uses; each step still compresses
+            // its frame, which is an actor's real per-step cost.
+            let pool: Vec<Vec<u8>> = (0..512u64)
+                .map(|i| {
+                    synthetic_frame(84, 84, i * 3 + a as u64 * 5000, 30 + (i as usize * 7) % 40)
+                })
+                .collect();
+            let (mut raw, mut packed) = (0u64, 0u64);
+            let mut episode = 0u64;
+            'episodes: while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let len = 200 + rng.below(1800) as u64;
+                let mut x = rng.below(10_000) as u64;
+                let mut step = 0u64;
+                while step < len {
+                    let mut chunk = Chunk::new(a as u64, episode, step, 84, 84, episode);
+                    let frames: Vec<Vec<u8>> = {
+                        let n = chunk_steps.min((len - step) as usize);
+                        let mut v = Vec::with_capacity(n + 1);
+                        if step == 0 {
+                            v.push(pool[x as usize % pool.len()].clone());
+                        }
+                        for i in 0..n {
+                            x += 1 + rng.below(2) as u64;
+                            v.push(pool[(x as usize + i) % pool.len()].clone());
+                        }
+                        v
+                    };
+                    let mut it = frames.iter();
+                    if step == 0 {
+                        chunk.set_reset_frame(it.next().map(Vec::as_slice).unwrap_or(&[]))?;
+                    }
+                    for f in it {
+                        let last = step + 1 == len;
+                        chunk.push_step(Step {
+                            action: rng.below(7) as u32,
+                            reward: (rng.next_f64() * 2.0 - 0.5) as f32,
+                            next_frame: f,
+                            terminated: last && episode.is_multiple_of(2),
+                            truncated: last && episode % 2 == 1,
+                            priority: None,
+                        })?;
+                        step += 1;
+                        raw += f.len() as u64;
+                    }
+                    packed += chunk.frames.iter().map(|b| b.len() as u64).sum::<u64>();
+                    if let Err(e) = ins.send(chunk).await {
+                        // Once the bench is over the server closes and refuses waiting inserts.
+                        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                            break 'episodes;
+                        }
+                        return Err(e.into());
+                    }
+                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        break 'episodes;
+                    }
+                }
+                episode += 1;
+            }
+            let _ = ins.flush().await;
+            Ok::<_, anyhow::Error>((raw, packed))
+        }));
+    }
+
+    // Learner: wait for the table to reach min_size (the stream waits on the rate limiter),
+    // take one batch as warm-up, then measure.
+    let learner = ReplayClient::connect(&addr).await?;
+    let mut batches = learner
+        .sample_stream(opts.batch_size, 0.4, opts.prefetch)
+        .await?;
+    let first = batches
+        .next()
+        .await
+        .context("sample stream ended during warm-up")??;
+    anyhow::ensure!(
+        first.len() == opts.batch_size,
+        "warm-up batch has {} transitions",
+        first.len()
+    );
+    let start_info = learner.info().await?;
+    let start = Instant::now();
+    let measure = Duration::from_secs_f64(opts.duration_s.max(0.1));
+    let mut sampled = 0u64;
+    let mut rng = Rng::new(99);
+    let mut checksum = 0u64;
+    while start.elapsed() < measure {
+        let b = batches.next().await.context("sample stream ended")??;
+        sampled += b.len() as u64;
+        // Touch the data so decoding cannot be skipped.
+        checksum =
+            checksum.wrapping_add(u64::from(b.obs[b.obs.len() / 2]) + u64::from(b.next_obs[7]));
+        if opts.update_priorities {
+            let p: Vec<f64> = b.keys.iter().map(|_| 0.1 + rng.next_f64()).collect();
+            learner.update_priorities(&b.keys, &p).await?;
+        }
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    let end_info = learner.info().await?;
+    deadline.store(true, std::sync::atomic::Ordering::Relaxed);
+    drop(batches);
+    // Stop the server first: actors waiting on the rate limiter are released by its closing.
+    let _ = stop_tx.send(());
+    let (mut raw, mut packed) = (0u64, 0u64);
+    for a in actors {
+        let (r, p) = a.await.context("actor task panicked")??;
+        raw += r;
+        packed += p;
+    }
+    server.await.context("server task panicked")??;
+    tracing::debug!(checksum, "bench done");
+
+    let bpt = end_info.bytes_per_transition;
+    Ok(BenchReport {
+        inserts_per_s: (end_info.inserts_total - start_info.inserts_total) as f64 / elapsed,
+        samples_per_s: sampled as f64 / elapsed,
+        bytes_per_transition: bpt,
+        projected_gb_per_million: bpt * 1e6 / 1e9,
+        frame_compression_ratio: if packed == 0 {
+            0.0
+        } else {
+            raw as f64 / packed as f64
+        },
+        duration_s: elapsed,
+        actors: opts.actors,
+        batch_size: opts.batch_size,
+        size: end_info.size,
+        insert_blocked_s: end_info.insert_blocked_seconds - start_info.insert_blocked_seconds,
+        sample_blocked_s: end_info.sample_blocked_seconds - start_info.sample_blocked_seconds,
+        samples_per_insert: opts.samples_per_insert,
+    })
+}

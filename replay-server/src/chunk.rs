@@ -1,0 +1,430 @@
+//! The unit actors send: consecutive steps of one env stream within one episode, with each
+//! new frame lz4-compressed once. Owns the chunk's wire codec and every check a chunk from
+//! the network must pass before the table sees it.
+//!
+//! Frame layout: step `first_step + i` has action `actions[i]`, reward `rewards[i]`, and
+//! `frames[i]` is the frame observed *after* it (on the final step, the real last frame). The
+//! first chunk of an episode (`first_step == 0`) also carries the reset frame, which pads the
+//! stacks of the episode's first steps, so stacks never reach into a previous episode.
+
+use bytes::Bytes;
+use prost::Message;
+use warpzone_proto::v1;
+
+use crate::frames::{self, FrameError};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ChunkError {
+    #[error("chunk is not a valid protobuf ReplayChunk: {0}")]
+    Decode(String),
+    #[error(
+        "frames must be uint8 (FRAME_DTYPE_UINT8), got dtype {0}; convert frames to uint8 grey-scale"
+    )]
+    WrongDtype(i32),
+    #[error(
+        "frames are {got_h}x{got_w} but the server stores {want_h}x{want_w}; resize frames to the configured obs shape"
+    )]
+    WrongShape {
+        got_h: u32,
+        got_w: u32,
+        want_h: u32,
+        want_w: u32,
+    },
+    #[error("chunk has no steps; send at least one step per chunk")]
+    Empty,
+    #[error("chunk has {got} steps, above the limit of {max}; send smaller chunks")]
+    TooManySteps { got: usize, max: usize },
+    #[error("chunk field {field} has {got} entries but there are {steps} steps; send one per step")]
+    LengthMismatch {
+        field: &'static str,
+        got: usize,
+        steps: usize,
+    },
+    #[error("the first chunk of an episode (first_step 0) must carry the reset frame, and only it; got first_step {first_step} with{} a reset frame", if *.has_reset { "" } else { "out" })]
+    ResetFrame { first_step: u64, has_reset: bool },
+    #[error(
+        "step {step} ends the episode but more steps follow in the same chunk; start a new episode with a new chunk"
+    )]
+    StepsAfterEnd { step: u64 },
+    #[error("reward of step {step} is {value}; rewards must be finite")]
+    BadReward { step: u64, value: f32 },
+    #[error("initial priority of step {step} is {value}; priorities must be finite and >= 0")]
+    BadPriority { step: u64, value: f32 },
+    #[error("frame of step {step}: {source}")]
+    Frame { step: u64, source: FrameError },
+    #[error("reset frame: {0}")]
+    ResetFrameData(FrameError),
+    #[error("first_step {0} plus the chunk's steps overflows u64")]
+    StepOverflow(u64),
+    #[error(
+        "frame has {got} bytes but the chunk is {h}x{w}; pass one uint8 frame of height x width"
+    )]
+    RawFrameSize { got: usize, h: u32, w: u32 },
+    #[error("either every step of a chunk has an initial priority or none has")]
+    MixedPriorities,
+}
+
+/// What the server accepts; the decoder enforces it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChunkLimits {
+    pub height: u32,
+    pub width: u32,
+    pub max_steps: usize,
+}
+
+/// One step as an actor records it.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    pub action: u32,
+    pub reward: f32,
+    /// The raw uint8 H x W frame observed after the step.
+    pub next_frame: &'a [u8],
+    pub terminated: bool,
+    pub truncated: bool,
+    /// Initial priority of the transition starting at this step (Ape-X style), if any.
+    pub priority: Option<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Chunk {
+    pub stream_id: u64,
+    pub episode_id: u64,
+    pub first_step: u64,
+    pub height: u32,
+    pub width: u32,
+    /// lz4 block of the reset frame; `Some` exactly when `first_step == 0`.
+    pub reset_frame: Option<Bytes>,
+    /// lz4 block of the frame after each step.
+    pub frames: Vec<Bytes>,
+    pub actions: Vec<u32>,
+    pub rewards: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub policy_version: u64,
+    /// Initial priorities, one per step, or `None` (the server then uses its max priority).
+    pub priorities: Option<Vec<f32>>,
+}
+
+impl Chunk {
+    /// An empty chunk for `stream_id`'s episode `episode_id`, starting at `first_step`.
+    pub fn new(
+        stream_id: u64,
+        episode_id: u64,
+        first_step: u64,
+        height: u32,
+        width: u32,
+        policy_version: u64,
+    ) -> Self {
+        Chunk {
+            stream_id,
+            episode_id,
+            first_step,
+            height,
+            width,
+            policy_version,
+            ..Default::default()
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.actions.is_empty()
+    }
+
+    /// Index one past this chunk's last step: where the stream's next chunk starts.
+    pub fn end_step(&self) -> u64 {
+        self.first_step + self.len() as u64
+    }
+
+    /// Whether the chunk's last step ends its episode.
+    pub fn ends_episode(&self) -> bool {
+        self.terminated.last().copied().unwrap_or(false)
+            || self.truncated.last().copied().unwrap_or(false)
+    }
+
+    fn frame_len(&self) -> usize {
+        self.height as usize * self.width as usize
+    }
+
+    /// Compresses and sets the episode's reset frame (for `first_step == 0`).
+    pub fn set_reset_frame(&mut self, frame: &[u8]) -> Result<(), ChunkError> {
+        if frame.len() != self.frame_len() {
+            return Err(ChunkError::RawFrameSize {
+                got: frame.len(),
+                h: self.height,
+                w: self.width,
+            });
+        }
+        self.reset_frame = Some(frames::compress(frame));
+        Ok(())
+    }
+
+    /// Appends a step, compressing its frame.
+    pub fn push_step(&mut self, step: Step<'_>) -> Result<(), ChunkError> {
+        if step.next_frame.len() != self.frame_len() {
+            return Err(ChunkError::RawFrameSize {
+                got: step.next_frame.len(),
+                h: self.height,
+                w: self.width,
+            });
+        }
+        let empty = self.is_empty();
+        match (&mut self.priorities, step.priority) {
+            (Some(p), Some(v)) => p.push(v),
+            (None, None) => {}
+            (None, Some(v)) if empty => self.priorities = Some(vec![v]),
+            _ => return Err(ChunkError::MixedPriorities),
+        }
+        self.frames.push(frames::compress(step.next_frame));
+        self.actions.push(step.action);
+        self.rewards.push(step.reward);
+        self.terminated.push(step.terminated);
+        self.truncated.push(step.truncated);
+        Ok(())
+    }
+
+    /// Payload bytes of the compressed frames.
+    pub fn frame_bytes(&self) -> usize {
+        self.frames.iter().map(Bytes::len).sum::<usize>()
+            + self.reset_frame.as_ref().map_or(0, Bytes::len)
+    }
+
+    pub fn into_proto(self) -> v1::ReplayChunk {
+        v1::ReplayChunk {
+            stream_id: self.stream_id,
+            episode_id: self.episode_id,
+            first_step: self.first_step,
+            height: self.height,
+            width: self.width,
+            dtype: v1::FrameDtype::Uint8 as i32,
+            reset_frame: self.reset_frame.unwrap_or_default(),
+            frames: self.frames,
+            actions: self.actions,
+            rewards: self.rewards,
+            terminated: self.terminated,
+            truncated: self.truncated,
+            policy_version: self.policy_version,
+            priorities: self.priorities.unwrap_or_default(),
+        }
+    }
+
+    /// Wire bytes of the chunk (the protobuf `ReplayChunk`).
+    pub fn encode(self) -> Vec<u8> {
+        self.into_proto().encode_to_vec()
+    }
+
+    /// Decodes and validates wire bytes; never panics, whatever the bytes.
+    pub fn decode(bytes: &[u8], limits: &ChunkLimits) -> Result<Chunk, ChunkError> {
+        let p = v1::ReplayChunk::decode(bytes).map_err(|e| ChunkError::Decode(e.to_string()))?;
+        Chunk::from_proto(p, limits)
+    }
+
+    /// Validates a received chunk: shape, dtype, lengths, finite numbers, episode framing, and
+    /// that every frame really decompresses to H x W bytes.
+    pub fn from_proto(p: v1::ReplayChunk, limits: &ChunkLimits) -> Result<Chunk, ChunkError> {
+        if p.dtype != v1::FrameDtype::Uint8 as i32 {
+            return Err(ChunkError::WrongDtype(p.dtype));
+        }
+        if p.height != limits.height || p.width != limits.width {
+            return Err(ChunkError::WrongShape {
+                got_h: p.height,
+                got_w: p.width,
+                want_h: limits.height,
+                want_w: limits.width,
+            });
+        }
+        let steps = p.actions.len();
+        if steps == 0 {
+            return Err(ChunkError::Empty);
+        }
+        if steps > limits.max_steps {
+            return Err(ChunkError::TooManySteps {
+                got: steps,
+                max: limits.max_steps,
+            });
+        }
+        for (field, got) in [
+            ("frames", p.frames.len()),
+            ("rewards", p.rewards.len()),
+            ("terminated", p.terminated.len()),
+            ("truncated", p.truncated.len()),
+        ] {
+            if got != steps {
+                return Err(ChunkError::LengthMismatch { field, got, steps });
+            }
+        }
+        if !p.priorities.is_empty() && p.priorities.len() != steps {
+            return Err(ChunkError::LengthMismatch {
+                field: "priorities",
+                got: p.priorities.len(),
+                steps,
+            });
+        }
+        p.first_step
+            .checked_add(steps as u64)
+            .ok_or(ChunkError::StepOverflow(p.first_step))?;
+        let has_reset = !p.reset_frame.is_empty();
+        if has_reset != (p.first_step == 0) {
+            return Err(ChunkError::ResetFrame {
+                first_step: p.first_step,
+                has_reset,
+            });
+        }
+        for i in 0..steps - 1 {
+            if p.terminated[i] || p.truncated[i] {
+                return Err(ChunkError::StepsAfterEnd {
+                    step: p.first_step + i as u64,
+                });
+            }
+        }
+        for (i, &r) in p.rewards.iter().enumerate() {
+            if !r.is_finite() {
+                return Err(ChunkError::BadReward {
+                    step: p.first_step + i as u64,
+                    value: r,
+                });
+            }
+        }
+        for (i, &v) in p.priorities.iter().enumerate() {
+            if !v.is_finite() || v < 0.0 {
+                return Err(ChunkError::BadPriority {
+                    step: p.first_step + i as u64,
+                    value: v,
+                });
+            }
+        }
+        let frame_len = limits.height as usize * limits.width as usize;
+        if has_reset {
+            frames::validate(&p.reset_frame, frame_len).map_err(ChunkError::ResetFrameData)?;
+        }
+        for (i, f) in p.frames.iter().enumerate() {
+            frames::validate(f, frame_len).map_err(|source| ChunkError::Frame {
+                step: p.first_step + i as u64,
+                source,
+            })?;
+        }
+        // Copy frames out of the request buffer so a stored frame does not pin the whole
+        // message in memory.
+        let own = |b: &Bytes| Bytes::copy_from_slice(b);
+        Ok(Chunk {
+            stream_id: p.stream_id,
+            episode_id: p.episode_id,
+            first_step: p.first_step,
+            height: p.height,
+            width: p.width,
+            reset_frame: has_reset.then(|| own(&p.reset_frame)),
+            frames: p.frames.iter().map(own).collect(),
+            actions: p.actions,
+            rewards: p.rewards,
+            terminated: p.terminated,
+            truncated: p.truncated,
+            policy_version: p.policy_version,
+            priorities: (!p.priorities.is_empty()).then_some(p.priorities),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: ChunkLimits = ChunkLimits {
+        height: 4,
+        width: 3,
+        max_steps: 16,
+    };
+
+    fn chunk(first_step: u64, n: usize) -> Chunk {
+        let mut c = Chunk::new(1, 2, first_step, 4, 3, 7);
+        if first_step == 0 {
+            c.set_reset_frame(&[0u8; 12]).unwrap();
+        }
+        for i in 0..n {
+            c.push_step(Step {
+                action: i as u32,
+                reward: 1.0,
+                next_frame: &[i as u8; 12],
+                terminated: false,
+                truncated: false,
+                priority: None,
+            })
+            .unwrap();
+        }
+        c
+    }
+
+    #[test]
+    fn round_trips() {
+        let c = chunk(0, 3);
+        let back = Chunk::decode(&c.clone().encode(), &LIMITS).unwrap();
+        assert_eq!(back, c);
+        let c = chunk(5, 2);
+        assert_eq!(Chunk::decode(&c.clone().encode(), &LIMITS).unwrap(), c);
+    }
+
+    #[test]
+    fn rejects_bad_chunks_with_specific_errors() {
+        let mut p = chunk(0, 2).into_proto();
+        p.dtype = 0;
+        assert_eq!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::WrongDtype(0))
+        );
+
+        let p = chunk(0, 2).into_proto();
+        let l = ChunkLimits {
+            height: 84,
+            width: 84,
+            max_steps: 16,
+        };
+        assert!(matches!(
+            Chunk::from_proto(p, &l),
+            Err(ChunkError::WrongShape { .. })
+        ));
+
+        let mut p = chunk(0, 2).into_proto();
+        p.rewards[1] = f32::NAN;
+        assert!(matches!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::BadReward { step: 1, .. })
+        ));
+
+        let mut p = chunk(0, 2).into_proto();
+        p.priorities = vec![1.0, f32::INFINITY];
+        assert!(matches!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::BadPriority { .. })
+        ));
+
+        let mut p = chunk(0, 2).into_proto();
+        p.terminated[0] = true;
+        assert!(matches!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::StepsAfterEnd { step: 0 })
+        ));
+
+        let mut p = chunk(3, 2).into_proto();
+        p.reset_frame = frames::compress(&[0u8; 12]);
+        assert!(matches!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::ResetFrame { .. })
+        ));
+
+        let mut p = chunk(0, 2).into_proto();
+        p.frames[1] = frames::compress(&[0u8; 11]);
+        let e = Chunk::from_proto(p, &LIMITS).unwrap_err();
+        assert!(e.to_string().contains("frame of step 1"), "{e}");
+
+        let p = chunk(3, 17).into_proto();
+        assert!(matches!(
+            Chunk::from_proto(p, &LIMITS),
+            Err(ChunkError::TooManySteps { .. })
+        ));
+
+        let mut c = Chunk::new(1, 1, 0, 4, 3, 0);
+        assert!(c.set_reset_frame(&[0u8; 5]).is_err());
+    }
+}

@@ -1,0 +1,187 @@
+//! The replay server's configuration: one serde struct (unknown keys rejected) with
+//! cross-field rules in [`ReplayConfig::validate`].
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use warpzone_common::batch::ObsShape;
+
+use crate::rate_limiter::{RateLimiterConfig, RateLimiterError};
+use crate::selector::SelectorKind;
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Most transitions the table holds; the oldest is evicted first (FIFO) beyond it.
+    pub capacity: usize,
+    /// Most bytes the table may use for frames and item bookkeeping; the oldest transitions
+    /// are evicted beyond it. 8 GB holds 1 M Mario transitions with room to spare.
+    pub byte_budget: u64,
+    /// How samples pick items: `prioritized`, `uniform` or `fifo`.
+    pub selector: SelectorKind,
+    /// Priority exponent: items are picked with probability proportional to `priority^alpha`.
+    pub alpha: f64,
+    /// Remove an item after this many samples; 0 never removes.
+    pub max_times_sampled: u32,
+    /// Reverb-style rate limiter between inserts and samples.
+    pub rate_limiter: RateLimiterConfig,
+    /// n of the n-step returns the server builds from per-step rewards.
+    pub n_step: u32,
+    /// Discount of the n-step returns.
+    pub gamma: f64,
+    /// Stack depth and frame size of observations; chunks with other frame sizes are refused.
+    pub obs: ObsShape,
+    pub checkpoint: CheckpointConfig,
+    /// Where to serve Prometheus `/metrics`; none serves no metrics.
+    pub metrics_addr: Option<SocketAddr>,
+    /// Largest gRPC message the server accepts (inserts, priority updates), in bytes.
+    pub max_message_bytes: usize,
+    /// Most steps one chunk may carry.
+    pub max_chunk_steps: usize,
+    /// Seed of the sampling RNG.
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Folder of `replay.ckpt`; none disables checkpoints.
+    pub dir: Option<PathBuf>,
+    /// Seconds between periodic checkpoints; 0 checkpoints only on request and at shutdown.
+    pub period_s: u64,
+    /// Restore `replay.ckpt` from `dir` at start when it exists.
+    pub restore: bool,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        CheckpointConfig {
+            dir: None,
+            period_s: 0,
+            restore: true,
+        }
+    }
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            capacity: 1_000_000,
+            byte_budget: 8_000_000_000,
+            selector: SelectorKind::Prioritized,
+            alpha: 0.6,
+            max_times_sampled: 0,
+            rate_limiter: RateLimiterConfig::default(),
+            n_step: 3,
+            gamma: 0.99,
+            obs: ObsShape {
+                stack: 4,
+                height: 84,
+                width: 84,
+            },
+            checkpoint: CheckpointConfig::default(),
+            metrics_addr: None,
+            max_message_bytes: 16 << 20,
+            max_chunk_steps: 1024,
+            seed: 0x5EED,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("capacity must be at least 1")]
+    Capacity,
+    #[error("byte_budget must be at least 1")]
+    ByteBudget,
+    #[error("alpha must be a finite number >= 0, got {0}")]
+    Alpha(f64),
+    #[error("gamma must be in [0, 1], got {0}")]
+    Gamma(f64),
+    #[error("n_step must be in 1..=64, got {0}")]
+    NStep(u32),
+    #[error("obs must have stack in 1..=16 and height, width in 1..=1024, got {0:?}")]
+    Obs(ObsShape),
+    #[error(
+        "rate_limiter.min_size {min_size} exceeds capacity {capacity}, so sampling could never start; lower min_size"
+    )]
+    MinSize { min_size: u64, capacity: usize },
+    #[error(transparent)]
+    RateLimiter(#[from] RateLimiterError),
+    #[error("checkpoint.period_s is set but checkpoint.dir is not; set a folder for checkpoints")]
+    PeriodWithoutDir,
+    #[error("max_message_bytes {got} is below 1 MiB; one chunk of frames needs more")]
+    MessageSize { got: usize },
+    #[error("max_chunk_steps must be in 1..=65536, got {0}")]
+    ChunkSteps(usize),
+}
+
+impl ReplayConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.capacity == 0 {
+            return Err(ConfigError::Capacity);
+        }
+        if self.byte_budget == 0 {
+            return Err(ConfigError::ByteBudget);
+        }
+        if !self.alpha.is_finite() || self.alpha < 0.0 {
+            return Err(ConfigError::Alpha(self.alpha));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(ConfigError::Gamma(self.gamma));
+        }
+        if !(1..=64).contains(&self.n_step) {
+            return Err(ConfigError::NStep(self.n_step));
+        }
+        let o = self.obs;
+        if !(1..=16).contains(&o.stack)
+            || !(1..=1024).contains(&o.height)
+            || !(1..=1024).contains(&o.width)
+        {
+            return Err(ConfigError::Obs(o));
+        }
+        if self.rate_limiter.min_size > self.capacity as u64 {
+            return Err(ConfigError::MinSize {
+                min_size: self.rate_limiter.min_size,
+                capacity: self.capacity,
+            });
+        }
+        self.rate_limiter.validate()?;
+        if self.checkpoint.period_s > 0 && self.checkpoint.dir.is_none() {
+            return Err(ConfigError::PeriodWithoutDir);
+        }
+        if self.max_message_bytes < (1 << 20) {
+            return Err(ConfigError::MessageSize {
+                got: self.max_message_bytes,
+            });
+        }
+        if !(1..=65536).contains(&self.max_chunk_steps) {
+            return Err(ConfigError::ChunkSteps(self.max_chunk_steps));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_rules_apply() {
+        ReplayConfig::default().validate().unwrap();
+        let c = ReplayConfig {
+            gamma: 1.5,
+            ..Default::default()
+        };
+        assert_eq!(c.validate(), Err(ConfigError::Gamma(1.5)));
+        let mut c = ReplayConfig::default();
+        c.checkpoint.period_s = 10;
+        assert_eq!(c.validate(), Err(ConfigError::PeriodWithoutDir));
+        let mut c = ReplayConfig {
+            capacity: 10,
+            ..Default::default()
+        };
+        c.rate_limiter.min_size = 11;
+        assert!(matches!(c.validate(), Err(ConfigError::MinSize { .. })));
+    }
+}

@@ -1,0 +1,267 @@
+//! Frame storage: each frame an actor sends is kept once, lz4-compressed, under a u64 frame id,
+//! with a reference count of the items (and open streams) that use it. Stacked observations
+//! are lists of frame ids, rebuilt into pixels only at sample time (on the client).
+
+use std::collections::HashMap;
+
+use bytes::Bytes;
+
+/// Bookkeeping bytes charged per stored frame on top of its compressed data (hash-map entry
+/// and `Bytes` header), so the byte budget tracks real memory rather than payload alone.
+pub const FRAME_OVERHEAD_BYTES: usize = 64;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum FrameError {
+    #[error(
+        "frame is not a valid lz4 block of {expected} bytes: {reason}; compress each uint8 HxW frame with lz4 block compression"
+    )]
+    Corrupt { expected: usize, reason: String },
+    #[error(
+        "frame decompresses to {got} bytes but height x width is {expected}; send frames of the configured size"
+    )]
+    WrongSize { expected: usize, got: usize },
+}
+
+/// Compresses one raw frame as an lz4 block without a size prefix (the size is H x W).
+pub fn compress(frame: &[u8]) -> Bytes {
+    Bytes::from(lz4_flex::block::compress(frame))
+}
+
+/// Checks that `src` is a well-formed lz4 block that decompresses to exactly `expected` bytes,
+/// by walking its sequences without writing any output (several times cheaper than
+/// decompressing, which matters when every inserted frame is checked).
+pub fn validate(src: &[u8], expected: usize) -> Result<(), FrameError> {
+    let corrupt = |reason: &str| FrameError::Corrupt {
+        expected,
+        reason: reason.to_string(),
+    };
+    let mut i = 0usize;
+    let mut out = 0usize;
+    // Reads the 255-continued extension of a 4-bit length.
+    let ext = |i: &mut usize, mut len: usize| -> Result<usize, FrameError> {
+        loop {
+            let b = *src
+                .get(*i)
+                .ok_or_else(|| corrupt("a length runs past the end"))?;
+            *i += 1;
+            len = len
+                .checked_add(b as usize)
+                .ok_or_else(|| corrupt("a length overflows"))?;
+            if b != 255 {
+                return Ok(len);
+            }
+        }
+    };
+    loop {
+        let token = *src
+            .get(i)
+            .ok_or_else(|| corrupt("the block ends without a final literal run"))?;
+        i += 1;
+        let mut lit = (token >> 4) as usize;
+        if lit == 15 {
+            lit = ext(&mut i, lit)?;
+        }
+        i = i
+            .checked_add(lit)
+            .filter(|&e| e <= src.len())
+            .ok_or_else(|| corrupt("literals run past the end"))?;
+        out = out
+            .checked_add(lit)
+            .ok_or_else(|| corrupt("output size overflows"))?;
+        if out > expected {
+            return Err(FrameError::WrongSize { expected, got: out });
+        }
+        if i == src.len() {
+            break;
+        }
+        let off = src
+            .get(i..i + 2)
+            .ok_or_else(|| corrupt("a match offset runs past the end"))?;
+        let offset = u16::from_le_bytes([off[0], off[1]]) as usize;
+        i += 2;
+        if offset == 0 || offset > out {
+            return Err(corrupt("a match refers before the start of the frame"));
+        }
+        let mut mlen = (token & 15) as usize;
+        if mlen == 15 {
+            mlen = ext(&mut i, mlen)?;
+        }
+        out = out
+            .checked_add(mlen + 4)
+            .ok_or_else(|| corrupt("output size overflows"))?;
+        if out > expected {
+            return Err(FrameError::WrongSize { expected, got: out });
+        }
+    }
+    if out == expected {
+        Ok(())
+    } else {
+        Err(FrameError::WrongSize { expected, got: out })
+    }
+}
+
+/// Decompresses into `out`, which must be exactly the frame's raw size.
+pub fn decompress_into(src: &[u8], out: &mut [u8]) -> Result<(), FrameError> {
+    let expected = out.len();
+    match lz4_flex::block::decompress_into(src, out) {
+        Ok(n) if n == expected => Ok(()),
+        Ok(n) => Err(FrameError::WrongSize { expected, got: n }),
+        Err(e) => Err(FrameError::Corrupt {
+            expected,
+            reason: e.to_string(),
+        }),
+    }
+}
+
+#[derive(Debug)]
+struct Slot {
+    data: Bytes,
+    refs: u32,
+}
+
+#[derive(Debug, Default)]
+pub struct FrameStore {
+    slots: HashMap<u64, Slot>,
+    next_id: u64,
+    bytes: usize,
+}
+
+impl FrameStore {
+    /// Stores a compressed frame with one reference held by the caller; returns its id.
+    pub fn push(&mut self, data: Bytes) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.bytes += data.len() + FRAME_OVERHEAD_BYTES;
+        self.slots.insert(id, Slot { data, refs: 1 });
+        id
+    }
+
+    /// Stores a frame under a known id (checkpoint restore), with no references yet.
+    pub fn insert_with_id(&mut self, id: u64, data: Bytes) {
+        self.bytes += data.len() + FRAME_OVERHEAD_BYTES;
+        if let Some(old) = self.slots.insert(id, Slot { data, refs: 0 }) {
+            self.bytes -= old.data.len() + FRAME_OVERHEAD_BYTES;
+        }
+        self.next_id = self.next_id.max(id + 1);
+    }
+
+    pub fn retain(&mut self, id: u64) {
+        if let Some(s) = self.slots.get_mut(&id) {
+            s.refs += 1;
+        }
+    }
+
+    /// Drops one reference; the frame is freed when none remain.
+    pub fn release(&mut self, id: u64) {
+        if let Some(s) = self.slots.get_mut(&id) {
+            s.refs = s.refs.saturating_sub(1);
+            if s.refs == 0 {
+                let len = s.data.len();
+                self.slots.remove(&id);
+                self.bytes -= len + FRAME_OVERHEAD_BYTES;
+            }
+        }
+    }
+
+    /// Frees frames nobody references (after a restore that skipped some items).
+    pub fn drop_unreferenced(&mut self) {
+        let mut freed = 0;
+        self.slots.retain(|_, s| {
+            if s.refs == 0 {
+                freed += s.data.len() + FRAME_OVERHEAD_BYTES;
+                false
+            } else {
+                true
+            }
+        });
+        self.bytes -= freed;
+    }
+
+    pub fn get(&self, id: u64) -> Option<&Bytes> {
+        self.slots.get(&id).map(|s| &s.data)
+    }
+
+    pub fn contains(&self, id: u64) -> bool {
+        self.slots.contains_key(&id)
+    }
+
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// Compressed bytes plus per-frame bookkeeping.
+    pub fn bytes(&self) -> usize {
+        self.bytes
+    }
+
+    pub fn next_id(&self) -> u64 {
+        self.next_id
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refcounts_free_frames() {
+        let mut s = FrameStore::default();
+        let id = s.push(compress(&[7u8; 100]));
+        s.retain(id);
+        let b = s.bytes();
+        assert!(b > FRAME_OVERHEAD_BYTES);
+        s.release(id);
+        assert!(s.contains(id));
+        s.release(id);
+        assert!(!s.contains(id));
+        assert_eq!(s.bytes(), 0);
+    }
+
+    #[test]
+    fn decompress_checks_size_and_garbage() {
+        let c = compress(&[1u8; 50]);
+        let mut out = vec![0u8; 50];
+        decompress_into(&c, &mut out).unwrap();
+        assert_eq!(out, vec![1u8; 50]);
+        let mut small = vec![0u8; 40];
+        assert!(decompress_into(&c, &mut small).is_err());
+        let mut big = vec![0u8; 60];
+        assert!(matches!(
+            decompress_into(&c, &mut big),
+            Err(FrameError::WrongSize { .. })
+        ));
+        assert!(decompress_into(&[0xff, 0xff, 0xff], &mut out).is_err());
+    }
+
+    #[test]
+    fn validate_agrees_with_decompression() {
+        let frame: Vec<u8> = (0..7056u32)
+            .map(|i| if i % 84 < 40 { 146 } else { (i * 7 % 13) as u8 })
+            .collect();
+        let c = compress(&frame);
+        validate(&c, frame.len()).unwrap();
+        assert!(matches!(
+            validate(&c, frame.len() + 1),
+            Err(FrameError::WrongSize { .. })
+        ));
+        assert!(validate(&c, frame.len() - 1).is_err());
+        assert!(validate(&c[..c.len() - 1], frame.len()).is_err());
+        assert!(validate(&[], 0).is_err());
+        validate(&compress(&[]), 0).unwrap();
+        let mut out = vec![0u8; frame.len()];
+        for cut in [1, 2, 5, c.len() / 2] {
+            let mut bad = c.to_vec();
+            bad[cut] ^= 0x5a;
+            let v = validate(&bad, frame.len()).is_ok();
+            let d = decompress_into(&bad, &mut out).is_ok();
+            assert!(
+                !v || d,
+                "validate accepted what decompression refuses at {cut}"
+            );
+        }
+    }
+}

@@ -1,0 +1,209 @@
+//! Prometheus text exposition of the table's state and a minimal HTTP/1.1 endpoint serving it
+//! at `/metrics` (one request per connection, bounded header size and read time).
+
+use std::fmt::Write as _;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpListener;
+
+use crate::table::{Table, TableInfo};
+
+/// Rates over the last second, kept by the server's metrics ticker.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Rates {
+    pub inserts_per_s: f64,
+    pub samples_per_s: f64,
+}
+
+pub fn render(info: &TableInfo, rates: Rates, selector: &str) -> String {
+    let mut s = String::with_capacity(2048);
+    let mut metric = |name: &str, kind: &str, help: &str, value: f64| {
+        let _ = writeln!(s, "# HELP warpzone_replay_{name} {help}");
+        let _ = writeln!(s, "# TYPE warpzone_replay_{name} {kind}");
+        let _ = writeln!(
+            s,
+            "warpzone_replay_{name}{{selector=\"{selector}\"}} {value}"
+        );
+    };
+    metric(
+        "size",
+        "gauge",
+        "Transitions in the table.",
+        info.size as f64,
+    );
+    metric(
+        "capacity",
+        "gauge",
+        "Most transitions the table holds.",
+        info.capacity as f64,
+    );
+    metric(
+        "bytes",
+        "gauge",
+        "Bytes of frames and item bookkeeping.",
+        info.bytes as f64,
+    );
+    metric(
+        "byte_budget",
+        "gauge",
+        "Most bytes the table may use.",
+        info.byte_budget as f64,
+    );
+    metric(
+        "bytes_per_transition",
+        "gauge",
+        "Bytes per stored transition.",
+        info.bytes_per_transition(),
+    );
+    metric(
+        "frames",
+        "gauge",
+        "Distinct frames stored.",
+        info.frames as f64,
+    );
+    metric(
+        "inserts_total",
+        "counter",
+        "Transitions inserted.",
+        info.inserts_total as f64,
+    );
+    metric(
+        "samples_total",
+        "counter",
+        "Transitions sampled.",
+        info.samples_total as f64,
+    );
+    metric(
+        "evictions_total",
+        "counter",
+        "Transitions evicted (FIFO).",
+        info.evictions_total as f64,
+    );
+    metric(
+        "inserts_per_second",
+        "gauge",
+        "Transitions inserted per second, last second.",
+        rates.inserts_per_s,
+    );
+    metric(
+        "samples_per_second",
+        "gauge",
+        "Transitions sampled per second, last second.",
+        rates.samples_per_s,
+    );
+    metric(
+        "insert_blocked_seconds_total",
+        "counter",
+        "Time inserts waited on the rate limiter.",
+        info.insert_blocked.as_secs_f64(),
+    );
+    metric(
+        "sample_blocked_seconds_total",
+        "counter",
+        "Time samples waited on the rate limiter.",
+        info.sample_blocked.as_secs_f64(),
+    );
+    metric(
+        "inserts_waiting",
+        "gauge",
+        "Insert calls waiting on the rate limiter now.",
+        info.inserts_waiting as f64,
+    );
+    metric(
+        "samples_waiting",
+        "gauge",
+        "Sample calls waiting on the rate limiter now.",
+        info.samples_waiting as f64,
+    );
+    metric(
+        "open_streams",
+        "gauge",
+        "Env streams with an open episode.",
+        info.open_streams as f64,
+    );
+    metric(
+        "abandoned_steps_total",
+        "counter",
+        "Pending steps dropped by episodes that never ended.",
+        info.abandoned_steps as f64,
+    );
+    metric(
+        "priority_max",
+        "gauge",
+        "Largest priority seen (new items without one get it).",
+        info.priority_max,
+    );
+    metric(
+        "priority_mean",
+        "gauge",
+        "Mean priority of stored items.",
+        info.priority_mean,
+    );
+    metric(
+        "restored_items",
+        "gauge",
+        "Transitions restored from the checkpoint at start.",
+        info.restored_items as f64,
+    );
+    metric(
+        "checkpoints_total",
+        "counter",
+        "Checkpoints written.",
+        info.checkpoints_total as f64,
+    );
+    s
+}
+
+/// Serves `/metrics` until the task is dropped.
+pub async fn serve_metrics(listener: TcpListener, table: Arc<Table>, rates: Arc<Mutex<Rates>>) {
+    loop {
+        let Ok((mut sock, _)) = listener.accept().await else {
+            continue;
+        };
+        let table = table.clone();
+        let rates = rates.clone();
+        tokio::spawn(async move {
+            let mut buf = vec![0u8; 8192];
+            let mut len = 0;
+            let read = tokio::time::timeout(Duration::from_secs(5), async {
+                while len < buf.len() {
+                    let n = sock.read(&mut buf[len..]).await?;
+                    if n == 0 {
+                        break;
+                    }
+                    len += n;
+                    if buf[..len].windows(4).any(|w| w == b"\r\n\r\n") {
+                        break;
+                    }
+                }
+                Ok::<_, std::io::Error>(())
+            })
+            .await;
+            if !matches!(read, Ok(Ok(()))) {
+                return;
+            }
+            let head = String::from_utf8_lossy(&buf[..len]);
+            let path = head.split_whitespace().nth(1).unwrap_or("");
+            let (status, body) = if head.starts_with("GET ")
+                && (path == "/metrics" || path.starts_with("/metrics?"))
+            {
+                let info = table.info();
+                let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
+                ("200 OK", render(&info, r, table.selector_kind().name()))
+            } else {
+                (
+                    "404 Not Found",
+                    "only GET /metrics is served here\n".to_string(),
+                )
+            };
+            let resp = format!(
+                "HTTP/1.1 {status}\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                body.len()
+            );
+            let _ = sock.write_all(resp.as_bytes()).await;
+            let _ = sock.shutdown().await;
+        });
+    }
+}

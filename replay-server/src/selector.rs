@@ -1,0 +1,349 @@
+//! Which item a sample picks: prioritised (sum-tree over `priority^alpha`), uniform, or FIFO
+//! (oldest first). Selectors are keyed by the table's u64 item keys, never by slot, so a late
+//! priority update cannot land on an item that replaced an evicted one.
+
+use std::collections::{BTreeSet, HashMap};
+
+use crate::rng::Rng;
+use crate::sumtree::SumTree;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SelectorKind {
+    Prioritized,
+    Uniform,
+    Fifo,
+}
+
+impl SelectorKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SelectorKind::Prioritized => "prioritized",
+            SelectorKind::Uniform => "uniform",
+            SelectorKind::Fifo => "fifo",
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SelectorError {
+    #[error("key {0} is already in the selector; keys must be unique")]
+    DuplicateKey(u64),
+    #[error("key {0} is not in the selector; it was never inserted or has been removed")]
+    UnknownKey(u64),
+    #[error("priority {0} is not a finite non-negative number; send priorities >= 0")]
+    BadPriority(f64),
+    #[error("nothing to sample: the selector is empty or every priority is zero")]
+    Empty,
+}
+
+/// One pick: the key and the probability it had of being picked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pick {
+    pub key: u64,
+    pub probability: f64,
+}
+
+#[derive(Debug)]
+pub enum Selector {
+    Prioritized(Prioritized),
+    Uniform(Uniform),
+    Fifo(Fifo),
+}
+
+impl Selector {
+    pub fn new(kind: SelectorKind, alpha: f64, capacity: usize) -> Self {
+        match kind {
+            SelectorKind::Prioritized => Selector::Prioritized(Prioritized::new(alpha, capacity)),
+            SelectorKind::Uniform => Selector::Uniform(Uniform::default()),
+            SelectorKind::Fifo => Selector::Fifo(Fifo::default()),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        match self {
+            Selector::Prioritized(s) => s.len(),
+            Selector::Uniform(s) => s.keys.len(),
+            Selector::Fifo(s) => s.keys.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn insert(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
+        check_priority(priority)?;
+        match self {
+            Selector::Prioritized(s) => s.insert(key, priority),
+            Selector::Uniform(s) => s.insert(key),
+            Selector::Fifo(s) => {
+                if s.keys.insert(key) {
+                    Ok(())
+                } else {
+                    Err(SelectorError::DuplicateKey(key))
+                }
+            }
+        }
+    }
+
+    pub fn update(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
+        check_priority(priority)?;
+        match self {
+            Selector::Prioritized(s) => s.update(key, priority),
+            Selector::Uniform(s) => {
+                if s.slot.contains_key(&key) {
+                    Ok(())
+                } else {
+                    Err(SelectorError::UnknownKey(key))
+                }
+            }
+            Selector::Fifo(s) => {
+                if s.keys.contains(&key) {
+                    Ok(())
+                } else {
+                    Err(SelectorError::UnknownKey(key))
+                }
+            }
+        }
+    }
+
+    pub fn remove(&mut self, key: u64) -> Result<(), SelectorError> {
+        match self {
+            Selector::Prioritized(s) => s.remove(key),
+            Selector::Uniform(s) => s.remove(key),
+            Selector::Fifo(s) => {
+                if s.keys.remove(&key) {
+                    Ok(())
+                } else {
+                    Err(SelectorError::UnknownKey(key))
+                }
+            }
+        }
+    }
+
+    pub fn sample(&self, rng: &mut Rng) -> Result<Pick, SelectorError> {
+        match self {
+            Selector::Prioritized(s) => s.sample(rng),
+            Selector::Uniform(s) => {
+                if s.keys.is_empty() {
+                    return Err(SelectorError::Empty);
+                }
+                let key = s.keys[rng.below(s.keys.len())];
+                Ok(Pick {
+                    key,
+                    probability: 1.0 / s.keys.len() as f64,
+                })
+            }
+            Selector::Fifo(s) => {
+                let key = *s.keys.first().ok_or(SelectorError::Empty)?;
+                Ok(Pick {
+                    key,
+                    probability: 1.0,
+                })
+            }
+        }
+    }
+}
+
+fn check_priority(p: f64) -> Result<(), SelectorError> {
+    if p.is_finite() && p >= 0.0 {
+        Ok(())
+    } else {
+        Err(SelectorError::BadPriority(p))
+    }
+}
+
+/// Dense slots in a sum-tree; removal moves the last slot into the hole so the tree stays
+/// as small as the table.
+#[derive(Debug)]
+pub struct Prioritized {
+    alpha: f64,
+    tree: SumTree,
+    slot_of: HashMap<u64, usize>,
+    key_at: Vec<u64>,
+}
+
+impl Prioritized {
+    pub fn new(alpha: f64, capacity: usize) -> Self {
+        Prioritized {
+            alpha,
+            tree: SumTree::new(capacity.min(1 << 20)),
+            slot_of: HashMap::new(),
+            key_at: Vec::new(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.key_at.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.key_at.is_empty()
+    }
+
+    /// Sum of `priority^alpha` over all items.
+    pub fn total(&self) -> f64 {
+        self.tree.total()
+    }
+
+    fn weight(&self, priority: f64) -> f64 {
+        if self.alpha == 1.0 {
+            priority
+        } else {
+            priority.powf(self.alpha)
+        }
+    }
+
+    pub fn insert(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
+        if self.slot_of.contains_key(&key) {
+            return Err(SelectorError::DuplicateKey(key));
+        }
+        let slot = self.key_at.len();
+        if slot >= self.tree.capacity() {
+            self.tree.grow(slot + 1);
+        }
+        let w = self.weight(priority);
+        self.tree
+            .set(slot, w)
+            .map_err(|_| SelectorError::BadPriority(priority))?;
+        self.slot_of.insert(key, slot);
+        self.key_at.push(key);
+        Ok(())
+    }
+
+    pub fn update(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
+        let slot = *self
+            .slot_of
+            .get(&key)
+            .ok_or(SelectorError::UnknownKey(key))?;
+        let w = self.weight(priority);
+        self.tree
+            .set(slot, w)
+            .map_err(|_| SelectorError::BadPriority(priority))
+    }
+
+    pub fn remove(&mut self, key: u64) -> Result<(), SelectorError> {
+        let slot = self
+            .slot_of
+            .remove(&key)
+            .ok_or(SelectorError::UnknownKey(key))?;
+        let last = self.key_at.len() - 1;
+        if slot != last {
+            let moved = self.key_at[last];
+            let w = self.tree.get(last);
+            self.key_at[slot] = moved;
+            self.slot_of.insert(moved, slot);
+            // Slots are always in range here, so these cannot fail.
+            let _ = self.tree.set(slot, w);
+        }
+        let _ = self.tree.set(last, 0.0);
+        self.key_at.pop();
+        if self.key_at.is_empty() {
+            // Clear whatever rounding residue the incremental sums hold.
+            self.tree.rebuild();
+        }
+        Ok(())
+    }
+
+    pub fn sample(&self, rng: &mut Rng) -> Result<Pick, SelectorError> {
+        let total = self.tree.total();
+        let slot = self.tree.find(rng.next_f64()).ok_or(SelectorError::Empty)?;
+        let key = *self.key_at.get(slot).ok_or(SelectorError::Empty)?;
+        // Incremental sums can sit a rounding error below a leaf; a probability stays <= 1.
+        Ok(Pick {
+            key,
+            probability: (self.tree.get(slot) / total).min(1.0),
+        })
+    }
+
+    /// The weight the tree holds for `key` (`priority^alpha`), for tests and stats.
+    pub fn weight_of(&self, key: u64) -> Option<f64> {
+        self.slot_of.get(&key).map(|&s| self.tree.get(s))
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct Uniform {
+    keys: Vec<u64>,
+    slot: HashMap<u64, usize>,
+}
+
+impl Uniform {
+    fn insert(&mut self, key: u64) -> Result<(), SelectorError> {
+        if self.slot.contains_key(&key) {
+            return Err(SelectorError::DuplicateKey(key));
+        }
+        self.slot.insert(key, self.keys.len());
+        self.keys.push(key);
+        Ok(())
+    }
+
+    fn remove(&mut self, key: u64) -> Result<(), SelectorError> {
+        let slot = self
+            .slot
+            .remove(&key)
+            .ok_or(SelectorError::UnknownKey(key))?;
+        self.keys.swap_remove(slot);
+        if let Some(&moved) = self.keys.get(slot) {
+            self.slot.insert(moved, slot);
+        }
+        Ok(())
+    }
+}
+
+/// Keys in order; item keys grow monotonically, so the smallest key is the oldest item.
+#[derive(Debug, Default)]
+pub struct Fifo {
+    keys: BTreeSet<u64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fifo_picks_oldest_and_uniform_is_flat() {
+        let mut rng = Rng::new(1);
+        let mut f = Selector::new(SelectorKind::Fifo, 1.0, 8);
+        for k in [5, 3, 9] {
+            f.insert(k, 1.0).unwrap();
+        }
+        assert_eq!(f.sample(&mut rng).unwrap().key, 3);
+        f.remove(3).unwrap();
+        assert_eq!(f.sample(&mut rng).unwrap().key, 5);
+
+        let mut u = Selector::new(SelectorKind::Uniform, 1.0, 8);
+        for k in 0..4 {
+            u.insert(k, 0.0).unwrap();
+        }
+        u.remove(1).unwrap();
+        let p = u.sample(&mut rng).unwrap();
+        assert!(p.key != 1);
+        assert!((p.probability - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(u.remove(1), Err(SelectorError::UnknownKey(1)));
+    }
+
+    #[test]
+    fn prioritized_applies_alpha_and_rejects_bad_input() {
+        let mut p = Prioritized::new(0.5, 4);
+        p.insert(10, 4.0).unwrap();
+        assert_eq!(p.weight_of(10), Some(2.0));
+        assert_eq!(p.insert(10, 1.0), Err(SelectorError::DuplicateKey(10)));
+        assert_eq!(p.update(11, 1.0), Err(SelectorError::UnknownKey(11)));
+        let mut s = Selector::Prioritized(p);
+        assert!(matches!(
+            s.update(10, f64::NAN),
+            Err(SelectorError::BadPriority(_))
+        ));
+        assert!(matches!(
+            s.insert(12, f64::INFINITY),
+            Err(SelectorError::BadPriority(_))
+        ));
+        // Growing past the initial capacity keeps working.
+        for k in 100..200 {
+            s.insert(k, 1.0).unwrap();
+        }
+        assert_eq!(s.len(), 101);
+    }
+}

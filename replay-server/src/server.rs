@@ -1,0 +1,525 @@
+//! The gRPC face of the table: insert/sample streams, priority updates, info, checkpoints,
+//! the standard health service, protocol-version checks and message-size limits, plus the
+//! periodic checkpoint and metrics tasks. All errors become a `tonic::Status` in one place:
+//! `impl From<ServiceError> for Status`.
+
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::net::TcpListener;
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tonic::{Request, Response, Status, Streaming};
+use warpzone_proto::v1::replay_server::{Replay, ReplayServer};
+use warpzone_proto::v1::{self};
+use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
+
+use crate::checkpoint::{self, CheckpointError, Written};
+use crate::chunk::{Chunk, ChunkError, ChunkLimits};
+use crate::config::{ConfigError, ReplayConfig};
+use crate::metrics::{self, Rates};
+use crate::table::{Table, TableError};
+
+/// Largest message the server sends (sample batches).
+const MAX_ENCODED_BYTES: usize = 256 << 20;
+/// Acks an insert stream may have unread before the server stops reading its chunks.
+const ACK_BUFFER: usize = 16;
+/// Items copied per lock hold while checkpointing.
+const SNAPSHOT_SLICE: usize = 4096;
+
+/// Everything that can go wrong serving a request; mapped to a `Status` in one place.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Chunk(#[from] ChunkError),
+    #[error(transparent)]
+    Table(#[from] TableError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("insert request has no chunk; set InsertRequest.chunk")]
+    MissingChunk,
+    #[error("checkpoints are disabled; set checkpoint.dir in the replay config")]
+    NoCheckpointDir,
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    #[error("a worker task failed: {0}")]
+    Worker(String),
+}
+
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Status {
+        let msg = e.to_string();
+        match e {
+            ServiceError::Chunk(_) | ServiceError::MissingChunk => Status::invalid_argument(msg),
+            ServiceError::Table(t) => match t {
+                TableError::Shape { .. }
+                | TableError::Inconsistent(_)
+                | TableError::BatchSize(_)
+                | TableError::Beta(_)
+                | TableError::UpdateLength { .. }
+                | TableError::BadPriority { .. } => Status::invalid_argument(msg),
+                TableError::UnknownKey { .. } => Status::not_found(msg),
+                TableError::OutOfOrder { .. } | TableError::UnknownStream { .. } => {
+                    Status::failed_precondition(msg)
+                }
+                TableError::Timeout { .. } => Status::deadline_exceeded(msg),
+                TableError::Cancelled => Status::cancelled(msg),
+                TableError::Closed => Status::unavailable(msg),
+                TableError::Internal(_) => Status::internal(msg),
+            },
+            ServiceError::Checkpoint(_) | ServiceError::Worker(_) => Status::internal(msg),
+            ServiceError::NoCheckpointDir => Status::failed_precondition(msg),
+            ServiceError::ShuttingDown => Status::unavailable(msg),
+        }
+    }
+}
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("invalid replay config: {0}")]
+    Config(#[from] ConfigError),
+    #[error("cannot restore the replay checkpoint: {0}")]
+    Restore(#[from] CheckpointError),
+    #[error("cannot load the checkpoint into the table: {0}")]
+    Load(#[from] TableError),
+    #[error("cannot bind the metrics address {addr}: {source}")]
+    MetricsBind {
+        addr: std::net::SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("gRPC transport failed: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    #[error("a startup task failed: {0}")]
+    Worker(String),
+}
+
+/// What a server run did, returned when it stops.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServeSummary {
+    pub restored_items: u64,
+    pub final_checkpoint: Option<Written>,
+}
+
+struct Shared {
+    table: Arc<Table>,
+    limits: ChunkLimits,
+    checkpoint_dir: Option<PathBuf>,
+    /// One checkpoint at a time.
+    checkpointing: tokio::sync::Mutex<()>,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl Shared {
+    async fn checkpoint(&self) -> Result<(Written, Duration), ServiceError> {
+        let dir = self
+            .checkpoint_dir
+            .clone()
+            .ok_or(ServiceError::NoCheckpointDir)?;
+        let _one = self.checkpointing.lock().await;
+        let table = self.table.clone();
+        let start = Instant::now();
+        let written = tokio::task::spawn_blocking(move || {
+            let snap = table.snapshot(SNAPSHOT_SLICE);
+            let w = checkpoint::write(&dir, &snap)?;
+            table.note_checkpoint();
+            Ok::<_, CheckpointError>(w)
+        })
+        .await
+        .map_err(|e| ServiceError::Worker(e.to_string()))??;
+        let took = start.elapsed();
+        tracing::info!(items = written.items, bytes = written.bytes, secs = took.as_secs_f64(), path = %written.path.display(), "replay checkpoint written");
+        Ok((written, took))
+    }
+}
+
+#[derive(Clone)]
+pub struct ReplayService {
+    shared: Arc<Shared>,
+}
+
+fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
+    let got = req
+        .metadata()
+        .get(PROTOCOL_HEADER)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned);
+    match got {
+        Some(v) if v.trim() == PROTOCOL_VERSION.to_string() => Ok(req),
+        Some(v) => Err(Status::failed_precondition(format!(
+            "client speaks warpzone protocol {v} but this server speaks {PROTOCOL_VERSION}; run matching warpzone versions"
+        ))),
+        None => Err(Status::failed_precondition(format!(
+            "request lacks the {PROTOCOL_HEADER} header; this server speaks warpzone protocol {PROTOCOL_VERSION}, use warpzone_replay::client"
+        ))),
+    }
+}
+
+#[tonic::async_trait]
+impl Replay for ReplayService {
+    type InsertStream = ReceiverStream<Result<v1::InsertResponse, Status>>;
+    type SampleStream = ReceiverStream<Result<v1::SampleResponse, Status>>;
+
+    async fn insert(
+        &self,
+        request: Request<Streaming<v1::InsertRequest>>,
+    ) -> Result<Response<Self::InsertStream>, Status> {
+        let mut inbound = request.into_inner();
+        // Bounded: if the actor stops reading acks, this task stops reading chunks, HTTP/2
+        // flow control fills up and the actor's sends wait.
+        let (tx, rx) = mpsc::channel(ACK_BUFFER);
+        let shared = self.shared.clone();
+        tokio::spawn(async move {
+            let mut shutdown = shared.shutdown.clone();
+            let never = Arc::new(AtomicBool::new(false));
+            loop {
+                let msg = tokio::select! {
+                    m = inbound.message() => m,
+                    _ = stopped(&mut shutdown) => {
+                        let _ = tx.send(Err(ServiceError::ShuttingDown.into())).await;
+                        break;
+                    }
+                };
+                let req = match msg {
+                    Ok(Some(r)) => r,
+                    Ok(None) => break,
+                    Err(status) => {
+                        tracing::debug!(%status, "insert stream ended with an error");
+                        let _ = tx.send(Err(status)).await;
+                        break;
+                    }
+                };
+                let table = shared.table.clone();
+                let limits = shared.limits;
+                let cancel = never.clone();
+                let result = tokio::task::spawn_blocking(move || {
+                    let proto = req.chunk.ok_or(ServiceError::MissingChunk)?;
+                    let chunk = Chunk::from_proto(proto, &limits)?;
+                    Ok::<_, ServiceError>(table.insert(chunk, &cancel)?)
+                })
+                .await
+                .map_err(|e| ServiceError::Worker(e.to_string()))
+                .and_then(|r| r);
+                match result {
+                    Ok(ack) => {
+                        let resp = v1::InsertResponse {
+                            stream_id: ack.stream_id,
+                            episode_id: ack.episode_id,
+                            next_step: ack.next_step,
+                            items_created: ack.items_created,
+                        };
+                        if tx.send(Ok(resp)).await.is_err() {
+                            break;
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "insert refused");
+                        let _ = tx.send(Err(e.into())).await;
+                        break;
+                    }
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn sample(
+        &self,
+        request: Request<v1::SampleRequest>,
+    ) -> Result<Response<Self::SampleStream>, Status> {
+        let r = request.into_inner();
+        let batch_size = r.batch_size as usize;
+        if batch_size == 0 || batch_size > crate::table::MAX_BATCH {
+            return Err(ServiceError::from(TableError::BatchSize(batch_size)).into());
+        }
+        if !r.beta.is_finite() || r.beta < 0.0 {
+            return Err(ServiceError::from(TableError::Beta(r.beta)).into());
+        }
+        let prefetch = if r.prefetch == 0 {
+            2
+        } else {
+            r.prefetch.min(64) as usize
+        };
+        let timeout = (r.timeout_ms > 0).then(|| Duration::from_millis(u64::from(r.timeout_ms)));
+        let (tx, rx) = mpsc::channel(prefetch);
+        let shared = self.shared.clone();
+        let beta = r.beta;
+        tokio::spawn(async move {
+            let cancel = Arc::new(AtomicBool::new(false));
+            loop {
+                // Only start a batch when there is room for it: at most `prefetch` wait.
+                let Ok(permit) = tx.reserve().await else {
+                    break;
+                };
+                let table = shared.table.clone();
+                let c = cancel.clone();
+                let mut job = tokio::task::spawn_blocking(move || {
+                    table.sample(batch_size, beta, timeout, &c)
+                });
+                let result = tokio::select! {
+                    r = &mut job => r,
+                    _ = tx.closed() => {
+                        // The learner hung up while we waited on the rate limiter.
+                        cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+                        let _ = job.await;
+                        break;
+                    }
+                };
+                match result {
+                    Ok(Ok(batch)) => permit.send(Ok(batch.into_proto())),
+                    Ok(Err(e)) => {
+                        permit.send(Err(ServiceError::from(e).into()));
+                        break;
+                    }
+                    Err(e) => {
+                        permit.send(Err(ServiceError::Worker(e.to_string()).into()));
+                        break;
+                    }
+                }
+            }
+        });
+        Ok(Response::new(ReceiverStream::new(rx)))
+    }
+
+    async fn update_priorities(
+        &self,
+        request: Request<v1::UpdatePrioritiesRequest>,
+    ) -> Result<Response<v1::UpdatePrioritiesResponse>, Status> {
+        let r = request.into_inner();
+        let out = self
+            .shared
+            .table
+            .update_priorities(&r.keys, &r.priorities)
+            .map_err(ServiceError::from)?;
+        Ok(Response::new(v1::UpdatePrioritiesResponse {
+            updated: out.updated,
+            skipped_removed: out.skipped_removed,
+        }))
+    }
+
+    async fn info(
+        &self,
+        _request: Request<v1::InfoRequest>,
+    ) -> Result<Response<v1::InfoResponse>, Status> {
+        let t = &self.shared.table;
+        let i = t.info();
+        let shape = t.shape();
+        let (n_step, gamma) = t.n_step_gamma();
+        Ok(Response::new(v1::InfoResponse {
+            size: i.size,
+            capacity: i.capacity,
+            bytes: i.bytes,
+            byte_budget: i.byte_budget,
+            bytes_per_transition: i.bytes_per_transition(),
+            inserts_total: i.inserts_total,
+            samples_total: i.samples_total,
+            evictions_total: i.evictions_total,
+            next_key: i.next_key,
+            open_streams: i.open_streams,
+            insert_blocked_seconds: i.insert_blocked.as_secs_f64(),
+            sample_blocked_seconds: i.sample_blocked.as_secs_f64(),
+            restored_items: i.restored_items,
+            priority_max: i.priority_max,
+            priority_mean: i.priority_mean,
+            selector: t.selector_kind().name().to_string(),
+            n_step: n_step as u32,
+            gamma,
+            stack: shape.stack as u32,
+            height: shape.height as u32,
+            width: shape.width as u32,
+            checkpoints_total: i.checkpoints_total,
+            protocol_version: PROTOCOL_VERSION,
+            inserts_waiting: i.inserts_waiting,
+            samples_waiting: i.samples_waiting,
+        }))
+    }
+
+    async fn checkpoint(
+        &self,
+        _request: Request<v1::CheckpointRequest>,
+    ) -> Result<Response<v1::CheckpointResponse>, Status> {
+        let (w, took) = self.shared.checkpoint().await?;
+        Ok(Response::new(v1::CheckpointResponse {
+            path: w.path.display().to_string(),
+            items: w.items,
+            frames: w.frames,
+            bytes: w.bytes,
+            seconds: took.as_secs_f64(),
+        }))
+    }
+}
+
+/// Serves the replay service on `listener` until `shutdown` resolves, with `/metrics` on
+/// `config.metrics_addr` when set.
+pub async fn serve(
+    config: ReplayConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<ServeSummary, ServerError> {
+    let metrics = match config.metrics_addr {
+        Some(addr) => Some(
+            TcpListener::bind(addr)
+                .await
+                .map_err(|source| ServerError::MetricsBind { addr, source })?,
+        ),
+        None => None,
+    };
+    serve_with(config, listener, metrics, shutdown).await
+}
+
+/// [`serve`] with the metrics listener passed in (tests bind it to port 0).
+pub async fn serve_with(
+    config: ReplayConfig,
+    listener: TcpListener,
+    metrics_listener: Option<TcpListener>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<ServeSummary, ServerError> {
+    config.validate()?;
+    let table = Arc::new(Table::new(&config));
+    let mut restored_items = 0;
+    if let (Some(dir), true) = (config.checkpoint.dir.clone(), config.checkpoint.restore) {
+        let t = table.clone();
+        let report = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
+            match checkpoint::read(&dir)? {
+                Some(snap) => Ok(Some(t.restore(snap)?)),
+                None => Ok(None),
+            }
+        })
+        .await
+        .map_err(|e| ServerError::Worker(e.to_string()))??;
+        if let Some(r) = report {
+            restored_items = r.items;
+            tracing::info!(
+                items = r.items,
+                frames = r.frames,
+                skipped = r.skipped,
+                "restored replay checkpoint"
+            );
+        }
+    }
+
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let shared = Arc::new(Shared {
+        table: table.clone(),
+        limits: ChunkLimits {
+            height: config.obs.height as u32,
+            width: config.obs.width as u32,
+            max_steps: config.max_chunk_steps,
+        },
+        checkpoint_dir: config.checkpoint.dir.clone(),
+        checkpointing: tokio::sync::Mutex::new(()),
+        shutdown: shutdown_rx.clone(),
+    });
+
+    let rates = Arc::new(Mutex::new(Rates::default()));
+    let mut background = Vec::new();
+    background.push(tokio::spawn(track_rates(
+        table.clone(),
+        rates.clone(),
+        shutdown_rx.clone(),
+    )));
+    if let Some(l) = metrics_listener {
+        background.push(tokio::spawn(metrics::serve_metrics(
+            l,
+            table.clone(),
+            rates.clone(),
+        )));
+    }
+    if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
+        let shared = shared.clone();
+        let period = Duration::from_secs(config.checkpoint.period_s);
+        let mut stop = shutdown_rx.clone();
+        background.push(tokio::spawn(async move {
+            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => {
+                        if let Err(e) = shared.checkpoint().await {
+                            tracing::error!(error = %e, "periodic replay checkpoint failed");
+                        }
+                    }
+                    _ = stopped(&mut stop) => break,
+                }
+            }
+        }));
+    }
+
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter.set_serving::<ReplayServer<ReplayService>>().await;
+    let service = ReplayServer::new(ReplayService {
+        shared: shared.clone(),
+    })
+    .max_decoding_message_size(config.max_message_bytes)
+    .max_encoding_message_size(MAX_ENCODED_BYTES);
+    let service = tonic::service::interceptor::InterceptedService::new(service, check_protocol);
+
+    let stop_table = table.clone();
+    let signal = async move {
+        shutdown.await;
+        tracing::info!("replay server shutting down");
+        // Wake rate-limiter waiters and end open streams so graceful shutdown can finish.
+        let _ = shutdown_tx.send(true);
+        stop_table.close();
+        reporter
+            .set_not_serving::<ReplayServer<ReplayService>>()
+            .await;
+    };
+    let result = tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .initial_stream_window_size(Some(8 << 20))
+        .initial_connection_window_size(Some(16 << 20))
+        .add_service(health)
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), signal)
+        .await;
+    for task in background {
+        task.abort();
+    }
+    result?;
+
+    let final_checkpoint = if config.checkpoint.dir.is_some() {
+        match shared.checkpoint().await {
+            Ok((w, _)) => Some(w),
+            Err(e) => {
+                tracing::error!(error = %e, "final replay checkpoint failed");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    Ok(ServeSummary {
+        restored_items,
+        final_checkpoint,
+    })
+}
+
+async fn track_rates(table: Arc<Table>, rates: Arc<Mutex<Rates>>, mut stop: watch::Receiver<bool>) {
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    let mut last = table.info();
+    let mut last_t = Instant::now();
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stopped(&mut stop) => break,
+        }
+        let now = table.info();
+        let dt = last_t.elapsed().as_secs_f64().max(1e-9);
+        last_t = Instant::now();
+        let r = Rates {
+            inserts_per_s: (now.inserts_total - last.inserts_total) as f64 / dt,
+            samples_per_s: (now.samples_total - last.samples_total) as f64 / dt,
+        };
+        *rates.lock().unwrap_or_else(|e| e.into_inner()) = r;
+        last = now;
+    }
+}
+
+/// Resolves once shutdown has been signalled (the watch guard is dropped before returning so
+/// the future stays `Send`).
+async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|s| *s).await;
+}

@@ -1,0 +1,995 @@
+//! The replay table: items keyed by monotonically increasing u64 keys, their frames, the
+//! selector, FIFO eviction, the rate limiter and the per-stream assembly of n-step
+//! transitions. Plain threads-and-locks code (no async): callers that must not block run it
+//! on a blocking thread.
+//!
+//! Where n-step is computed: here, on the server. Actors send per-step rewards and flags;
+//! each stream keeps its last steps pending until the `n` following steps or the episode's
+//! end have arrived, then [`warpzone_common::nstep::n_step_return`] turns them into one
+//! transition (return, discount = gamma^m or 0 on termination, obs at t, next obs at t+m).
+//! A transition never spans two episodes, and stacks of an episode's first steps are padded
+//! with its reset frame. Steps still pending when a stream starts a new episode without
+//! ending the old one are dropped (counted as `abandoned_steps`).
+
+use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use warpzone_common::batch::ObsShape;
+use warpzone_common::nstep::{StepEnd, n_step_return};
+
+use crate::batch::CompressedBatch;
+use crate::chunk::Chunk;
+use crate::config::ReplayConfig;
+use crate::frames::FrameStore;
+use crate::rate_limiter::{RateLimiter, RateLimiterCounts};
+use crate::rng::Rng;
+use crate::selector::{Selector, SelectorError, SelectorKind};
+
+/// Largest batch one sample request may ask for.
+pub const MAX_BATCH: usize = 16_384;
+
+/// Bookkeeping bytes charged per item besides its frame ids: the item itself, its entries in
+/// the item map, FIFO order and selector (map entry, slot, sum-tree leaf and parent).
+const ITEM_OVERHEAD_BYTES: usize = std::mem::size_of::<Item>() + 112;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TableError {
+    #[error("chunk is {got_h}x{got_w} but the table stores {want_h}x{want_w} frames")]
+    Shape {
+        got_h: u32,
+        got_w: u32,
+        want_h: u32,
+        want_w: u32,
+    },
+    #[error("chunk is inconsistent: {0}; build chunks with Chunk::push_step")]
+    Inconsistent(&'static str),
+    #[error(
+        "stream {stream} sent episode {episode} from step {got}, but the server expects episode \
+         {want_episode} from step {want_step}; send a stream's chunks in order without gaps"
+    )]
+    OutOfOrder {
+        stream: u64,
+        episode: u64,
+        got: u64,
+        want_episode: u64,
+        want_step: u64,
+    },
+    #[error(
+        "stream {stream} continues episode {episode} at step {first_step}, but the server has no \
+         open episode for it (it ended, or the server restarted); start a new episode at step 0"
+    )]
+    UnknownStream {
+        stream: u64,
+        episode: u64,
+        first_step: u64,
+    },
+    #[error("batch_size {0} is out of range; ask for 1..={MAX_BATCH}")]
+    BatchSize(usize),
+    #[error("beta {0} is not a finite number >= 0")]
+    Beta(f64),
+    #[error("update has {keys} keys but {priorities} priorities; send one priority per key")]
+    UpdateLength { keys: usize, priorities: usize },
+    #[error("priority {value} for key {key} is not a finite number >= 0")]
+    BadPriority { key: u64, value: f64 },
+    #[error(
+        "key {key} was never issued by this table (next key is {next_key}); send keys from sampled batches"
+    )]
+    UnknownKey { key: u64, next_key: u64 },
+    #[error("waited {waited_ms} ms for the rate limiter: {reason}")]
+    Timeout { waited_ms: u64, reason: String },
+    #[error("the request was cancelled while waiting for the rate limiter")]
+    Cancelled,
+    #[error("the table is shutting down")]
+    Closed,
+    #[error("internal table invariant broken: {0}")]
+    Internal(String),
+}
+
+impl From<SelectorError> for TableError {
+    fn from(e: SelectorError) -> Self {
+        TableError::Internal(e.to_string())
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Item {
+    /// Frame ids of positions t+1-stack ..= t+m: obs is the first `stack`, next obs the last.
+    frames: Box<[u64]>,
+    action: u32,
+    ret: f32,
+    discount: f32,
+    policy_version: u64,
+    priority: f64,
+    times_sampled: u32,
+}
+
+#[derive(Debug)]
+struct Pending {
+    t: u64,
+    action: u32,
+    reward: f32,
+    end: StepEnd,
+    policy_version: u64,
+    priority: Option<f32>,
+}
+
+/// An open episode of one env stream.
+#[derive(Debug)]
+struct Stream {
+    episode_id: u64,
+    next_step: u64,
+    /// Frame ids of positions `window_base..`; position 0 is the reset frame, position p+1
+    /// the frame after step p. Each id here holds one reference.
+    window: VecDeque<u64>,
+    window_base: u64,
+    pending: VecDeque<Pending>,
+}
+
+/// What the table accepted from one chunk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InsertAck {
+    pub stream_id: u64,
+    pub episode_id: u64,
+    /// Every step of the episode below this index is stored.
+    pub next_step: u64,
+    pub items_created: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UpdateOutcome {
+    pub updated: u64,
+    /// Keys issued once but removed since (evicted, sampled out): normal for late updates.
+    pub skipped_removed: u64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TableInfo {
+    pub size: u64,
+    pub capacity: u64,
+    pub bytes: u64,
+    pub byte_budget: u64,
+    pub frames: u64,
+    pub inserts_total: u64,
+    pub samples_total: u64,
+    pub evictions_total: u64,
+    pub abandoned_steps: u64,
+    pub next_key: u64,
+    pub open_streams: u64,
+    pub insert_blocked: Duration,
+    pub sample_blocked: Duration,
+    pub restored_items: u64,
+    pub priority_max: f64,
+    pub priority_mean: f64,
+    pub checkpoints_total: u64,
+    /// Insert calls waiting on the rate limiter right now.
+    pub inserts_waiting: u64,
+    /// Sample calls waiting on the rate limiter right now.
+    pub samples_waiting: u64,
+}
+
+impl TableInfo {
+    pub fn bytes_per_transition(&self) -> f64 {
+        if self.size == 0 {
+            0.0
+        } else {
+            self.bytes as f64 / self.size as f64
+        }
+    }
+}
+
+/// A table's contents, collected for a checkpoint or read back from one.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Snapshot {
+    pub shape: Option<ObsShape>,
+    pub next_key: u64,
+    pub counts: RateLimiterCounts,
+    pub max_priority: f64,
+    pub frames: Vec<(u64, Bytes)>,
+    pub items: Vec<SnapshotItem>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SnapshotItem {
+    pub key: u64,
+    pub frames: Vec<u64>,
+    pub action: u32,
+    pub ret: f32,
+    pub discount: f32,
+    pub policy_version: u64,
+    pub priority: f64,
+    pub times_sampled: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RestoreReport {
+    pub items: u64,
+    pub frames: u64,
+    /// Items dropped because they referenced frames the snapshot lacks or did not fit.
+    pub skipped: u64,
+}
+
+#[derive(Debug, Default)]
+struct Stats {
+    inserts_total: u64,
+    samples_total: u64,
+    evictions_total: u64,
+    abandoned_steps: u64,
+    insert_blocked: Duration,
+    sample_blocked: Duration,
+    restored_items: u64,
+    checkpoints_total: u64,
+    inserts_waiting: u64,
+    samples_waiting: u64,
+}
+
+#[derive(Debug)]
+struct State {
+    items: HashMap<u64, Item>,
+    /// Keys in insertion order, possibly holding keys already removed (skipped lazily).
+    order: VecDeque<u64>,
+    selector: Selector,
+    limiter: RateLimiter,
+    frames: FrameStore,
+    streams: HashMap<u64, Stream>,
+    next_key: u64,
+    rng: Rng,
+    max_priority: f64,
+    priority_sum: f64,
+    item_bytes: usize,
+    stats: Stats,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Settings {
+    capacity: usize,
+    byte_budget: u64,
+    shape: ObsShape,
+    n_step: usize,
+    gamma: f64,
+    max_times_sampled: u32,
+    selector: SelectorKind,
+}
+
+#[derive(Debug)]
+pub struct Table {
+    settings: Settings,
+    state: Mutex<State>,
+    insert_cv: Condvar,
+    sample_cv: Condvar,
+    closed: AtomicBool,
+}
+
+enum Waiter {
+    Insert,
+    Sample,
+}
+
+impl Table {
+    pub fn new(config: &ReplayConfig) -> Self {
+        let settings = Settings {
+            capacity: config.capacity,
+            byte_budget: config.byte_budget,
+            shape: config.obs,
+            n_step: config.n_step.max(1) as usize,
+            gamma: config.gamma,
+            max_times_sampled: config.max_times_sampled,
+            selector: config.selector,
+        };
+        let state = State {
+            items: HashMap::new(),
+            order: VecDeque::new(),
+            selector: Selector::new(config.selector, config.alpha, config.capacity),
+            limiter: RateLimiter::new(config.rate_limiter.clone()),
+            frames: FrameStore::default(),
+            streams: HashMap::new(),
+            next_key: 0,
+            rng: Rng::new(config.seed),
+            max_priority: 1.0,
+            priority_sum: 0.0,
+            item_bytes: 0,
+            stats: Stats::default(),
+        };
+        Table {
+            settings,
+            state: Mutex::new(state),
+            insert_cv: Condvar::new(),
+            sample_cv: Condvar::new(),
+            closed: AtomicBool::new(false),
+        }
+    }
+
+    pub fn shape(&self) -> ObsShape {
+        self.settings.shape
+    }
+
+    pub fn selector_kind(&self) -> SelectorKind {
+        self.settings.selector
+    }
+
+    pub fn n_step_gamma(&self) -> (usize, f64) {
+        (self.settings.n_step, self.settings.gamma)
+    }
+
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // A panic while holding the lock would be a bug; the state is still usable for
+        // shutdown and checkpointing, so keep serving rather than cascade panics.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Wakes every waiter with [`TableError::Closed`]; later waits fail at once.
+    pub fn close(&self) {
+        self.closed.store(true, Ordering::SeqCst);
+        let _g = self.lock();
+        self.insert_cv.notify_all();
+        self.sample_cv.notify_all();
+    }
+
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::SeqCst)
+    }
+
+    fn wait<'a>(
+        &self,
+        mut g: MutexGuard<'a, State>,
+        waiter: Waiter,
+        deadline: Option<Instant>,
+        cancel: &AtomicBool,
+    ) -> Result<MutexGuard<'a, State>, TableError> {
+        let ready = |s: &State| match waiter {
+            Waiter::Insert => s.limiter.can_insert(1),
+            Waiter::Sample => s.limiter.can_sample(1),
+        };
+        if self.is_closed() {
+            return Err(TableError::Closed);
+        }
+        if ready(&g) {
+            return Ok(g);
+        }
+        let (cv, other) = match waiter {
+            Waiter::Insert => (&self.insert_cv, &self.sample_cv),
+            Waiter::Sample => (&self.sample_cv, &self.insert_cv),
+        };
+        // Whatever this thread did so far may be what the other side waits for.
+        other.notify_all();
+        let start = Instant::now();
+        let mut counted = start;
+        match waiter {
+            Waiter::Insert => g.stats.inserts_waiting += 1,
+            Waiter::Sample => g.stats.samples_waiting += 1,
+        }
+        let outcome = loop {
+            if self.is_closed() {
+                break Err(TableError::Closed);
+            }
+            if cancel.load(Ordering::Relaxed) {
+                break Err(TableError::Cancelled);
+            }
+            let now = Instant::now();
+            // Wake now and then to notice cancellation, which has no condvar of its own.
+            let mut slice = Duration::from_millis(50);
+            if let Some(d) = deadline {
+                if now >= d {
+                    let reason = g.limiter.explain_sample_block();
+                    let reason = match waiter {
+                        Waiter::Sample => reason,
+                        Waiter::Insert => {
+                            "inserts are ahead of samples beyond the error buffer; sample more"
+                                .into()
+                        }
+                    };
+                    break Err(TableError::Timeout {
+                        waited_ms: start.elapsed().as_millis() as u64,
+                        reason,
+                    });
+                }
+                slice = slice.min(d - now);
+            }
+            g = cv
+                .wait_timeout(g, slice)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+            // Account waiting as it happens, so the metric shows a wait that is still going on.
+            let now = Instant::now();
+            match waiter {
+                Waiter::Insert => g.stats.insert_blocked += now - counted,
+                Waiter::Sample => g.stats.sample_blocked += now - counted,
+            }
+            counted = now;
+            if ready(&g) {
+                break Ok(());
+            }
+        };
+        let now = Instant::now();
+        match waiter {
+            Waiter::Insert => {
+                g.stats.insert_blocked += now - counted;
+                g.stats.inserts_waiting -= 1;
+            }
+            Waiter::Sample => {
+                g.stats.sample_blocked += now - counted;
+                g.stats.samples_waiting -= 1;
+            }
+        }
+        outcome.map(|()| g)
+    }
+
+    /// Stores a chunk, waiting while the rate limiter holds inserts back (until `cancel` or
+    /// [`Table::close`]). A chunk is let in once one insert is allowed; it may then complete
+    /// up to its length in transitions, so the limiter can overshoot by one chunk.
+    pub fn insert(&self, chunk: Chunk, cancel: &AtomicBool) -> Result<InsertAck, TableError> {
+        self.check_chunk(&chunk)?;
+        let g = self.lock();
+        let mut g = self.wait(g, Waiter::Insert, None, cancel)?;
+        let ack = g.apply_chunk(chunk, &self.settings)?;
+        drop(g);
+        if ack.items_created > 0 {
+            self.sample_cv.notify_all();
+        }
+        Ok(ack)
+    }
+
+    fn check_chunk(&self, c: &Chunk) -> Result<(), TableError> {
+        let s = self.settings.shape;
+        if c.height as usize != s.height || c.width as usize != s.width {
+            return Err(TableError::Shape {
+                got_h: c.height,
+                got_w: c.width,
+                want_h: s.height as u32,
+                want_w: s.width as u32,
+            });
+        }
+        let n = c.actions.len();
+        if n == 0 {
+            return Err(TableError::Inconsistent("it has no steps"));
+        }
+        if c.frames.len() != n
+            || c.rewards.len() != n
+            || c.terminated.len() != n
+            || c.truncated.len() != n
+        {
+            return Err(TableError::Inconsistent("per-step fields differ in length"));
+        }
+        if c.priorities.as_ref().is_some_and(|p| p.len() != n) {
+            return Err(TableError::Inconsistent(
+                "priorities differ in length from steps",
+            ));
+        }
+        if c.reset_frame.is_some() != (c.first_step == 0) {
+            return Err(TableError::Inconsistent(
+                "a reset frame belongs exactly to first_step 0",
+            ));
+        }
+        if c.terminated[..n - 1]
+            .iter()
+            .chain(&c.truncated[..n - 1])
+            .any(|&e| e)
+        {
+            return Err(TableError::Inconsistent(
+                "only the last step may end the episode",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Samples `batch_size` transitions, waiting per transition while the rate limiter holds
+    /// samples back, up to `timeout` in all. Importance weights `(N * P(i))^-beta` are
+    /// normalised by the batch's largest, so the largest is 1 (uniform and FIFO give 1).
+    pub fn sample(
+        &self,
+        batch_size: usize,
+        beta: f64,
+        timeout: Option<Duration>,
+        cancel: &AtomicBool,
+    ) -> Result<CompressedBatch, TableError> {
+        if batch_size == 0 || batch_size > MAX_BATCH {
+            return Err(TableError::BatchSize(batch_size));
+        }
+        if !beta.is_finite() || beta < 0.0 {
+            return Err(TableError::Beta(beta));
+        }
+        let deadline = timeout.map(|t| Instant::now() + t);
+        let shape = self.settings.shape;
+        let stack = shape.stack;
+        let mut out = CompressedBatch {
+            shape: Some(shape),
+            ..Default::default()
+        };
+        out.keys.reserve(batch_size);
+        out.obs_frames.reserve(batch_size * stack);
+        out.next_obs_frames.reserve(batch_size * stack);
+        let mut dedup: HashMap<u64, u32> =
+            HashMap::with_capacity(batch_size * (stack + self.settings.n_step));
+        let mut raw_weights = Vec::with_capacity(batch_size);
+        let prioritized = self.settings.selector == SelectorKind::Prioritized;
+
+        let mut g = self.lock();
+        for _ in 0..batch_size {
+            g = self.wait(g, Waiter::Sample, deadline, cancel)?;
+            let s = &mut *g;
+            let pick = s.selector.sample(&mut s.rng)?;
+            let n_items = s.selector.len() as f64;
+            let item = s.items.get_mut(&pick.key).ok_or_else(|| {
+                TableError::Internal(format!("selector picked key {} the table lacks", pick.key))
+            })?;
+            item.times_sampled += 1;
+            let m = item.frames.len().saturating_sub(stack);
+            for (pos, &id) in item.frames.iter().enumerate() {
+                let idx = match dedup.get(&id) {
+                    Some(&i) => i,
+                    None => {
+                        let data = s.frames.get(id).ok_or_else(|| {
+                            TableError::Internal(format!("item {} lost frame {id}", pick.key))
+                        })?;
+                        let i = out.frames.len() as u32;
+                        out.frames.push(data.clone());
+                        dedup.insert(id, i);
+                        i
+                    }
+                };
+                if pos < stack {
+                    out.obs_frames.push(idx);
+                }
+                if pos >= m {
+                    out.next_obs_frames.push(idx);
+                }
+            }
+            out.keys.push(pick.key);
+            out.actions.push(item.action);
+            out.returns.push(item.ret);
+            out.discounts.push(item.discount);
+            out.policy_versions.push(item.policy_version);
+            raw_weights.push(if prioritized && beta > 0.0 {
+                (n_items * pick.probability).powf(-beta)
+            } else {
+                1.0
+            });
+            let done = self.settings.max_times_sampled > 0
+                && item.times_sampled >= self.settings.max_times_sampled;
+            s.limiter.on_sample();
+            s.stats.samples_total += 1;
+            if done {
+                s.remove_item(pick.key);
+            }
+        }
+        drop(g);
+        self.insert_cv.notify_all();
+        let max = raw_weights.iter().copied().fold(0.0f64, f64::max);
+        out.weights = raw_weights
+            .iter()
+            .map(|&w| {
+                if max > 0.0 && max.is_finite() {
+                    (w / max) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Ok(out)
+    }
+
+    /// Sets priorities. Refuses the whole update if any priority is bad or any key was never
+    /// issued; keys issued but removed since are skipped and counted.
+    pub fn update_priorities(
+        &self,
+        keys: &[u64],
+        priorities: &[f64],
+    ) -> Result<UpdateOutcome, TableError> {
+        if keys.len() != priorities.len() {
+            return Err(TableError::UpdateLength {
+                keys: keys.len(),
+                priorities: priorities.len(),
+            });
+        }
+        for (&key, &value) in keys.iter().zip(priorities) {
+            if !value.is_finite() || value < 0.0 {
+                return Err(TableError::BadPriority { key, value });
+            }
+        }
+        let mut g = self.lock();
+        if let Some(&key) = keys.iter().find(|&&k| k >= g.next_key) {
+            return Err(TableError::UnknownKey {
+                key,
+                next_key: g.next_key,
+            });
+        }
+        let s = &mut *g;
+        let mut out = UpdateOutcome {
+            updated: 0,
+            skipped_removed: 0,
+        };
+        for (&key, &p) in keys.iter().zip(priorities) {
+            match s.items.get_mut(&key) {
+                Some(item) => {
+                    s.selector.update(key, p)?;
+                    s.priority_sum += p - item.priority;
+                    item.priority = p;
+                    if p > s.max_priority {
+                        s.max_priority = p;
+                    }
+                    out.updated += 1;
+                }
+                None => out.skipped_removed += 1,
+            }
+        }
+        Ok(out)
+    }
+
+    pub fn info(&self) -> TableInfo {
+        let g = self.lock();
+        let size = g.items.len() as u64;
+        TableInfo {
+            size,
+            capacity: self.settings.capacity as u64,
+            bytes: g.bytes() as u64,
+            byte_budget: self.settings.byte_budget,
+            frames: g.frames.len() as u64,
+            inserts_total: g.stats.inserts_total,
+            samples_total: g.stats.samples_total,
+            evictions_total: g.stats.evictions_total,
+            abandoned_steps: g.stats.abandoned_steps,
+            next_key: g.next_key,
+            open_streams: g.streams.len() as u64,
+            insert_blocked: g.stats.insert_blocked,
+            sample_blocked: g.stats.sample_blocked,
+            restored_items: g.stats.restored_items,
+            priority_max: g.max_priority,
+            priority_mean: if size == 0 {
+                0.0
+            } else {
+                g.priority_sum / size as f64
+            },
+            checkpoints_total: g.stats.checkpoints_total,
+            inserts_waiting: g.stats.inserts_waiting,
+            samples_waiting: g.stats.samples_waiting,
+        }
+    }
+
+    pub fn note_checkpoint(&self) {
+        self.lock().stats.checkpoints_total += 1;
+    }
+
+    /// Collects the table's items and their frames, holding the lock for at most `slice`
+    /// items at a time so inserts and samples go on in between. Items are those with keys
+    /// below the next key at the start; ones removed meanwhile are left out.
+    pub fn snapshot(&self, slice: usize) -> Snapshot {
+        let slice = slice.max(1) as u64;
+        let (end_key, counts, max_priority) = {
+            let g = self.lock();
+            (g.next_key, g.limiter.counts(), g.max_priority)
+        };
+        let mut snap = Snapshot {
+            shape: Some(self.settings.shape),
+            next_key: end_key,
+            counts,
+            max_priority,
+            ..Default::default()
+        };
+        let mut seen = HashSet::new();
+        let mut cursor = 0u64;
+        while cursor < end_key {
+            let g = self.lock();
+            cursor = cursor.max(g.order.front().copied().unwrap_or(end_key));
+            let stop = cursor.saturating_add(slice).min(end_key);
+            for key in cursor..stop {
+                let Some(item) = g.items.get(&key) else {
+                    continue;
+                };
+                for &id in item.frames.iter() {
+                    if seen.insert(id)
+                        && let Some(data) = g.frames.get(id)
+                    {
+                        snap.frames.push((id, data.clone()));
+                    }
+                }
+                snap.items.push(SnapshotItem {
+                    key,
+                    frames: item.frames.to_vec(),
+                    action: item.action,
+                    ret: item.ret,
+                    discount: item.discount,
+                    policy_version: item.policy_version,
+                    priority: item.priority,
+                    times_sampled: item.times_sampled,
+                });
+            }
+            cursor = stop;
+        }
+        snap
+    }
+
+    /// Loads a snapshot into this (empty) table. Items whose frames are missing are skipped;
+    /// beyond capacity or budget the oldest are evicted as usual.
+    pub fn restore(&self, snap: Snapshot) -> Result<RestoreReport, TableError> {
+        if let Some(shape) = snap.shape
+            && shape != self.settings.shape
+        {
+            return Err(TableError::Shape {
+                got_h: shape.height as u32,
+                got_w: shape.width as u32,
+                want_h: self.settings.shape.height as u32,
+                want_w: self.settings.shape.width as u32,
+            });
+        }
+        let mut g = self.lock();
+        if !g.items.is_empty() || !g.streams.is_empty() {
+            return Err(TableError::Internal("restore needs an empty table".into()));
+        }
+        let s = &mut *g;
+        let n_frames = snap.frames.len() as u64;
+        for (id, data) in snap.frames {
+            s.frames.insert_with_id(id, data);
+        }
+        let mut items = snap.items;
+        items.sort_unstable_by_key(|i| i.key);
+        items.dedup_by_key(|i| i.key);
+        let mut restored = 0u64;
+        let mut skipped = 0u64;
+        let stack = self.settings.shape.stack;
+        let mut max_key = None;
+        for it in items {
+            let well_formed = it.frames.len() > stack
+                && it.frames.len() <= stack + self.settings.n_step.max(64)
+                && it.frames.iter().all(|&id| s.frames.contains(id))
+                && it.priority.is_finite()
+                && it.priority >= 0.0
+                && it.ret.is_finite()
+                && it.discount.is_finite();
+            if !well_formed || s.selector.insert(it.key, it.priority).is_err() {
+                skipped += 1;
+                continue;
+            }
+            for &id in &it.frames {
+                s.frames.retain(id);
+            }
+            s.item_bytes += ITEM_OVERHEAD_BYTES + 8 * it.frames.len();
+            s.priority_sum += it.priority;
+            s.order.push_back(it.key);
+            max_key = Some(it.key);
+            s.items.insert(
+                it.key,
+                Item {
+                    frames: it.frames.into_boxed_slice(),
+                    action: it.action,
+                    ret: it.ret,
+                    discount: it.discount,
+                    policy_version: it.policy_version,
+                    priority: it.priority,
+                    times_sampled: it.times_sampled,
+                },
+            );
+            restored += 1;
+        }
+        s.frames.drop_unreferenced();
+        s.next_key = snap.next_key.max(max_key.map_or(0, |k| k + 1));
+        if snap.max_priority.is_finite() && snap.max_priority > 0.0 {
+            s.max_priority = snap.max_priority;
+        }
+        let mut counts = snap.counts;
+        counts.inserts = counts.inserts.max(restored);
+        counts.deletes = counts.inserts - restored;
+        s.limiter.restore(counts);
+        let before = s.items.len();
+        s.evict(&self.settings);
+        let evicted = (before - s.items.len()) as u64;
+        s.stats.restored_items = restored - evicted;
+        Ok(RestoreReport {
+            items: restored - evicted,
+            frames: n_frames,
+            skipped: skipped + evicted,
+        })
+    }
+}
+
+impl State {
+    fn bytes(&self) -> usize {
+        self.frames.bytes() + self.item_bytes
+    }
+
+    fn apply_chunk(&mut self, chunk: Chunk, cfg: &Settings) -> Result<InsertAck, TableError> {
+        let sid = chunk.stream_id;
+        let mut stream = if chunk.first_step == 0 {
+            if let Some(old) = self.streams.remove(&sid) {
+                self.abandon(old);
+            }
+            let reset = chunk.reset_frame.clone().ok_or(TableError::Inconsistent(
+                "first_step 0 without a reset frame",
+            ))?;
+            let id = self.frames.push(reset);
+            Stream {
+                episode_id: chunk.episode_id,
+                next_step: 0,
+                window: VecDeque::from([id]),
+                window_base: 0,
+                pending: VecDeque::new(),
+            }
+        } else {
+            match self.streams.remove(&sid) {
+                Some(s) if s.episode_id == chunk.episode_id && s.next_step == chunk.first_step => s,
+                Some(s) => {
+                    let e = TableError::OutOfOrder {
+                        stream: sid,
+                        episode: chunk.episode_id,
+                        got: chunk.first_step,
+                        want_episode: s.episode_id,
+                        want_step: s.next_step,
+                    };
+                    self.streams.insert(sid, s);
+                    return Err(e);
+                }
+                None => {
+                    return Err(TableError::UnknownStream {
+                        stream: sid,
+                        episode: chunk.episode_id,
+                        first_step: chunk.first_step,
+                    });
+                }
+            }
+        };
+        for i in 0..chunk.len() {
+            let id = self.frames.push(chunk.frames[i].clone());
+            stream.window.push_back(id);
+            stream.pending.push_back(Pending {
+                t: stream.next_step,
+                action: chunk.actions[i],
+                reward: chunk.rewards[i],
+                end: StepEnd::from_flags(chunk.terminated[i], chunk.truncated[i]),
+                policy_version: chunk.policy_version,
+                priority: chunk.priorities.as_ref().map(|p| p[i]),
+            });
+            stream.next_step += 1;
+        }
+        let items_created = self.emit_ready(&mut stream, cfg);
+        let ack = InsertAck {
+            stream_id: sid,
+            episode_id: stream.episode_id,
+            next_step: stream.next_step,
+            items_created,
+        };
+        if chunk.ends_episode() {
+            for id in stream.window.drain(..) {
+                self.frames.release(id);
+            }
+        } else {
+            self.streams.insert(sid, stream);
+        }
+        self.evict(cfg);
+        Ok(ack)
+    }
+
+    /// Turns every pending step whose n-step return is determined into an item.
+    fn emit_ready(&mut self, stream: &mut Stream, cfg: &Settings) -> u64 {
+        let stack = cfg.shape.stack as u64;
+        let mut created = 0;
+        let mut window: Vec<(f32, StepEnd)> = Vec::with_capacity(cfg.n_step);
+        loop {
+            window.clear();
+            window.extend(
+                stream
+                    .pending
+                    .iter()
+                    .take(cfg.n_step)
+                    .map(|p| (p.reward, p.end)),
+            );
+            let Some(ns) = n_step_return(&window, cfg.n_step, cfg.gamma) else {
+                break;
+            };
+            let Some(front) = stream.pending.pop_front() else {
+                break;
+            };
+            let t = front.t;
+            let mut ids = Vec::with_capacity(stack as usize + ns.steps);
+            for k in 0..stack + ns.steps as u64 {
+                // Positions before the episode start pad with its reset frame (position 0).
+                let pos = (t + 1 + k).saturating_sub(stack);
+                let id = pos
+                    .checked_sub(stream.window_base)
+                    .and_then(|i| stream.window.get(i as usize))
+                    .copied();
+                match id {
+                    Some(id) => ids.push(id),
+                    None => {
+                        // The window always covers these positions; if it ever did not, drop
+                        // the step rather than build a wrong stack.
+                        tracing::error!(
+                            stream_t = t,
+                            pos,
+                            "frame window misses a position; step dropped"
+                        );
+                        break;
+                    }
+                }
+            }
+            if ids.len() != stack as usize + ns.steps {
+                self.stats.abandoned_steps += 1;
+                continue;
+            }
+            for &id in &ids {
+                self.frames.retain(id);
+            }
+            let priority = front.priority.map_or(self.max_priority, f64::from);
+            let key = self.next_key;
+            self.next_key += 1;
+            // Keys are fresh and priorities validated, so the selector cannot refuse.
+            let _ = self.selector.insert(key, priority);
+            if priority > self.max_priority {
+                self.max_priority = priority;
+            }
+            self.priority_sum += priority;
+            self.item_bytes += ITEM_OVERHEAD_BYTES + 8 * ids.len();
+            self.items.insert(
+                key,
+                Item {
+                    frames: ids.into_boxed_slice(),
+                    action: front.action,
+                    ret: ns.ret as f32,
+                    discount: ns.discount as f32,
+                    policy_version: front.policy_version,
+                    priority,
+                    times_sampled: 0,
+                },
+            );
+            self.order.push_back(key);
+            self.limiter.on_insert();
+            self.stats.inserts_total += 1;
+            created += 1;
+            // The next pending step needs positions from (t + 2 - stack) on.
+            let keep_from = (t + 2).saturating_sub(stack);
+            while stream.window_base < keep_from {
+                if let Some(id) = stream.window.pop_front() {
+                    self.frames.release(id);
+                }
+                stream.window_base += 1;
+            }
+        }
+        created
+    }
+
+    fn abandon(&mut self, old: Stream) {
+        self.stats.abandoned_steps += old.pending.len() as u64;
+        for id in old.window {
+            self.frames.release(id);
+        }
+    }
+
+    fn remove_item(&mut self, key: u64) {
+        if let Some(item) = self.items.remove(&key) {
+            for &id in item.frames.iter() {
+                self.frames.release(id);
+            }
+            let _ = self.selector.remove(key);
+            self.limiter.on_delete();
+            self.priority_sum -= item.priority;
+            self.item_bytes -= ITEM_OVERHEAD_BYTES + 8 * item.frames.len();
+        }
+        while self
+            .order
+            .front()
+            .is_some_and(|k| !self.items.contains_key(k))
+        {
+            self.order.pop_front();
+        }
+        // Keys removed out of order (sampled out) linger in `order`; compact now and then.
+        if self.order.len() > 2 * self.items.len() + 1024 {
+            let items = &self.items;
+            self.order.retain(|k| items.contains_key(k));
+        }
+    }
+
+    /// FIFO eviction down to capacity and byte budget.
+    fn evict(&mut self, cfg: &Settings) {
+        while self.items.len() > cfg.capacity
+            || (self.bytes() as u64 > cfg.byte_budget && !self.items.is_empty())
+        {
+            let Some(key) = self.order.pop_front() else {
+                break;
+            };
+            if self.items.contains_key(&key) {
+                self.remove_item(key);
+                self.stats.evictions_total += 1;
+            }
+        }
+    }
+}

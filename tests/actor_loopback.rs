@@ -1,0 +1,431 @@
+//! A replay server, a learner and two actors on loopback, CPU only, tiles observation and a
+//! small MLP: replay grows, the learner updates, actors pick up newer weights, an evaluator
+//! fetches weights over gRPC and writes its report; a killed actor loses nothing the server
+//! acknowledged, and a replay restart is survived without storing anything twice.
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use warpzone_actor::eval::{self, Baseline, CurveSources, EvalConfig, PolicySource};
+use warpzone_actor::{ActorConfig, ActorStats, Backoff, WeightSync};
+use warpzone_common::batch::ObsShape;
+use warpzone_env::EnvConfig;
+use warpzone_env::config::{ActionSpec, ObsKind};
+use warpzone_learner::LearnerConfig;
+use warpzone_learner::config::{Exploration, TargetSync};
+use warpzone_learner::model::ModelConfig;
+use warpzone_learner::weights::{StatsTracker, WeightService, WeightStore};
+use warpzone_replay::ReplayConfig;
+use warpzone_replay::client::ReplayClient;
+
+fn rom() -> warpzone_emu::Rom {
+    let path = std::env::var_os("WARPZONE_ROM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
+        });
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "the ROM is needed at {} ({e}): run scripts/setup.sh or set WARPZONE_ROM",
+            path.display()
+        )
+    });
+    warpzone_emu::Rom::from_bytes(&bytes).expect("ROM parses")
+}
+
+fn env_cfg() -> EnvConfig {
+    EnvConfig {
+        observation: ObsKind::Tiles,
+        actions: ActionSpec::Named("right-only".into()),
+        // Short episodes so episode stats and episode-end chunks show up quickly.
+        max_episode_steps: 40,
+        ..EnvConfig::default()
+    }
+}
+
+fn model(actions: usize) -> ModelConfig {
+    ModelConfig::mlp(
+        ObsShape {
+            stack: 4,
+            height: 13,
+            width: 16,
+        },
+        actions,
+        vec![32],
+        1.0 / 255.0,
+    )
+}
+
+fn replay_cfg() -> ReplayConfig {
+    let mut c = ReplayConfig {
+        capacity: 20_000,
+        byte_budget: 200_000_000,
+        n_step: 3,
+        gamma: 0.99,
+        ..Default::default()
+    };
+    c.obs = ObsShape {
+        stack: 4,
+        height: 13,
+        width: 16,
+    };
+    c.rate_limiter.min_size = 32;
+    c
+}
+
+fn learner_cfg(tb: PathBuf) -> LearnerConfig {
+    let mut c = LearnerConfig::preset("ddqn").expect("preset");
+    c.model = model(5);
+    c.device = "cpu".into();
+    c.threads = Some(1);
+    c.algo.n_step = 3;
+    c.replay.batch_size = 16;
+    c.replay.min_size = 32;
+    c.replay.samplers = 1;
+    c.replay.prefetch = 2;
+    c.publish_every = 5;
+    c.target = TargetSync::Hard { every: 20 };
+    c.metrics.log_dir = Some(tb);
+    c.metrics.log_every = 5;
+    c.checkpoint.dir = None;
+    c
+}
+
+fn actor_cfg(index: usize, replay: SocketAddr, learner: SocketAddr, log: PathBuf) -> ActorConfig {
+    ActorConfig {
+        actor_index: index,
+        actors: 2,
+        num_envs: 2,
+        env_threads: 1,
+        replay_addr: replay.to_string(),
+        learner_addr: learner.to_string(),
+        weight_sync: if index == 0 {
+            WeightSync::Steps { every: 16 }
+        } else {
+            WeightSync::Watch
+        },
+        exploration: Exploration::ApeX {
+            base: 0.4,
+            alpha: 7.0,
+        },
+        warmup_steps: 16,
+        n_step: 3,
+        gamma: 0.99,
+        chunk_len: 8,
+        max_in_flight: 4,
+        queue_chunks: 8,
+        backoff: Backoff {
+            initial_ms: 20,
+            max_ms: 200,
+            max_attempts: None,
+        },
+        episodes_log: Some(log),
+        seed: index as u64,
+        env: env_cfg(),
+        ..ActorConfig::default()
+    }
+}
+
+/// Polls `cond` until it holds or `limit` passes (waiting on a condition, not a sleep).
+async fn wait_for<F, Fut>(what: &str, limit: Duration, mut cond: F) -> Result<()>
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = bool>,
+{
+    let start = Instant::now();
+    while !cond().await {
+        if start.elapsed() > limit {
+            bail!("timed out after {limit:?} waiting for {what}");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    Ok(())
+}
+
+async fn replay_info(addr: SocketAddr) -> Option<warpzone_proto::v1::InfoResponse> {
+    ReplayClient::connect(addr.to_string())
+        .await
+        .ok()?
+        .info()
+        .await
+        .ok()
+}
+
+fn stop_future(rx: &watch::Receiver<bool>) -> impl Future<Output = ()> + Send + 'static {
+    let mut rx = rx.clone();
+    async move {
+        let _ = rx.wait_for(|s| *s).await;
+    }
+}
+
+const LIMIT: Duration = Duration::from_secs(60);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let rom = rom();
+    // Reserve the replay port but start the server only after the actors: they must wait
+    // for it with backoff instead of failing.
+    let replay_addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+
+    let learner_listener = TcpListener::bind("127.0.0.1:0").await?;
+    let learner_addr = learner_listener.local_addr()?;
+    let shared = warpzone_learner::Shared::new();
+    let tb = dir.path().join("tb");
+    let lcfg = learner_cfg(tb.clone());
+    let connector = warpzone_learner::replay::GrpcReplay::new(
+        &replay_addr.to_string(),
+        &lcfg,
+        tokio::runtime::Handle::current(),
+        shared.stop.clone(),
+    );
+    let learner = tokio::spawn(warpzone_learner::run_with(
+        lcfg,
+        Arc::new(connector),
+        warpzone_learner::Listeners {
+            weights: learner_listener,
+            metrics: None,
+        },
+        shared.clone(),
+        stop_future(&stop_rx),
+    ));
+
+    let logs = [dir.path().join("a0.jsonl"), dir.path().join("a1.jsonl")];
+    let stats: Vec<Arc<ActorStats>> = (0..2).map(|_| Arc::new(ActorStats::default())).collect();
+    let mut actors = Vec::new();
+    for i in 0..2 {
+        let cfg = actor_cfg(i, replay_addr, learner_addr, logs[i].clone());
+        actors.push(tokio::spawn(warpzone_actor::run_actor_with(
+            cfg,
+            rom.clone(),
+            stats[i].clone(),
+            stop_future(&stop_rx),
+        )));
+    }
+
+    let (rstop_tx, rstop_rx) = watch::channel(false);
+    let replay = tokio::spawn(warpzone_replay::server::serve(
+        replay_cfg(),
+        TcpListener::bind(replay_addr).await?,
+        stop_future(&rstop_rx),
+    ));
+
+    wait_for("replay to grow", LIMIT, || async {
+        replay_info(replay_addr).await.is_some_and(|i| i.size >= 64)
+    })
+    .await?;
+    wait_for("learner updates", LIMIT, || async {
+        shared.metrics.updates.get() >= 10
+    })
+    .await?;
+    wait_for("both actors on newer weights", LIMIT, || async {
+        stats
+            .iter()
+            .all(|s| ActorStats::get(&s.weights_version) > 0)
+    })
+    .await?;
+    wait_for("episode reports", LIMIT, || async {
+        stats
+            .iter()
+            .all(|s| ActorStats::get(&s.episodes_reported) > 0)
+    })
+    .await?;
+
+    // Kill actor 1 mid-stream (drop its future: no graceful flush). Everything it saw
+    // acknowledged must be in the server's counts; at most its in-flight chunks more.
+    let before_kill = replay_info(replay_addr).await.context("info")?;
+    actors[1].abort();
+    let _ = (&mut actors[1]).await;
+    let acked_1 = ActorStats::get(&stats[1].items_acked);
+    // Actor 0 keeps streaming: read its acknowledgements before asking the server, so the
+    // server's count can only be ahead of them.
+    let acked_0 = ActorStats::get(&stats[0].items_acked);
+    let after_kill = replay_info(replay_addr).await.context("info")?;
+    assert!(after_kill.inserts_total >= before_kill.inserts_total);
+    assert!(
+        after_kill.inserts_total >= acked_0 + acked_1,
+        "server has {} items, actors saw {} + {} acknowledged",
+        after_kill.inserts_total,
+        acked_0,
+        acked_1
+    );
+    // The survivor keeps streaming.
+    let base = after_kill.inserts_total;
+    wait_for("actor 0 to keep streaming", LIMIT, || async {
+        replay_info(replay_addr)
+            .await
+            .is_some_and(|i| i.inserts_total > base + 16)
+    })
+    .await?;
+
+    // The evaluator takes weights from the learner over gRPC and writes its report with the
+    // training curves from the actors' episode logs and the learner's event files.
+    let out = dir.path().join("eval");
+    let ecfg = EvalConfig {
+        policy: PolicySource::Learner {
+            addr: format!("http://{learner_addr}"),
+            version: None,
+        },
+        episodes: 3,
+        num_envs: 3,
+        env: env_cfg(),
+        baseline: Baseline::Random,
+        out_dir: Some(out.clone()),
+        gif_max_frames: 20,
+        curves: CurveSources {
+            episodes: logs.to_vec(),
+            tensorboard_dir: Some(tb.clone()),
+        },
+        report_to_learner: true,
+        ..EvalConfig::default()
+    };
+    let report = eval::run_eval(ecfg, rom.clone(), std::future::pending()).await?;
+    assert_eq!(report.episodes, 3);
+    assert!(report.version.is_some());
+    assert!(report.welch.is_some() && report.baseline.is_some());
+    for f in [
+        "report.json",
+        "report.md",
+        "best.gif",
+        "worst.gif",
+        "reward.png",
+        "length.png",
+    ] {
+        assert!(
+            out.join(f).exists(),
+            "{f} missing; files: {:?}",
+            report.files
+        );
+    }
+    let md = std::fs::read_to_string(out.join("report.md"))?;
+    assert!(md.contains("Welch") && md.contains("win rate"), "{md}");
+    assert!(
+        shared.stats.eval_summary().count >= 3,
+        "evaluation episodes reach the learner"
+    );
+
+    // Restart the replay server on the same port: actor 0 reconnects with backoff and the new
+    // server fills again, with nothing stored twice.
+    let _ = rstop_tx.send(true);
+    replay.await??;
+    let reconnects = ActorStats::get(&stats[0].reconnects);
+    let (rstop_tx, rstop_rx) = watch::channel(false);
+    let replay = tokio::spawn(warpzone_replay::server::serve(
+        replay_cfg(),
+        TcpListener::bind(replay_addr).await?,
+        stop_future(&rstop_rx),
+    ));
+    wait_for("actor 0 to reconnect", LIMIT, || async {
+        ActorStats::get(&stats[0].reconnects) > reconnects
+    })
+    .await?;
+    wait_for("the new server to fill", LIMIT, || async {
+        replay_info(replay_addr)
+            .await
+            .is_some_and(|i| i.inserts_total >= 16)
+    })
+    .await?;
+
+    // Graceful shutdown: the actor flushes, so the new server holds exactly what it acked
+    // after the restart.
+    let _ = stop_tx.send(true);
+    let summary = actors.remove(0).await??;
+    let fresh = replay_info(replay_addr).await.context("info")?;
+    eprintln!(
+        "actor 0: {summary:?}\nnew server: size {} inserts {}; eval reward {:.2} vs random {:?}, welch {:?}",
+        fresh.size,
+        fresh.inserts_total,
+        report.reward.mean,
+        report.baseline.as_ref().map(|b| b.reward.mean),
+        report.welch
+    );
+    // The flush at shutdown waits for every ack, so the new server holds exactly what this
+    // connection acknowledged: nothing resent twice, nothing acknowledged and lost.
+    if summary.reconnects == reconnects + 1 {
+        assert_eq!(
+            fresh.inserts_total,
+            ActorStats::get(&stats[0].items_acked_connection),
+            "{summary:?}"
+        );
+    } else {
+        assert!(
+            fresh.inserts_total >= ActorStats::get(&stats[0].items_acked_connection),
+            "{summary:?}"
+        );
+    }
+    assert!(
+        summary.dropped_steps + summary.unconfirmed_steps + summary.abandoned_steps > 0,
+        "the outage is accounted for: {summary:?}"
+    );
+    let _ = rstop_tx.send(true);
+    replay.await??;
+    let learned = learner.await??;
+    assert!(learned.updates >= 10);
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn weights_for_another_model_are_refused_naming_both() -> Result<()> {
+    // A weight service serving a 2-action model to an actor whose env has 5 actions.
+    let store = WeightStore::new();
+    let wrong = model(2);
+    store.publish(warpzone_actor::bench::initial_weights(&wrong).map_err(anyhow::Error::msg)?);
+    let svc = WeightService {
+        store,
+        stats: StatsTracker::new(Arc::default()),
+    };
+    let l = TcpListener::bind("127.0.0.1:0").await?;
+    let addr = l.local_addr()?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let server = tokio::spawn(warpzone_learner::weights::serve(
+        l,
+        svc,
+        stop_future(&stop_rx),
+    ));
+    let cfg = ActorConfig {
+        learner_addr: addr.to_string(),
+        replay_addr: "127.0.0.1:1".into(),
+        env: env_cfg(),
+        num_envs: 1,
+        ..ActorConfig::default()
+    };
+    let err = warpzone_actor::run_actor(cfg, rom(), std::future::pending())
+        .await
+        .expect_err("must refuse");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("5 actions") && msg.contains("2 actions"),
+        "{msg}"
+    );
+    let _ = stop_tx.send(true);
+    server.await??;
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unreachable_learner_is_retried_then_given_up_with_a_clear_error() -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    let cfg = ActorConfig {
+        learner_addr: port.to_string(),
+        backoff: Backoff {
+            initial_ms: 1,
+            max_ms: 5,
+            max_attempts: Some(3),
+        },
+        env: env_cfg(),
+        num_envs: 1,
+        ..ActorConfig::default()
+    };
+    let err = warpzone_actor::run_actor(cfg, rom(), std::future::pending())
+        .await
+        .expect_err("gives up");
+    assert!(err.to_string().contains("after 3 attempts"), "{err}");
+    Ok(())
+}

@@ -1,0 +1,214 @@
+//! The agent-facing env on the real ROM: observation layout, terminal transitions,
+//! truncation kept apart from termination, tiles, random stages, determinism.
+
+use std::path::{Path, PathBuf};
+use warpzone_env::config::{GameMode, ObsKind, RewardKind};
+use warpzone_env::{EnvConfig, MarioEnv, Stage, VecEnv};
+
+fn rom() -> warpzone_emu::Rom {
+    let path = std::env::var_os("WARPZONE_ROM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
+        });
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "cannot read the ROM at {} ({e}): run scripts/setup.sh",
+            path.display()
+        )
+    });
+    warpzone_emu::Rom::from_bytes(&bytes).unwrap()
+}
+
+const RIGHT: usize = 1; // SIMPLE_MOVEMENT[1] = right
+const NOOP: usize = 0;
+
+#[test]
+fn reset_fills_the_stack_and_steps_shift_it() {
+    let mut env = MarioEnv::new(&rom(), EnvConfig::default()).unwrap();
+    let n = 84 * 84;
+    assert_eq!(env.obs().len(), 4 * n);
+    let first = env.obs()[..n].to_vec();
+    assert!(env.obs().chunks(n).all(|c| c == first.as_slice()));
+    // Distinct grey levels: a real picture, not a blank buffer.
+    let mut levels = first.clone();
+    levels.sort_unstable();
+    levels.dedup();
+    assert!(
+        levels.len() >= 4,
+        "reset frame has {} grey levels",
+        levels.len()
+    );
+    let before = env.obs().to_vec();
+    for _ in 0..10 {
+        env.step(RIGHT).unwrap();
+    }
+    let before_last = env.obs().to_vec();
+    env.step(RIGHT).unwrap();
+    assert_eq!(
+        &env.obs()[..3 * n],
+        &before_last[n..],
+        "stack must shift by one frame"
+    );
+    assert_ne!(env.obs(), before.as_slice());
+    assert!(env.info().x_pos > 40, "running right must move Mario");
+}
+
+#[test]
+fn running_into_the_first_goomba_terminates_with_the_real_last_frame() {
+    let cfg = EnvConfig::default();
+    let mut venv = VecEnv::new(&rom(), &cfg, 2, 2).unwrap();
+    let fresh = venv.obs()[..venv.obs_len()].to_vec();
+    let mut ended = None;
+    for _ in 0..2000 {
+        let s = venv.step(&[RIGHT, NOOP]).unwrap();
+        if let Some(e) = s.episodes[0] {
+            ended = Some((
+                e,
+                s.final_obs[0].clone(),
+                s.terminated[0],
+                s.truncated[0],
+                s.rewards[0],
+            ));
+            break;
+        }
+    }
+    let (ep, final_obs, terminated, truncated, reward) =
+        ended.expect("holding right never ended the episode");
+    assert!(terminated && !truncated);
+    assert!(!ep.flag && ep.max_x > 100, "{ep:?}");
+    assert!(
+        reward <= -10.0,
+        "death step reward {reward} lacks the death penalty"
+    );
+    let final_obs = final_obs.expect("final observation kept");
+    assert_ne!(
+        final_obs, fresh,
+        "terminal observation must be the last frame, not a reset frame"
+    );
+    // After auto-reset env 0 shows the start of the stage again.
+    assert_eq!(&venv.obs()[..venv.obs_len()], fresh.as_slice());
+}
+
+#[test]
+fn time_limit_and_stuck_truncate_without_terminating() {
+    let cfg = EnvConfig {
+        max_episode_steps: 5,
+        ..EnvConfig::default()
+    };
+    let mut env = MarioEnv::new(&rom(), cfg).unwrap();
+    for i in 0..5 {
+        let s = env.step(RIGHT).unwrap();
+        assert_eq!(s.truncated, i == 4);
+        assert!(!s.terminated);
+    }
+    assert!(
+        env.step(RIGHT).is_err(),
+        "stepping a finished episode must be refused"
+    );
+    let cfg = EnvConfig {
+        stuck_steps: 20,
+        ..EnvConfig::default()
+    };
+    let mut env = MarioEnv::new(&rom(), cfg).unwrap();
+    let mut steps = 0;
+    loop {
+        steps += 1;
+        let s = env.step(NOOP).unwrap();
+        if s.done() {
+            assert!(s.truncated && !s.terminated);
+            let e = s.episode.unwrap();
+            assert!(e.truncated && !e.terminated);
+            break;
+        }
+    }
+    assert_eq!(steps, 20);
+}
+
+#[test]
+fn tiles_show_ground_and_mario_at_the_start_of_1_1() {
+    let cfg = EnvConfig {
+        observation: ObsKind::Tiles,
+        stack: 1,
+        ..EnvConfig::default()
+    };
+    let env = MarioEnv::new(&rom(), cfg).unwrap();
+    let g = env.obs();
+    assert_eq!(g.len(), 13 * 16);
+    assert!(
+        (0..16).all(|c| g[12 * 16 + c] == warpzone_env::tiles::SOLID),
+        "ground row"
+    );
+    assert_eq!(
+        g.iter()
+            .filter(|&&v| v == warpzone_env::tiles::MARIO)
+            .count(),
+        1
+    );
+    // Sky above the ground at Mario's start: rows 0..10 of the first screen columns.
+    assert!((0..10).all(|r| g[r * 16] == warpzone_env::tiles::EMPTY));
+}
+
+#[test]
+fn same_actions_give_identical_observations() {
+    let cfg = EnvConfig::default();
+    let mut a = MarioEnv::new(&rom(), cfg.clone()).unwrap();
+    let mut b = MarioEnv::new(&rom(), cfg).unwrap();
+    for i in 0..300 {
+        let act = (i * 7 + i / 5) % 7;
+        let sa = a.step(act).unwrap();
+        let sb = b.step(act).unwrap();
+        assert_eq!(sa, sb);
+        assert_eq!(a.obs(), b.obs());
+        if sa.done() {
+            a.reset().unwrap();
+            b.reset().unwrap();
+        }
+    }
+}
+
+#[test]
+fn random_stages_draw_from_the_list() {
+    let cfg = EnvConfig {
+        mode: GameMode::RandomStages,
+        stages: vec!["1-1".parse().unwrap(), "2-1".parse().unwrap()],
+        seed: 3,
+        ..EnvConfig::default()
+    };
+    let mut env = MarioEnv::new(&rom(), cfg).unwrap();
+    let mut seen = std::collections::HashSet::new();
+    for _ in 0..12 {
+        env.reset().unwrap();
+        let i = env.info();
+        assert!(i.world == 1 || i.world == 2, "{i:?}");
+        assert_eq!(env.stage(), Some(Stage::new(i.world, 1).unwrap()));
+        seen.insert(i.world);
+    }
+    assert_eq!(seen.len(), 2);
+}
+
+#[test]
+fn full_game_one_life_ends_at_the_first_death() {
+    let cfg = EnvConfig {
+        mode: GameMode::FullGame,
+        one_life: true,
+        reward: RewardKind::Shaped,
+        ..EnvConfig::default()
+    };
+    let mut env = MarioEnv::new(&rom(), cfg).unwrap();
+    let lives = env.info().life;
+    for _ in 0..3000 {
+        let s = env.step(RIGHT).unwrap();
+        if s.done() {
+            assert!(s.terminated);
+            assert!(s.info.life < lives, "{:?}", s.info);
+            assert!(
+                s.reward < -30.0,
+                "shaped death penalty missing: {}",
+                s.reward
+            );
+            return;
+        }
+    }
+    panic!("holding right in the full game never lost a life");
+}

@@ -1,0 +1,140 @@
+//! The evaluator without a learner: the random baseline, a weights file with a t-test
+//! against the random agent, and the bad inputs (unknown stage, weights for another model).
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use warpzone_actor::eval::{self, Baseline, EvalConfig, EvalReport, PolicySource};
+use warpzone_common::batch::ObsShape;
+use warpzone_env::EnvConfig;
+use warpzone_env::config::{ActionSpec, ObsKind};
+use warpzone_learner::model::ModelConfig;
+
+fn rom() -> warpzone_emu::Rom {
+    let path = std::env::var_os("WARPZONE_ROM")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
+        });
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "the ROM is needed at {} ({e}): run scripts/setup.sh or set WARPZONE_ROM",
+            path.display()
+        )
+    });
+    warpzone_emu::Rom::from_bytes(&bytes).expect("ROM parses")
+}
+
+fn env_cfg() -> EnvConfig {
+    EnvConfig {
+        observation: ObsKind::Tiles,
+        actions: ActionSpec::Named("right-only".into()),
+        max_episode_steps: 30,
+        ..EnvConfig::default()
+    }
+}
+
+fn model(actions: usize) -> ModelConfig {
+    ModelConfig::mlp(
+        ObsShape {
+            stack: 4,
+            height: 13,
+            width: 16,
+        },
+        actions,
+        vec![16],
+        1.0 / 255.0,
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn random_baseline_then_a_weights_file_against_it() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let base_dir = dir.path().join("random");
+    let cfg = EvalConfig {
+        policy: PolicySource::Random,
+        episodes: 4,
+        stages: eval::parse_stages("1-1,1-2")?,
+        env: env_cfg(),
+        out_dir: Some(base_dir.clone()),
+        gif_max_frames: 10,
+        ..EvalConfig::default()
+    };
+    let r = eval::run_eval(cfg, rom(), std::future::pending()).await?;
+    assert_eq!(r.episodes, 4);
+    assert_eq!(r.stages, vec!["1-1", "1-2"]);
+    assert_eq!(r.action_histogram.iter().sum::<u64>(), r.total_steps);
+    assert!(r.per_episode.iter().all(|e| e.speed >= 0.0 && e.frames > 0));
+    for f in ["report.json", "report.md", "best.gif", "worst.gif"] {
+        assert!(base_dir.join(f).exists(), "{f}");
+    }
+    let back: EvalReport = serde_json::from_slice(&std::fs::read(base_dir.join("report.json"))?)?;
+    assert_eq!(back.per_episode.len(), 4);
+
+    let weights = warpzone_actor::bench::initial_weights(&model(5)).map_err(anyhow::Error::msg)?;
+    let wpath = dir.path().join("w.safetensors");
+    std::fs::write(&wpath, &weights.safetensors)?;
+    let out = dir.path().join("ckpt");
+    let cfg = EvalConfig {
+        policy: PolicySource::Checkpoint { path: wpath },
+        episodes: 4,
+        env: env_cfg(),
+        baseline: Baseline::Report {
+            path: base_dir.join("report.json"),
+        },
+        out_dir: Some(out.clone()),
+        record: false,
+        ..EvalConfig::default()
+    };
+    let r = eval::run_eval(cfg, rom(), std::future::pending()).await?;
+    assert_eq!(r.version, Some(0));
+    let b = r.baseline.as_ref().expect("baseline");
+    assert_eq!(b.episodes, 4);
+    assert!(r.welch.is_some());
+    assert!(out.join("report.md").exists());
+    Ok(())
+}
+
+#[tokio::test]
+async fn bad_inputs_get_clear_errors() -> Result<()> {
+    let e = eval::parse_stages("1-1,9-9").unwrap_err().to_string();
+    assert!(e.contains("unknown stage '9-9'"), "{e}");
+    let e = toml::from_str::<EvalConfig>("stages = [\"0-1\"]\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown stage"), "{e}");
+
+    let dir = tempfile::tempdir()?;
+    let weights = warpzone_actor::bench::initial_weights(&model(2)).map_err(anyhow::Error::msg)?;
+    let wpath = dir.path().join("w.safetensors");
+    std::fs::write(&wpath, &weights.safetensors)?;
+    let cfg = EvalConfig {
+        policy: PolicySource::Checkpoint { path: wpath },
+        episodes: 1,
+        env: env_cfg(),
+        ..EvalConfig::default()
+    };
+    let e = eval::run_eval(cfg, rom(), std::future::pending())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("5 actions") && e.contains("2 actions"), "{e}");
+
+    let garbage = dir.path().join("g.safetensors");
+    std::fs::write(&garbage, b"not weights")?;
+    let cfg = EvalConfig {
+        policy: PolicySource::Checkpoint { path: garbage },
+        episodes: 1,
+        env: env_cfg(),
+        ..EvalConfig::default()
+    };
+    let e = eval::run_eval(cfg, rom(), std::future::pending())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("neither exported weights nor a learner checkpoint"),
+        "{e}"
+    );
+    Ok(())
+}

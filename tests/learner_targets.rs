@@ -1,0 +1,321 @@
+//! Hand-computed targets, projections and losses; noisy-layer statistics; model shapes;
+//! presets.
+
+use tch::{Device, Kind, Tensor, nn};
+use warpzone_common::batch::ObsShape;
+use warpzone_learner::config::{Exploration, LearnerConfig, LossKind, TargetSync};
+use warpzone_learner::memory::{MemoryReplay, NStepBuilder, SplitMix64};
+use warpzone_learner::model::{
+    C51Config, HeadConfig, ModelConfig, NoisyConfig, NoisyLinear, QNetwork,
+};
+use warpzone_learner::targets::{
+    c51_loss, c51_project, double_q_target, greedy_target, nstep_return, td_loss,
+};
+
+fn t(v: &[f32]) -> Tensor {
+    Tensor::from_slice(v)
+}
+
+fn vec(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(&t.flatten(0, -1).to_kind(Kind::Float)).unwrap()
+}
+
+fn close(a: &[f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len(), "{a:?} vs {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn double_q_uses_online_argmax_and_target_value() {
+    let online = t(&[1.0, 3.0, 2.0, 0.0]).view([2, 2]);
+    let target = t(&[10.0, 20.0, 30.0, 40.0]).view([2, 2]);
+    let r = t(&[1.0, 2.0]);
+    let d = t(&[0.9, 0.0]);
+    // Row 0: online picks action 1, target scores it 20: 1 + 0.9 * 20 = 19.
+    // Row 1: terminal, the bootstrap vanishes: 2.
+    close(
+        &vec(&double_q_target(&online, &target, &r, &d)),
+        &[19.0, 2.0],
+    );
+    // Plain DQN takes the target's own max: row 0 max 20 too, row 1 terminal.
+    let online2 = t(&[5.0, 0.0, 2.0, 0.0]).view([2, 2]);
+    close(
+        &vec(&double_q_target(&online2, &target, &r, &d)),
+        &[10.0, 2.0],
+    );
+    close(&vec(&greedy_target(&target, &r, &d)), &[19.0, 2.0]);
+}
+
+#[test]
+fn nstep_returns_and_discounts_by_hand() {
+    // 1 + 0.5 * 0 + 0.25 * 2 = 1.5, bootstrap gamma^3.
+    assert_eq!(nstep_return(&[1.0, 0.0, 2.0], 0.5, false), (1.5, 0.125));
+    assert_eq!(nstep_return(&[1.0, 0.0, 2.0], 0.5, true), (1.5, 0.0));
+    // A 3-step target: R + gamma^3 * Q(s_3) = 1.5 + 0.125 * 8.
+    let q = t(&[8.0, 4.0]).view([1, 2]);
+    close(&vec(&greedy_target(&q, &t(&[1.5]), &t(&[0.125]))), &[2.5]);
+
+    // The builder emits 2-step transitions, then flushes a terminated episode.
+    let shape = ObsShape {
+        stack: 1,
+        height: 1,
+        width: 1,
+    };
+    let replay = MemoryReplay::new(shape, 100, 0.0, 1);
+    let mut b = NStepBuilder::new(2, 0.5);
+    b.push(&replay, &[0], 0, 1.0, &[1], false, false, 0);
+    assert_eq!(replay.len(), 0);
+    b.push(&replay, &[1], 1, 2.0, &[2], false, false, 0);
+    b.push(&replay, &[2], 0, 4.0, &[3], true, false, 0);
+    assert_eq!(replay.len(), 3);
+    let mut got: Vec<(u8, u8, f32, f32)> = Vec::new();
+    let s = replay.sample(64, 0.0);
+    for i in 0..s.len() {
+        let row = (s.obs[i], s.next_obs[i], s.returns[i], s.discounts[i]);
+        if !got.contains(&row) {
+            got.push(row);
+        }
+    }
+    got.sort_by_key(|r| r.0);
+    // s0: 1 + 0.5 * 2 = 2, bootstraps from s2 with 0.25.
+    // s1: 2 + 0.5 * 4 = 4, terminated. s2: 4, terminated.
+    assert_eq!(
+        got,
+        vec![(0, 2, 2.0, 0.25), (1, 3, 4.0, 0.0), (2, 3, 4.0, 0.0)]
+    );
+}
+
+#[test]
+fn c51_projection_by_hand() {
+    let c51 = C51Config {
+        atoms: 3,
+        v_min: -1.0,
+        v_max: 1.0,
+    };
+    let p = t(&[0.2, 0.5, 0.3, 0.2, 0.5, 0.3]).view([2, 3]);
+    // Row 0: r 0.5, d 0.5 moves atoms to 0, 0.5, 1: mass 0.2 lands on atom 1, 0.5 splits
+    // between atoms 1 and 2, 0.3 stays on atom 2.
+    // Row 1: terminal with r -2: everything clamps to v_min.
+    let m = c51_project(&p, &t(&[0.5, -2.0]), &t(&[0.5, 0.0]), &c51);
+    close(&vec(&m), &[0.0, 0.45, 0.55, 1.0, 0.0, 0.0]);
+    // Mass is conserved.
+    close(&vec(&m.sum_dim_intlist(1, false, Kind::Float)), &[1.0, 1.0]);
+    // Identity: r 0, d 1 keeps the distribution.
+    let m = c51_project(&p, &t(&[0.0, 0.0]), &t(&[1.0, 1.0]), &c51);
+    close(&vec(&m), &[0.2, 0.5, 0.3, 0.2, 0.5, 0.3]);
+}
+
+#[test]
+fn losses_with_importance_weights_by_hand() {
+    let q = t(&[0.0, 0.0]);
+    let y = t(&[0.5, 3.0]);
+    let w = t(&[1.0, 0.5]);
+    // Huber: 0.5 * 0.25 = 0.125 and 3 - 0.5 = 2.5; weighted mean (0.125 + 1.25) / 2.
+    let h = td_loss(&q, &y, &w, LossKind::Huber);
+    close(&vec(&h.loss), &[0.6875]);
+    close(&vec(&h.priorities), &[0.5, 3.0]);
+    // MSE (halved): 0.125 and 4.5; weighted mean (0.125 + 2.25) / 2.
+    close(&vec(&td_loss(&q, &y, &w, LossKind::Mse).loss), &[1.1875]);
+    // C51: KL of a perfect prediction is 0; cross-entropy is the entropy.
+    let m = t(&[0.25, 0.75]).view([1, 2]);
+    let out = c51_loss(&m.log(), &m, &t(&[1.0]));
+    close(&vec(&out.priorities), &[0.0]);
+    let h = -(0.25f32 * 0.25f32.ln() + 0.75 * 0.75f32.ln());
+    close(&vec(&out.loss), &[h]);
+}
+
+#[test]
+fn noisy_layer_statistics() {
+    tch::manual_seed(3);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let (fan_in, fan_out, sigma0) = (64i64, 16i64, 0.5);
+    let l = NoisyLinear::new(vs.root() / "noisy", fan_in, fan_out, sigma0);
+    let sigma = sigma0 / (fan_in as f64).sqrt();
+    // sigma starts at sigma0 / sqrt(fan_in), mu within +-1/sqrt(fan_in).
+    close(&vec(&l.weight_sigma.mean(Kind::Float)), &[sigma as f32]);
+    assert!(
+        vec(&l.weight_mu.abs().max())
+            .first()
+            .copied()
+            .unwrap_or(9.0)
+            <= 1.0 / 8.0
+    );
+    // Without noise the layer is exactly the mean linear map.
+    let x = Tensor::randn([5, fan_in], (Kind::Float, Device::Cpu));
+    let mean_out = x.linear(&l.weight_mu, Some(&l.bias_mu));
+    close(&vec(&l.forward(&x, false)), &vec(&mean_out));
+    // Factorised noise: w - mu = sigma f(e_out) f(e_in) with f(e) = sign(e) sqrt|e|, so
+    // E = 0 and Var = sigma^2 E|e_out| E|e_in| = sigma^2 (2 / pi); the bias noise has variance
+    // sigma^2 E|e| = sigma^2 sqrt(2 / pi).
+    let n = 2000;
+    let (mut ws, mut bs) = (Vec::new(), Vec::new());
+    let mut rng = SplitMix64(3);
+    for _ in 0..n {
+        l.reset_noise(&mut rng);
+        let (w, b) = l.noisy_params();
+        ws.push(vec(&(w - &l.weight_mu).get(0).get(1))[0] as f64);
+        bs.push(vec(&(b - &l.bias_mu).get(0))[0] as f64);
+    }
+    let stats = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64;
+        (m, var.sqrt())
+    };
+    let (wm, wsd) = stats(&ws);
+    let want_w = sigma * (2.0 / std::f64::consts::PI).sqrt();
+    assert!(
+        wm.abs() < 4.0 * want_w / (n as f64).sqrt(),
+        "weight noise mean {wm}"
+    );
+    assert!(
+        (wsd / want_w - 1.0).abs() < 0.1,
+        "weight noise std {wsd}, want {want_w}"
+    );
+    let (bm, bsd) = stats(&bs);
+    let want_b = sigma * (2.0 / std::f64::consts::PI).sqrt().sqrt();
+    assert!(
+        bm.abs() < 4.0 * want_b / (n as f64).sqrt(),
+        "bias noise mean {bm}"
+    );
+    assert!(
+        (bsd / want_b - 1.0).abs() < 0.1,
+        "bias noise std {bsd}, want {want_b}"
+    );
+    // Same seed, same noise.
+    l.reset_noise(&mut SplitMix64(11));
+    let a = vec(&l.noisy_params().0);
+    l.reset_noise(&mut SplitMix64(11));
+    assert_eq!(a, vec(&l.noisy_params().0));
+}
+
+fn forward_shape(cfg: &ModelConfig, batch: i64) -> (Vec<i64>, Option<Vec<i64>>) {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = QNetwork::new(&vs.root(), cfg).unwrap();
+    let o = cfg.obs;
+    let x = Tensor::zeros(
+        [batch, o.stack as i64, o.height as i64, o.width as i64],
+        (Kind::Uint8, Device::Cpu),
+    );
+    let out = net.forward(&x, true);
+    (out.q.size(), out.log_probs.map(|l| l.size()))
+}
+
+#[test]
+fn networks_and_heads_compose() {
+    let nature = ModelConfig::nature(
+        ObsShape {
+            stack: 4,
+            height: 84,
+            width: 84,
+        },
+        7,
+    );
+    assert_eq!(nature.feature_dim().unwrap(), 64 * 7 * 7);
+    assert_eq!(forward_shape(&nature, 3).0, vec![3, 7]);
+    let seed = ModelConfig::seed_cnn(
+        ObsShape {
+            stack: 4,
+            height: 84,
+            width: 96,
+        },
+        14,
+    );
+    // 84x96 -> 20x23 -> 9x10 -> 7x8.
+    assert_eq!(seed.feature_dim().unwrap(), 128 * 7 * 8);
+    assert_eq!(forward_shape(&seed, 2).0, vec![2, 14]);
+    let mut tiles = ModelConfig::mlp(
+        ObsShape {
+            stack: 2,
+            height: 13,
+            width: 16,
+        },
+        7,
+        vec![256, 256],
+        1.0,
+    );
+    assert_eq!(forward_shape(&tiles, 4).0, vec![4, 7]);
+    tiles.head = HeadConfig {
+        hidden: 64,
+        dueling: true,
+        noisy: Some(NoisyConfig { sigma0: 0.5 }),
+        distributional: Some(C51Config {
+            atoms: 51,
+            v_min: -10.0,
+            v_max: 10.0,
+        }),
+    };
+    let (q, lp) = forward_shape(&tiles, 4);
+    assert_eq!((q, lp), (vec![4, 7], Some(vec![4, 7, 51])));
+    // C51 probabilities sum to 1 per action and Q is their mean.
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = QNetwork::new(&vs.root(), &tiles).unwrap();
+    let x = Tensor::randint(4, [2, 2, 13, 16], (Kind::Uint8, Device::Cpu));
+    let out = net.forward(&x, false);
+    let p = out.log_probs.unwrap().exp();
+    close(&vec(&p.sum_dim_intlist(-1, false, Kind::Float)), &[1.0; 14]);
+    let z = net.support().unwrap().view([1, 1, 51]);
+    close(
+        &vec(&(p * z).sum_dim_intlist(-1, false, Kind::Float)),
+        &vec(&out.q),
+    );
+    // Too small an observation for the conv stack is a config error, not a panic.
+    let bad = ModelConfig::nature(
+        ObsShape {
+            stack: 4,
+            height: 20,
+            width: 20,
+        },
+        7,
+    );
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("larger than")
+    );
+}
+
+#[test]
+fn presets_match_their_sources() {
+    for name in warpzone_learner::config::PRESETS {
+        LearnerConfig::preset(name).unwrap();
+    }
+    let r = LearnerConfig::preset("rainbow").unwrap();
+    assert!(r.algo.double && r.model.head.dueling && r.model.head.noisy.is_some());
+    assert!(r.model.head.distributional.is_some() && r.algo.n_step == 3 && r.replay.prioritized);
+    let b = LearnerConfig::preset("ddqn-blog").unwrap();
+    assert_eq!(
+        (b.algo.gamma, b.optimizer.lr, b.replay.batch_size),
+        (0.9, 2.5e-4, 32)
+    );
+    assert_eq!(b.replay.min_size, 10_000);
+    assert!((b.replay.samples_per_insert - 32.0 / 3.0).abs() < 1e-9);
+    assert_eq!(b.target, TargetSync::Hard { every: 3_333 });
+    let n = LearnerConfig::preset("dqn-neat").unwrap();
+    assert_eq!(
+        (n.algo.loss, n.optimizer.lr, n.model.num_actions),
+        (LossKind::Huber, 1e-3, 14)
+    );
+    assert_eq!((n.model.obs.height, n.model.obs.width), (84, 96));
+    assert!(matches!(n.exploration, Exploration::Linear { end, .. } if end == 0.15));
+    assert!((n.exploration.epsilon(10_000 + 500_000, 0, 1) - 0.575).abs() < 1e-9);
+    assert!(!LearnerConfig::preset("dqn").unwrap().algo.double);
+    let e = LearnerConfig::preset("c52").unwrap_err().to_string();
+    assert!(
+        e.contains("unknown learner preset") && e.contains("rainbow"),
+        "{e}"
+    );
+    // TOML: partial files take defaults, unknown fields are refused.
+    let c = LearnerConfig::from_toml("name = \"x\"\n[algo]\ngamma = 0.95\n").unwrap();
+    assert_eq!(c.algo.gamma, 0.95);
+    let e = LearnerConfig::from_toml("[algo]\ngama = 0.95\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gama"), "{e}");
+    let e = LearnerConfig::from_toml("device = \"tpu\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cuda:N"), "{e}");
+}

@@ -1,0 +1,215 @@
+//! Bad input over gRPC: each is refused with a clear status, the server stays up and keeps
+//! everything it had accepted.
+
+#[path = "replay_support.rs"]
+mod support;
+
+use bytes::Bytes;
+use support::{TestServer, episode_chunks, small_config};
+use tonic::Code;
+use tonic::metadata::MetadataValue;
+use warpzone_common::nstep::StepEnd;
+use warpzone_proto::v1;
+use warpzone_replay::chunk::Chunk;
+use warpzone_replay::client::{ClientError, ReplayClient};
+
+const H: usize = 8;
+const W: usize = 8;
+
+type Raw = v1::replay_client::ReplayClient<tonic::transport::Channel>;
+
+async fn raw(addr: &str) -> Raw {
+    Raw::connect(format!("http://{addr}")).await.unwrap()
+}
+
+fn with_version<T>(msg: T, version: Option<&str>) -> tonic::Request<T> {
+    let mut req = tonic::Request::new(msg);
+    if let Some(v) = version {
+        req.metadata_mut().insert(
+            warpzone_proto::PROTOCOL_HEADER,
+            MetadataValue::try_from(v).unwrap(),
+        );
+    }
+    req
+}
+
+/// Sends one chunk on a fresh insert stream and returns the refusal.
+async fn refuse(client: &ReplayClient, chunk: Chunk) -> tonic::Status {
+    let mut ins = client.insert_stream(1).await.unwrap();
+    let err = match ins.send(chunk).await {
+        Err(e) => e,
+        Ok(()) => ins
+            .flush()
+            .await
+            .expect_err("the server accepted a bad chunk"),
+    };
+    match err {
+        ClientError::Status(s) => s,
+        other => panic!("expected a status, got {other}"),
+    }
+}
+
+/// Sends a raw protobuf chunk (for what the typed client cannot express).
+async fn refuse_raw(addr: &str, chunk: v1::ReplayChunk) -> tonic::Status {
+    let mut c = raw(addr).await;
+    let req = with_version(
+        tokio_stream::iter(vec![v1::InsertRequest { chunk: Some(chunk) }]),
+        Some("1"),
+    );
+    let mut acks = match c.insert(req).await {
+        Ok(r) => r.into_inner(),
+        Err(s) => return s,
+    };
+    match acks.message().await {
+        Err(s) => s,
+        Ok(m) => panic!("expected a refusal, got {m:?}"),
+    }
+}
+
+fn good_chunk() -> Chunk {
+    episode_chunks(9, 9, 4, 4, StepEnd::Terminated, H, W).remove(0)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_refused_and_nothing_is_lost() {
+    let mut config = small_config(H, W);
+    config.max_message_bytes = 1 << 20;
+    let server = TestServer::start(config).await;
+    let client = ReplayClient::connect(&server.addr).await.unwrap();
+    let mut ins = client.insert_stream(4).await.unwrap();
+    for c in episode_chunks(0, 0, 30, 7, StepEnd::Terminated, H, W) {
+        ins.send(c).await.unwrap();
+    }
+    ins.finish().await.unwrap();
+    let before = client.info().await.unwrap();
+    assert_eq!(before.size, 30);
+
+    // Wrong frame size.
+    let wrong = episode_chunks(1, 1, 3, 3, StepEnd::Terminated, H + 1, W).remove(0);
+    let s = refuse(&client, wrong).await;
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(
+        s.message().contains("9x8") && s.message().contains("resize"),
+        "{}",
+        s.message()
+    );
+
+    // A frame that decompresses to the wrong number of bytes.
+    let mut c = good_chunk();
+    c.frames[1] = warpzone_replay::frames::compress(&[1u8; H * W - 3]);
+    let s = refuse(&client, c).await;
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(s.message().contains("frame of step 1"), "{}", s.message());
+
+    // Wrong dtype.
+    let mut p = good_chunk().into_proto();
+    p.dtype = 0;
+    let s = refuse_raw(&server.addr, p).await;
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(s.message().contains("uint8"), "{}", s.message());
+
+    // NaN and infinite rewards, infinite initial priorities.
+    let mut c = good_chunk();
+    c.rewards[2] = f32::NAN;
+    let s = refuse(&client, c).await;
+    assert!(
+        s.code() == Code::InvalidArgument && s.message().contains("rewards must be finite"),
+        "{}",
+        s.message()
+    );
+    let mut c = good_chunk();
+    c.rewards[0] = f32::INFINITY;
+    assert_eq!(refuse(&client, c).await.code(), Code::InvalidArgument);
+    let mut c = good_chunk();
+    c.priorities = Some(vec![1.0, f32::INFINITY, 1.0, 1.0]);
+    let s = refuse(&client, c).await;
+    assert!(
+        s.message().contains("priorities must be finite"),
+        "{}",
+        s.message()
+    );
+
+    // A chunk continuing an episode the server never saw.
+    let c = episode_chunks(5, 5, 10, 5, StepEnd::Terminated, H, W).remove(1);
+    let s = refuse(&client, c).await;
+    assert_eq!(s.code(), Code::FailedPrecondition);
+    assert!(
+        s.message().contains("start a new episode"),
+        "{}",
+        s.message()
+    );
+
+    // An oversized message.
+    let mut p = good_chunk().into_proto();
+    p.frames[0] = Bytes::from(vec![7u8; 2 << 20]);
+    let s = refuse_raw(&server.addr, p).await;
+    assert!(
+        matches!(s.code(), Code::OutOfRange | Code::ResourceExhausted),
+        "{s:?}"
+    );
+    assert!(s.message().contains("too large"), "{}", s.message());
+
+    // Priority updates: NaN, unknown key, length mismatch.
+    let e = client
+        .update_priorities(&[1, 2], &[1.0, f64::NAN])
+        .await
+        .unwrap_err();
+    let s = e.status().unwrap();
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(s.message().contains("key 2"), "{}", s.message());
+    let e = client
+        .update_priorities(&[1, 1_000_000], &[1.0, 1.0])
+        .await
+        .unwrap_err();
+    let s = e.status().unwrap();
+    assert_eq!(s.code(), Code::NotFound);
+    assert!(s.message().contains("never issued"), "{}", s.message());
+    let e = client.update_priorities(&[1], &[]).await.unwrap_err();
+    assert_eq!(e.status().unwrap().code(), Code::InvalidArgument);
+
+    // Bad sample requests.
+    let e = client.sample_stream(0, 0.4, 1).await.unwrap_err();
+    assert_eq!(e.status().unwrap().code(), Code::InvalidArgument);
+    let e = client.sample_stream(4, f64::NAN, 1).await.unwrap_err();
+    assert!(e.status().unwrap().message().contains("beta"));
+
+    // Another protocol version, and none at all.
+    let mut r = raw(&server.addr).await;
+    let s = r
+        .info(with_version(v1::InfoRequest {}, Some("2")))
+        .await
+        .unwrap_err();
+    assert_eq!(s.code(), Code::FailedPrecondition);
+    assert!(
+        s.message().contains("protocol 2") && s.message().contains("speaks 1"),
+        "{}",
+        s.message()
+    );
+    let s = r
+        .info(with_version(v1::InfoRequest {}, None))
+        .await
+        .unwrap_err();
+    assert!(
+        s.message().contains(warpzone_proto::PROTOCOL_HEADER),
+        "{}",
+        s.message()
+    );
+
+    // Still up, nothing lost, and still accepting good data.
+    let after = client.info().await.unwrap();
+    assert_eq!(after.size, before.size);
+    assert_eq!(after.inserts_total, before.inserts_total);
+    let out = client
+        .update_priorities(&[0, 29], &[2.0, 3.0])
+        .await
+        .unwrap();
+    assert_eq!(out.updated, 2);
+    let mut ins = client.insert_stream(1).await.unwrap();
+    ins.send(good_chunk()).await.unwrap();
+    ins.finish().await.unwrap();
+    let mut batches = client.sample_stream(8, 0.4, 1).await.unwrap();
+    assert_eq!(batches.next().await.unwrap().unwrap().len(), 8);
+    assert_eq!(client.info().await.unwrap().size, 34);
+    drop(batches);
+    server.stop().await;
+}
