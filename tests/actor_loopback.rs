@@ -24,20 +24,9 @@ use warpzone_learner::weights::{StatsTracker, WeightService, WeightStore};
 use warpzone_replay::ReplayConfig;
 use warpzone_replay::client::ReplayClient;
 
-fn rom() -> warpzone_emu::Rom {
-    let path = std::env::var_os("WARPZONE_ROM")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
-        });
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
-        panic!(
-            "the ROM is needed at {} ({e}): run scripts/setup.sh or set WARPZONE_ROM",
-            path.display()
-        )
-    });
-    warpzone_emu::Rom::from_bytes(&bytes).expect("ROM parses")
-}
+#[path = "rom_support.rs"]
+mod rom_support;
+use rom_support::rom;
 
 fn env_cfg() -> EnvConfig {
     EnvConfig {

@@ -2,32 +2,16 @@
 //! replayed through `warpzone_env::trace::run`, must match field for field. (The binary's
 //! `warpzone env trace` is checked on one trace in tests/env_trace.rs.)
 
-use serde_json::Value;
-use std::path::{Path, PathBuf};
 use warpzone_env::ActionSet;
 use warpzone_env::trace::{TraceOptions, run};
 
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn rom() -> warpzone_emu::Rom {
-    let path = std::env::var_os("WARPZONE_ROM")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join(".assets/super-mario-bros.nes"));
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
-        panic!(
-            "cannot read the ROM at {} ({e}): run scripts/setup.sh",
-            path.display()
-        )
-    });
-    warpzone_emu::Rom::from_bytes(&bytes).unwrap()
-}
+#[path = "rom_support.rs"]
+mod rom_support;
+#[path = "trace_support.rs"]
+mod trace_support;
 
 fn replay(name: &str, stage: &str, action_set: &str) {
-    let dir = workspace().join("tests/data/peer");
-    let actions = std::fs::read(dir.join(format!("{name}.actions"))).unwrap();
-    let expected = std::fs::read_to_string(dir.join(format!("{name}.jsonl"))).unwrap();
+    let actions = std::fs::read(trace_support::peer_dir().join(format!("{name}.actions"))).unwrap();
     let opts = TraceOptions {
         stage: if stage == "full" {
             None
@@ -38,33 +22,8 @@ fn replay(name: &str, stage: &str, action_set: &str) {
         frame_skip: 1,
     };
     let mut out = Vec::new();
-    run(&rom(), &opts, &actions[..], &mut out).unwrap();
-    let got = String::from_utf8(out).unwrap();
-    let got: Vec<&str> = got.lines().collect();
-    let want: Vec<&str> = expected.lines().collect();
-    assert_eq!(got.len(), want.len(), "{name}: step count differs");
-    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-        let g: Value = serde_json::from_str(g).unwrap();
-        let w: Value = serde_json::from_str(w).unwrap();
-        let gm = g.as_object().unwrap();
-        let wm = w.as_object().unwrap();
-        assert_eq!(
-            gm.len(),
-            wm.len(),
-            "{name}: step {i} has other keys: {g} vs {w}"
-        );
-        for (k, wv) in wm {
-            let gv = &gm[k];
-            let same = match (gv.as_f64(), wv.as_f64()) {
-                (Some(a), Some(b)) => a == b,
-                _ => gv == wv,
-            };
-            assert!(
-                same,
-                "{name}: step {i} field {k}: warpzone {gv} vs peer {wv}\n  warpzone: {g}\n  peer:     {w}"
-            );
-        }
-    }
+    run(&rom_support::rom(), &opts, &actions[..], &mut out).unwrap();
+    trace_support::assert_matches_peer(name, &String::from_utf8(out).unwrap());
 }
 
 #[test]

@@ -1,24 +1,12 @@
 //! The agent-facing env on the real ROM: observation layout, terminal transitions,
 //! truncation kept apart from termination, tiles, random stages, determinism.
 
-use std::path::{Path, PathBuf};
 use warpzone_env::config::{GameMode, ObsKind, RewardKind};
 use warpzone_env::{EnvConfig, MarioEnv, Stage, VecEnv};
 
-fn rom() -> warpzone_emu::Rom {
-    let path = std::env::var_os("WARPZONE_ROM")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
-        });
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
-        panic!(
-            "cannot read the ROM at {} ({e}): run scripts/setup.sh",
-            path.display()
-        )
-    });
-    warpzone_emu::Rom::from_bytes(&bytes).unwrap()
-}
+#[path = "rom_support.rs"]
+mod rom_support;
+use rom_support::rom;
 
 const RIGHT: usize = 1; // SIMPLE_MOVEMENT[1] = right
 const NOOP: usize = 0;

@@ -1,24 +1,14 @@
 //! `warpzone env trace` as a user runs it: one peer trace replayed through the binary
 //! (all traces run at library level in tests/env_parity.rs), and its input errors.
 
-use serde_json::Value;
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
-const KEYS: [&str; 14] = [
-    "step", "action", "reward", "done", "coins", "flag_get", "life", "score", "stage", "status",
-    "time", "world", "x_pos", "y_pos",
-];
+#[path = "trace_support.rs"]
+mod trace_support;
 
-fn data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/peer")
-}
-
-/// Runs one trace and returns the first mismatch, if any.
+/// Runs one trace through the binary and compares it with the peer's.
 fn replay(name: &str, stage: &str, action_set: &str) {
-    let dir = data_dir();
-    let actions = dir.join(format!("{name}.actions"));
-    let expected = std::fs::read_to_string(dir.join(format!("{name}.jsonl"))).unwrap();
+    let actions = trace_support::peer_dir().join(format!("{name}.actions"));
     let out = Command::new(env!("CARGO_BIN_EXE_warpzone"))
         .args(["env", "trace", "--stage", stage, "--action-set", action_set])
         .arg("--input")
@@ -30,25 +20,7 @@ fn replay(name: &str, stage: &str, action_set: &str) {
         "env trace failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let got = String::from_utf8(out.stdout).unwrap();
-    let got: Vec<&str> = got.lines().collect();
-    let want: Vec<&str> = expected.lines().collect();
-    assert_eq!(got.len(), want.len(), "{name}: step count differs");
-    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-        let g: Value = serde_json::from_str(g).unwrap();
-        let w: Value = serde_json::from_str(w).unwrap();
-        for k in KEYS {
-            let (gv, wv) = (&g[k], &w[k]);
-            let same = match (gv.as_f64(), wv.as_f64()) {
-                (Some(a), Some(b)) => a == b,
-                _ => gv == wv,
-            };
-            assert!(
-                same,
-                "{name}: step {i} field {k}: warpzone {gv} vs peer {wv}\n  warpzone: {g}\n  peer:     {w}"
-            );
-        }
-    }
+    trace_support::assert_matches_peer(name, &String::from_utf8(out.stdout).unwrap());
 }
 
 #[test]

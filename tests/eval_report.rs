@@ -1,7 +1,6 @@
 //! The evaluator without a learner: the random baseline, a weights file with a t-test
 //! against the random agent, and the bad inputs (unknown stage, weights for another model).
 
-use std::path::PathBuf;
 
 use anyhow::Result;
 use warpzone_actor::eval::{self, Baseline, EvalConfig, EvalReport, PolicySource};
@@ -10,20 +9,9 @@ use warpzone_env::EnvConfig;
 use warpzone_env::config::{ActionSpec, ObsKind};
 use warpzone_learner::model::ModelConfig;
 
-fn rom() -> warpzone_emu::Rom {
-    let path = std::env::var_os("WARPZONE_ROM")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes")
-        });
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
-        panic!(
-            "the ROM is needed at {} ({e}): run scripts/setup.sh or set WARPZONE_ROM",
-            path.display()
-        )
-    });
-    warpzone_emu::Rom::from_bytes(&bytes).expect("ROM parses")
-}
+#[path = "rom_support.rs"]
+mod rom_support;
+use rom_support::rom;
 
 fn env_cfg() -> EnvConfig {
     EnvConfig {
