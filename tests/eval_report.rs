@@ -1,7 +1,6 @@
 //! The evaluator without a learner: the random baseline, a weights file with a t-test
 //! against the random agent, and the bad inputs (unknown stage, weights for another model).
 
-
 use anyhow::Result;
 use warpzone_actor::eval::{self, Baseline, EvalConfig, EvalReport, PolicySource};
 use warpzone_common::batch::ObsShape;

@@ -890,6 +890,20 @@ async fn report_eval_episodes(client: &mut WeightsClient, r: &EvalReport) {
             evaluation: true,
             max_x: e.max_x,
             flag: e.flag,
+            world: e
+                .stage
+                .split('-')
+                .next()
+                .and_then(|w| w.parse().ok())
+                .unwrap_or(0),
+            stage: e
+                .stage
+                .split('-')
+                .nth(1)
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(0),
+            frames: e.frames,
+            actor_id: "evaluator".into(),
         })
         .collect();
     if let Err(e) = client.report_episodes("evaluator", eps).await {

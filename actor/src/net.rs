@@ -546,6 +546,10 @@ pub(crate) async fn stats_task(
                 evaluation: false,
                 max_x: r.max_x,
                 flag: r.flag,
+                world: r.world as u32,
+                stage: r.stage as u32,
+                frames: r.frames,
+                actor_id: r.actor_id.clone(),
             });
             if pending.len() > MAX_UNREPORTED {
                 pending.pop_front();
