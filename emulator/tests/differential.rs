@@ -45,6 +45,20 @@ fn set_tetanes_pad(deck: &mut ControlDeck, pad: u8) {
 
 #[test]
 fn ram_matches_tetanes_for_20000_frames() {
+    run_differential(None, 20_000, 0x5DEE_CE66_D1CE_4E5B);
+}
+
+#[test]
+fn ram_matches_tetanes_on_4_1_and_8_3() {
+    // Stage selection by RAM, as the environment does during its start-screen skip:
+    // world, stage and area bytes written on both machines while the game starts.
+    run_differential(Some((3, 0, 0)), 5_000, 0x1234_5678_9ABC_DEF1);
+    run_differential(Some((7, 2, 2)), 5_000, 0x0F1E_2D3C_4B5A_6978);
+}
+
+/// Runs both emulators side by side for `total` frames and compares all of RAM each
+/// frame; `stage` is (world - 1, stage - 1, area - 1) written during the start.
+fn run_differential(stage: Option<(u8, u8, u8)>, total: usize, seed: u64) {
     let bytes = rom_bytes();
     let mut cfg = Config::default()
         .with_ram_state(RamState::AllZeros)
@@ -60,14 +74,13 @@ fn ram_matches_tetanes_for_20000_frames() {
     deck.reset(ResetKind::Hard);
     let mut nes = Nes::new(&Rom::from_bytes(&bytes).unwrap()).unwrap();
 
-    let mut s: u64 = 0x5DEE_CE66_D1CE_4E5B;
+    let mut s: u64 = seed;
     let mut rnd = move || {
         s ^= s << 13;
         s ^= s >> 7;
         s ^= s << 17;
         s
     };
-    let total = 20_000usize;
     let mut pad = 0u8;
     let mut mine: Vec<[u8; 2048]> = Vec::with_capacity(total);
     let mut theirs: Vec<[u8; 2048]> = Vec::with_capacity(total);
@@ -101,6 +114,14 @@ fn ram_matches_tetanes_for_20000_frames() {
             nes.ram_mut()[0x75A] = 2;
             deck.wram_mut()[0x75A] = 2;
         }
+        if let Some((w, st, area)) = stage
+            && (90..400).contains(&f)
+        {
+            for (addr, v) in [(0x75F, w), (0x75C, st), (0x760, area)] {
+                nes.ram_mut()[addr] = v;
+                deck.wram_mut()[addr] = v;
+            }
+        }
         nes.set_pad(0, pad);
         set_tetanes_pad(&mut deck, pad);
         nes.run_until_scanline(240, false);
@@ -127,5 +148,13 @@ fn ram_matches_tetanes_for_20000_frames() {
                 diffs.join(", ")
             );
         }
+    }
+    if let Some((w, st, _)) = stage {
+        // The game really played the selected stage once the writes stopped.
+        assert_eq!(
+            (mine[600][0x75F], mine[600][0x75C]),
+            (w, st),
+            "stage selection did not take"
+        );
     }
 }

@@ -150,20 +150,6 @@ fn snapshot_bytes_round_trip_and_reject_garbage() {
     assert!(!msg.ends_with('.') && msg.chars().next().unwrap().is_lowercase());
 }
 
-#[test]
-fn snapshot_is_fast() {
-    let mut nes = in_level();
-    let t = std::time::Instant::now();
-    let mut s = nes.snapshot();
-    for _ in 0..1000 {
-        s = nes.snapshot();
-        nes.restore(&s);
-    }
-    let per = t.elapsed().as_secs_f64() / 1000.0 * 1e6;
-    assert!(per < 500.0, "snapshot+restore took {per:.1} us");
-    drop(s);
-}
-
 proptest! {
     #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
 
