@@ -89,7 +89,6 @@ pub struct MarioEnv {
     rng: u64,
     pre: Preprocessor,
     prev_frame: Vec<u8>,
-    last_frame: Vec<u8>,
     saved: Option<EnvState>,
     stack: Vec<u8>,
     episode: Episode,
@@ -135,7 +134,6 @@ impl MarioEnv {
             current: 0,
             rng: cfg.seed ^ 0x5EED,
             prev_frame: vec![0; SRC_W * SRC_H],
-            last_frame: vec![0; SRC_W * SRC_H],
             saved: None,
             stack: vec![0; cfg.obs_len()],
             episode: Episode::new(&Info {
@@ -229,12 +227,12 @@ impl MarioEnv {
         match self.cfg.observation {
             ObsKind::Tiles => tiles::tiles(self.game().ram(), out),
             ObsKind::Pixels => {
-                self.last_frame.copy_from_slice(self.game.frame());
                 let prev = pooled.then_some(self.prev_frame.as_slice());
+                let screen = self.game.frame();
                 if self.cfg.grayscale {
-                    self.pre.gray(&self.last_frame, prev, out);
+                    self.pre.gray(screen, prev, out);
                 } else {
-                    self.pre.rgb_planar(&self.last_frame, prev, out);
+                    self.pre.rgb_planar(screen, prev, out);
                 }
             }
         }
@@ -262,10 +260,12 @@ impl MarioEnv {
         let mut frames = 0u64;
         for i in 0..k {
             let render = i >= render_from;
-            // An episode can end on a frame we chose not to draw; keep the state so that
-            // frame can be replayed with drawing and the terminal observation is real.
-            if pixels && !render {
-                self.saved = Some(self.game().save());
+            // An episode can end on a frame we chose not to draw; keep the state before
+            // the first undrawn frame so the steps up to the end can be replayed (the
+            // game is deterministic) with the last one drawn: the terminal observation
+            // is then real.
+            if pixels && !render && i == 0 {
+                self.saved = Some(self.game.save());
             }
             let mut out = self.game.step(pad, render)?;
             if out.done
@@ -274,6 +274,9 @@ impl MarioEnv {
                 && let Some(s) = self.saved.take()
             {
                 self.game.load(&s);
+                for _ in 0..i {
+                    self.game.step(pad, false)?;
+                }
                 out = self.game.step(pad, true)?;
             }
             peer_reward += out.reward;
