@@ -145,10 +145,17 @@ async fn slow_consumer_holds_actors_back() {
     );
     // Sampling releases it.
     let mut batches = client.sample_stream(1, 0.0, 1).await.unwrap();
-    while !actor.is_finished() {
-        batches.next().await.unwrap().unwrap();
-    }
-    let acks = actor.await.unwrap();
+    // Sample until the actor is done; once its last insert is in, the limiter holds the
+    // sampler, so waiting on the next batch alone could wait forever.
+    let mut actor = actor;
+    let acks = loop {
+        tokio::select! {
+            done = &mut actor => break done.unwrap(),
+            b = batches.next() => {
+                b.unwrap().unwrap();
+            }
+        }
+    };
     assert_eq!(acks.last().unwrap().next_step, 300);
     drop(batches);
     server.stop().await;
