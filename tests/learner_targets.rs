@@ -319,3 +319,113 @@ fn presets_match_their_sources() {
         .to_string();
     assert!(e.contains("cuda:N"), "{e}");
 }
+
+/// The reference forward of the Nature CNN exactly as the PyTorch module in the docs writes
+/// it: scale the frames, then conv/ReLU x3, flatten, fc/ReLU, out. The network applies
+/// the scale through its first layer's weights and converts to channels-last on the CPU;
+/// neither may change the function.
+#[test]
+fn conv_forward_matches_the_plain_reference() {
+    let cfg = ModelConfig::nature(
+        ObsShape {
+            stack: 4,
+            height: 84,
+            width: 84,
+        },
+        7,
+    );
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = QNetwork::new(&vs.root(), &cfg).unwrap();
+    let vars = vs.variables();
+    let var = |n: &str| vars.get(n).unwrap_or_else(|| panic!("no variable {n}"));
+    let obs = Tensor::randint(256, [3, 4, 84, 84], (Kind::Uint8, Device::Cpu));
+    let mut x = obs.to_kind(Kind::Float) / 255.0;
+    for (i, stride) in [4, 2, 1].into_iter().enumerate() {
+        let w = var(&format!("torso.conv{i}.weight"));
+        let b = var(&format!("torso.conv{i}.bias"));
+        x = x.conv2d(w, Some(b), [stride; 2], [0; 2], [1; 2], 1).relu();
+    }
+    let h = x
+        .flatten(1, -1)
+        .linear(
+            var("head.adv_hidden.weight"),
+            Some(var("head.adv_hidden.bias")),
+        )
+        .relu();
+    let want = h.linear(var("head.adv_out.weight"), Some(var("head.adv_out.bias")));
+    let got = tch::no_grad(|| net.forward(&obs, false).q);
+    assert_eq!(got.size(), vec![3, 7]);
+    let scale = f64::max(want.abs().max().double_value(&[]), 1e-3);
+    let err = (&got - &want).abs().max().double_value(&[]);
+    assert!(
+        err <= 1e-4 * scale,
+        "max error {err} against |q| up to {scale}"
+    );
+    // The shared-input path the trainer uses gives the same values.
+    let again = tch::no_grad(|| net.forward_input(&net.input(&obs), false).q);
+    assert_eq!(vec(&again), vec(&got));
+}
+
+/// Adam against PyTorch's update rule computed by hand in f64, over steps where the
+/// bias corrections and eps matter; a parameter the loss does not use stays put.
+#[test]
+fn adam_follows_the_pytorch_update_rule() {
+    use warpzone_learner::config::OptimizerConfig;
+    use warpzone_learner::optim::Adam;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let w = vs.root().var("w", &[3], nn::Init::Const(0.5));
+    let unused = vs.root().var("unused", &[2], nn::Init::Const(1.0));
+    let cfg = OptimizerConfig {
+        lr: 0.1,
+        beta1: 0.9,
+        beta2: 0.99,
+        eps: 1e-2,
+        grad_clip: None,
+    };
+    let mut adam = Adam::new(&vs, &cfg);
+    let grads_by_step = [[1.0f64, -2.0, 0.01], [0.5, 1.0, -0.02], [-3.0, 0.0, 0.03]];
+    let (mut p, mut m, mut v) = ([0.5f64; 3], [0.0f64; 3], [0.0f64; 3]);
+    for (k, g) in grads_by_step.iter().enumerate() {
+        let c = Tensor::from_slice(&g.map(|x| x as f32));
+        let loss = (&w * c).sum(Kind::Float);
+        let grads = adam.gradients(&loss).unwrap();
+        adam.step(&grads).unwrap();
+        let t = (k + 1) as i32;
+        let (bc1, bc2) = (1.0 - 0.9f64.powi(t), 1.0 - 0.99f64.powi(t));
+        for i in 0..3 {
+            m[i] = 0.9 * m[i] + 0.1 * g[i];
+            v[i] = 0.99 * v[i] + 0.01 * g[i] * g[i];
+            p[i] -= 0.1 / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + 1e-2);
+        }
+        let got = vec(&w);
+        for i in 0..3 {
+            let err = (got[i] as f64 - p[i]).abs();
+            assert!(err < 1e-6, "step {t}: {got:?} vs {p:?}");
+        }
+    }
+    assert_eq!(adam.step_count(), 3);
+    assert_eq!(vec(&unused), vec![1.0, 1.0]);
+}
+
+#[test]
+fn grad_clip_scales_to_the_max_norm() {
+    use warpzone_learner::config::OptimizerConfig;
+    use warpzone_learner::optim::Adam;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let a = vs.root().var("a", &[2], nn::Init::Const(0.0));
+    let b = vs.root().var("b", &[1], nn::Init::Const(0.0));
+    let adam = Adam::new(&vs, &OptimizerConfig::default());
+    // Gradients (3, 4) and (12): global norm 13.
+    let loss = || (&a * t(&[3.0, 4.0])).sum(Kind::Float) + (&b * 12.0).sum(Kind::Float);
+    let mut grads = adam.gradients(&loss()).unwrap();
+    let norm = adam.clip_grad_norm(&mut grads, 1.3).unwrap();
+    assert!((norm.double_value(&[]) - 13.0).abs() < 1e-5);
+    close(&vec(&grads[0]), &[0.3, 0.4]);
+    close(&vec(&grads[1]), &[1.2]);
+    // Under the limit nothing changes.
+    let mut grads = adam.gradients(&loss()).unwrap();
+    let norm = adam.clip_grad_norm(&mut grads, 100.0).unwrap();
+    assert!((norm.double_value(&[]) - 13.0).abs() < 1e-5);
+    close(&vec(&grads[0]), &[3.0, 4.0]);
+    close(&vec(&grads[1]), &[12.0]);
+}

@@ -21,7 +21,7 @@ use warpzone_replay::chunk::{Chunk, ChunkLimits};
 use warpzone_replay::rate_limiter::RateLimiterConfig;
 use warpzone_replay::rng::Rng;
 use warpzone_replay::selector::{Prioritized, Selector, SelectorError, SelectorKind};
-use warpzone_replay::table::{Table, TableError};
+use warpzone_replay::table::{InsertAck, Table, TableError};
 
 #[derive(Debug, Clone)]
 enum Op {
@@ -329,6 +329,58 @@ fn out_of_order_chunks_are_refused_without_losing_state() {
     );
     t.insert(cs.remove(0), &never).unwrap();
     assert_eq!(t.info().size, 6);
+}
+
+#[test]
+fn exact_resends_are_acknowledged_and_stored_once() {
+    let t = Table::new(&cfg(2, 3));
+    let never = AtomicBool::new(false);
+    let cs = episode_chunks(4, 1, 9, 3, StepEnd::Terminated, 4, 4);
+    let first = t.insert(cs[0].clone(), &never).unwrap();
+    assert!(!first.duplicate);
+    // A resent first chunk must not restart the open episode.
+    let again = t.insert(cs[0].clone(), &never).unwrap();
+    assert_eq!(
+        again,
+        InsertAck {
+            items_created: 0,
+            duplicate: true,
+            ..first
+        }
+    );
+    let second = t.insert(cs[1].clone(), &never).unwrap();
+    assert_eq!((second.next_step, second.duplicate), (6, false));
+    let frames_before = t.info().frames;
+    for c in [&cs[1], &cs[0], &cs[1]] {
+        let ack = t.insert(c.clone(), &never).unwrap();
+        assert!(ack.duplicate, "{ack:?}");
+        assert_eq!(ack.next_step, c.end_step());
+    }
+    assert_eq!(t.info().frames, frames_before, "a resend stored frames");
+
+    // Other content claiming stored steps is no resend.
+    let mut forged = cs[1].clone();
+    forged.rewards[0] = 5.0;
+    let err = t.insert(forged, &never).unwrap_err();
+    assert!(matches!(err, TableError::OutOfOrder { .. }), "{err}");
+
+    // The episode goes on where it was, and a resend of its last chunk after it ended is
+    // acknowledged too.
+    let last = t.insert(cs[2].clone(), &never).unwrap();
+    assert!(!last.duplicate);
+    assert!(t.insert(cs[2].clone(), &never).unwrap().duplicate);
+    let info = t.info();
+    assert_eq!(info.duplicate_chunks, 5);
+    assert_eq!(info.abandoned_steps, 0);
+    assert_eq!(info.size, 9, "every step once");
+    let b = drain(&t);
+    let mut keys = b.keys.clone();
+    keys.dedup();
+    assert_eq!(keys.len(), 9);
+    // Step t's obs ends at position t (the frame before it): each step appears exactly once.
+    let ends: Vec<u8> = (0..9).map(|i| first_pixels(&b, &b.obs, i)[1]).collect();
+    let want: Vec<u8> = (0..9).map(|p| value(1, p)).collect();
+    assert_eq!(ends, want);
 }
 
 #[test]

@@ -223,3 +223,36 @@ async fn health_and_metrics_endpoints() {
     assert!(body.starts_with("HTTP/1.1 404"), "{body}");
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn resent_chunks_after_a_broken_stream_are_acknowledged_once_stored() {
+    let server = TestServer::start(small_config(H, W)).await;
+    let client = ReplayClient::connect(&server.addr).await.unwrap();
+    let chunks = episode_chunks(3, 7, 12, 4, StepEnd::Terminated, H, W);
+    // The first connection stores two chunks; its acks are "lost" with the connection.
+    let mut ins = client.insert_stream(4).await.unwrap();
+    ins.send(chunks[0].clone()).await.unwrap();
+    ins.send(chunks[1].clone()).await.unwrap();
+    let first = ins.finish().await.unwrap();
+    assert!(first.iter().all(|a| !a.duplicate));
+    let before = client.info().await.unwrap();
+
+    // A new connection resends everything, as an actor that cannot know what was stored.
+    let mut ins = client.insert_stream(4).await.unwrap();
+    for c in &chunks {
+        ins.send(c.clone()).await.unwrap();
+    }
+    let acks = ins.finish().await.unwrap();
+    let flags: Vec<bool> = acks.iter().map(|a| a.duplicate).collect();
+    assert_eq!(flags, [true, true, false]);
+    assert_eq!(
+        acks.iter().map(|a| a.next_step).collect::<Vec<_>>(),
+        [4, 8, 12]
+    );
+    assert_eq!(acks[0].items_created + acks[1].items_created, 0);
+    let info = client.info().await.unwrap();
+    assert_eq!(info.duplicate_chunks, 2);
+    assert_eq!(info.size, 12, "each of the 12 steps stored once");
+    assert_eq!(info.inserts_total - before.inserts_total, 12 - before.size);
+    server.stop().await;
+}

@@ -59,9 +59,13 @@ pub async fn run_actor(
     run_actor_with(config, rom, Arc::new(ActorStats::default()), shutdown).await
 }
 
-/// Stream id of env `env` of actor `index`: unique across the actors of a run.
-pub fn stream_id(index: usize, env: usize) -> u64 {
-    ((index as u64) << 32) | env as u64
+/// How often an actor logs the weights version it acts with.
+const VERSION_LOG_EVERY: Duration = Duration::from_secs(10);
+
+/// Stream id of env `env` of the actor whose [`ActorConfig::stream_base`] is `base`:
+/// unique across the actors of a run.
+pub fn stream_id(base: u64, env: usize) -> u64 {
+    (base << 32) | env as u64
 }
 
 /// [`run_actor`] with caller-owned live counters (tests and the bench poll them).
@@ -104,7 +108,7 @@ pub async fn run_actor_with(
     };
     let health = Arc::new(StreamHealth::new(
         config.num_envs,
-        stream_id(config.actor_index, 0),
+        stream_id(config.stream_base(), 0),
     ));
     let (chunk_tx, chunk_rx) = mpsc::channel::<Chunk>(config.queue_chunks);
     let (ep_tx, ep_rx) = mpsc::channel::<EpisodeRecord>(1024);
@@ -292,7 +296,7 @@ fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
     let mut chunkers: Vec<StreamChunker> = (0..n)
         .map(|i| {
             StreamChunker::new(
-                stream_id(cfg.actor_index, i),
+                stream_id(cfg.stream_base(), i),
                 seg0,
                 h as u32,
                 w as u32,
@@ -341,6 +345,7 @@ fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
         true
     };
 
+    let mut last_version_log = Instant::now();
     let result: Result<(), ActorError> = 'run: loop {
         if a.stop.load(Ordering::Relaxed) || cfg.max_steps.is_some_and(|m| steps >= m) {
             break Ok(());
@@ -355,7 +360,18 @@ fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
                         version = s.version;
                         a.stats.weights_version.store(version, Ordering::Relaxed);
                         ActorStats::add(&a.stats.weight_updates, 1);
-                        tracing::debug!(version, "weights updated");
+                        // Versions arrive many times a second: log one now and then so an
+                        // operator sees the actor follow the learner without a flood.
+                        if last_version_log.elapsed() >= VERSION_LOG_EVERY {
+                            last_version_log = Instant::now();
+                            tracing::info!(
+                                version,
+                                updates = a.stats.weight_updates.load(Ordering::Relaxed),
+                                "acting with newer weights"
+                            );
+                        } else {
+                            tracing::debug!(version, "weights updated");
+                        }
                     }
                     Err(e) => {
                         ActorStats::add(&a.stats.weights_refused, 1);

@@ -84,6 +84,10 @@ impl Backoff {
 pub struct ActorConfig {
     /// Index i of this actor among `actors` (Ape-X epsilon, stream ids, logs).
     pub actor_index: usize,
+    /// Name of this actor process, unique in the run; `None` means `actor-{actor_index}`.
+    /// Stream ids derive from it when set, so replicas that share an index (containers
+    /// scaled by compose, which numbers nothing) never write into each other's streams.
+    pub name: Option<String>,
     /// Number N of actors in the run.
     pub actors: usize,
     /// Vectorised envs this actor steps; one batched forward pass acts for all of them.
@@ -141,6 +145,7 @@ impl Default for ActorConfig {
     fn default() -> Self {
         ActorConfig {
             actor_index: 0,
+            name: None,
             actors: 1,
             num_envs: 8,
             env_threads: 1,
@@ -192,6 +197,9 @@ impl ActorConfig {
                     self.actor_index, self.actors
                 ),
             ));
+        }
+        if self.name.as_deref().is_some_and(|n| n.trim().is_empty()) {
+            return Err(invalid("name", "is empty: leave it unset or give a name"));
         }
         if self.num_envs == 0 || self.num_envs > 4096 {
             return Err(invalid(
@@ -291,8 +299,26 @@ impl ActorConfig {
 
     /// Identifier used in logs and stats reports.
     pub fn actor_id(&self) -> String {
-        format!("actor-{}", self.actor_index)
+        match &self.name {
+            Some(n) => n.clone(),
+            None => format!("actor-{}", self.actor_index),
+        }
     }
+
+    /// The high 32 bits of this actor's stream ids: its index, or a hash of its name.
+    pub fn stream_base(&self) -> u64 {
+        match &self.name {
+            Some(n) => name_hash(n) >> 32,
+            None => self.actor_index as u64,
+        }
+    }
+}
+
+/// FNV-1a of an actor name: stable across builds and platforms, unlike std's hasher.
+pub fn name_hash(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
 }
 
 /// Epsilon-greedy settings shared with the evaluator's checks.
@@ -411,5 +437,28 @@ mod tests {
         assert_eq!(b.delay(0), Duration::from_millis(100));
         assert_eq!(b.delay(2), Duration::from_millis(400));
         assert_eq!(b.delay(40), Duration::from_millis(1000));
+    }
+
+    #[test]
+    fn named_actors_get_their_own_streams() {
+        let mut a = ActorConfig {
+            actor_index: 2,
+            actors: 4,
+            ..ActorConfig::default()
+        };
+        assert_eq!(a.stream_base(), 2);
+        assert_eq!(a.actor_id(), "actor-2");
+        a.name = Some("4f1c2ab9e0d3".into());
+        let b = ActorConfig {
+            name: Some("9a77c0d1e2f4".into()),
+            ..a.clone()
+        };
+        // Same index, different containers: different streams.
+        assert_ne!(a.stream_base(), b.stream_base());
+        assert_eq!(a.stream_base(), a.clone().stream_base());
+        assert!(a.stream_base() <= u64::from(u32::MAX));
+        assert_eq!(a.actor_id(), "4f1c2ab9e0d3");
+        a.name = Some(" ".into());
+        assert!(a.validate().unwrap_err().to_string().contains("name"));
     }
 }

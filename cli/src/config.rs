@@ -83,7 +83,7 @@ pub struct RunConfig {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ConfigArgs {
     /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ddqn-blog, dqn-neat).
-    #[arg(long)]
+    #[arg(long, env = "WARPZONE_PRESET")]
     pub preset: Option<String>,
     /// A TOML file with [run], [env], [replay], [learner], [actor], [eval] sections
     /// (applied on top of the preset).

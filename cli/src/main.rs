@@ -3,6 +3,7 @@
 mod config;
 mod doctor;
 mod env_cmd;
+mod ops;
 mod overrides;
 mod record;
 mod services;
@@ -46,6 +47,10 @@ enum Command {
     },
     /// Check the set-up: ROM, libtorch, CUDA, Docker.
     Doctor,
+    /// gRPC health check of a server: exits 0 when it is serving.
+    Health(ops::HealthArgs),
+    /// What a running system is doing: replay size and counters, learner weight version.
+    Status(ops::StatusArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -89,8 +94,16 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Token and TLS apply to every server and client this process starts.
+    if let Err(e) = warpzone_proto::net::Security::from_env().and_then(warpzone_proto::net::install)
+    {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     match cli.command {
         Command::Doctor => doctor::run(cli.rom.as_deref()),
+        Command::Health(a) => report(ops::health(&a)),
+        Command::Status(a) => report(ops::status(&a)),
         Command::Train(a) => report(train::train(cli.rom.as_deref(), &a)),
         Command::ReplayServer(a) => report(services::replay_server(&a)),
         Command::Learner(a) => report(services::learner(&a)),

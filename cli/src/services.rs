@@ -166,9 +166,15 @@ pub struct ActorArgs {
     /// Learner weight service (also WARPZONE_LEARNER_ADDR).
     #[arg(long)]
     learner_addr: Option<String>,
-    /// This actor's index i of `--actors N` (Ape-X epsilon).
+    /// This actor's index i of `--actors N` (Ape-X epsilon), or `auto`: a replica that
+    /// knows no index (compose `--scale`) takes its name from the host name and its index
+    /// from a hash of it.
     #[arg(long, env = "WARPZONE_ACTOR_INDEX")]
-    index: Option<usize>,
+    index: Option<String>,
+    /// Unique name of this actor in the run (default: actor-INDEX; the host name with
+    /// `--index auto`).
+    #[arg(long, env = "WARPZONE_ACTOR_NAME")]
+    name: Option<String>,
     /// Number of actors N.
     #[arg(long, env = "WARPZONE_ACTORS")]
     actors: Option<usize>,
@@ -185,11 +191,24 @@ pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
     if let Some(l) = &a.learner_addr {
         cfg.actor.learner_addr = l.clone();
     }
-    if let Some(i) = a.index {
-        cfg.actor.actor_index = i;
-    }
     if let Some(n) = a.actors {
         cfg.actor.actors = n;
+    }
+    match a.index.as_deref() {
+        None => {}
+        Some("auto") => {
+            let host = host_name()?;
+            cfg.actor.actor_index = auto_index(&host, cfg.actor.actors);
+            cfg.actor.name = Some(host);
+        }
+        Some(i) => {
+            cfg.actor.actor_index = i
+                .parse()
+                .with_context(|| format!("--index {i:?} is neither a number nor `auto`"))?;
+        }
+    }
+    if let Some(n) = &a.name {
+        cfg.actor.name = Some(n.clone());
     }
     if let Some(p) = &a.episodes_log {
         cfg.actor.episodes_log = Some(p.clone());
@@ -201,6 +220,22 @@ pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
         tracing::info!(summary = ?s, "actor stopped");
         Ok(())
     })
+}
+
+/// This machine's (or container's) host name.
+fn host_name() -> Result<String> {
+    let from_kernel = std::fs::read_to_string("/proc/sys/kernel/hostname").ok();
+    from_kernel
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty())
+        .context("--index auto needs a host name, and none is set: pass --index N --name NAME")
+}
+
+/// An index in `0..actors` from a name: replicas spread over the Ape-X epsilons without
+/// coordinating (two may share one, which only makes their exploration alike).
+fn auto_index(name: &str, actors: usize) -> usize {
+    (warpzone_actor::config::name_hash(name) % actors.max(1) as u64) as usize
 }
 
 #[derive(Args, Debug)]

@@ -20,6 +20,11 @@ pub trait Mapper {
     fn mirroring(&self) -> Mirroring;
     /// The board's mutable state (banks, CHR RAM...) for snapshots.
     fn save_state(&self) -> MapperState;
+    /// Like [`Mapper::save_state`] into an existing value, reusing its buffers, so that
+    /// taking a snapshot every step allocates nothing.
+    fn save_state_into(&self, state: &mut MapperState) {
+        *state = self.save_state();
+    }
     /// Restores what [`Mapper::save_state`] produced; mismatched state is ignored.
     fn load_state(&mut self, state: &MapperState);
 }
@@ -101,6 +106,13 @@ impl Mapper for Nrom {
             chr_ram: self.chr_ram.clone(),
         }
     }
+    fn save_state_into(&self, state: &mut MapperState) {
+        let MapperState::Nrom { chr_ram } = state;
+        match (chr_ram, &self.chr_ram) {
+            (Some(dst), Some(src)) => dst.copy_from_slice(&src[..]),
+            (dst, src) => dst.clone_from(src),
+        }
+    }
     fn load_state(&mut self, state: &MapperState) {
         let MapperState::Nrom { chr_ram } = state;
         if let (Some(dst), Some(src)) = (&mut self.chr_ram, chr_ram) {
@@ -159,6 +171,11 @@ impl Mapper for Cartridge {
     fn save_state(&self) -> MapperState {
         match self {
             Cartridge::Nrom(m) => m.save_state(),
+        }
+    }
+    fn save_state_into(&self, state: &mut MapperState) {
+        match self {
+            Cartridge::Nrom(m) => m.save_state_into(state),
         }
     }
     fn load_state(&mut self, state: &MapperState) {

@@ -410,6 +410,16 @@ impl Nes {
         }
     }
 
+    /// Like [`Nes::snapshot`] into an existing snapshot, reusing its allocations: the
+    /// env takes one every agent step, and a fresh 77 KB box per step is allocator
+    /// traffic that threads stepping envs in one process contend on.
+    pub fn snapshot_into(&self, s: &mut Snapshot) {
+        s.cpu.clone_from(&self.cpu);
+        s.core.clone_from(&self.core);
+        self.cart.save_state_into(&mut s.mapper);
+        s.rom_fingerprint = self.fingerprint;
+    }
+
     /// Restores a snapshot. A snapshot of another ROM restores CPU, RAM and PPU but is
     /// meaningless; [`Nes::try_restore`] refuses it.
     pub fn restore(&mut self, s: &Snapshot) {

@@ -150,6 +150,34 @@ fn snapshot_bytes_round_trip_and_reject_garbage() {
     assert!(!msg.ends_with('.') && msg.chars().next().unwrap().is_lowercase());
 }
 
+#[test]
+fn snapshot_into_overwrites_a_stale_snapshot_completely() {
+    let mut nes = in_level();
+    // A snapshot of another moment (other RAM, PPU, CPU and cycle count) to write over.
+    let mut reused = nes.snapshot();
+    let mut r = xorshift(7);
+    for _ in 0..90 {
+        nes.set_pad(0, (r() as u8) & !0x0C);
+        nes.run_cycles(29_781, true);
+    }
+    let stale = reused.clone();
+    nes.snapshot_into(&mut reused);
+    let fresh = nes.snapshot();
+    assert_ne!(stale, fresh, "the machine must have moved on");
+    assert_eq!(reused, fresh);
+    // And it restores to the same future as the fresh one.
+    let pads: Vec<u8> = (0..40).map(|_| (r() as u8) & !0x0C).collect();
+    let mut run = |s: &Snapshot| {
+        nes.restore(s);
+        for &p in &pads {
+            nes.set_pad(0, p);
+            nes.run_cycles(29_781, true);
+        }
+        (*nes.ram(), nes.frame().to_vec())
+    };
+    assert_eq!(run(&reused), run(&fresh));
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
 

@@ -102,10 +102,15 @@ fn vectorised(
     seconds: f64,
 ) -> Result<f64, EnvError> {
     let n = cores * per_core.max(1);
+    // `cores` threads in all: the caller steps envs too, so none competes for a core.
     let mut venv = VecEnv::new(rom, cfg, n, cores)?;
     let a = venv.action_count() as u64;
     let mut rng = Rng(3);
     let mut actions = vec![0usize; n];
+    // The first steps start the helper threads and fault their pages in.
+    for _ in 0..10 {
+        venv.step(&actions)?;
+    }
     let limit = Duration::from_secs_f64(seconds);
     let t0 = Instant::now();
     let mut steps = 0u64;

@@ -33,4 +33,6 @@ pub enum EnvError {
     StepAfterDone,
     #[error("the emulated CPU stopped: {0}")]
     CpuHalted(String),
+    #[error("vectorised env: {0}")]
+    Thread(String),
 }

@@ -89,7 +89,13 @@ pub struct MarioEnv {
     rng: u64,
     pre: Preprocessor,
     prev_frame: Vec<u8>,
-    saved: Option<EnvState>,
+    /// The state before this step's first undrawn frame; overwritten in place each step
+    /// (a fresh snapshot per step would be a 77 KB allocation per step).
+    saved: EnvState,
+    /// Whether `saved` holds this step's state.
+    saved_valid: bool,
+    /// The newest processed frame, before it enters the stack.
+    frame: Vec<u8>,
     stack: Vec<u8>,
     episode: Episode,
     needs_reset: bool,
@@ -124,6 +130,7 @@ impl MarioEnv {
             GameMode::RandomStages => cfg.stages.iter().copied().map(Some).collect(),
         };
         let game = SmbEnv::new(rom, stages[0])?;
+        let saved = game.save();
         let mut env = Self {
             game,
             parked: stages.iter().map(|_| None).collect(),
@@ -134,7 +141,9 @@ impl MarioEnv {
             current: 0,
             rng: cfg.seed ^ 0x5EED,
             prev_frame: vec![0; SRC_W * SRC_H],
-            saved: None,
+            saved,
+            saved_valid: false,
+            frame: vec![0; cfg.frame_len()],
             stack: vec![0; cfg.obs_len()],
             episode: Episode::new(&Info {
                 coins: 0,
@@ -213,11 +222,12 @@ impl MarioEnv {
         let info = self.game.info();
         self.episode = Episode::new(&info);
         let n = self.cfg.frame_len();
-        let mut first = vec![0u8; n];
+        let mut first = std::mem::take(&mut self.frame);
         self.process(&mut first, false);
         for chunk in self.stack.chunks_exact_mut(n) {
             chunk.copy_from_slice(&first);
         }
+        self.frame = first;
         self.needs_reset = false;
         Ok(&self.stack)
     }
@@ -265,15 +275,13 @@ impl MarioEnv {
             // game is deterministic) with the last one drawn: the terminal observation
             // is then real.
             if pixels && !render && i == 0 {
-                self.saved = Some(self.game.save());
+                self.game.save_into(&mut self.saved);
+                self.saved_valid = true;
             }
             let mut out = self.game.step(pad, render)?;
-            if out.done
-                && pixels
-                && !render
-                && let Some(s) = self.saved.take()
-            {
-                self.game.load(&s);
+            if out.done && pixels && !render && self.saved_valid {
+                self.saved_valid = false;
+                self.game.load(&self.saved);
                 for _ in 0..i {
                     self.game.step(pad, false)?;
                 }
@@ -294,12 +302,14 @@ impl MarioEnv {
                 break;
             }
         }
+        self.saved_valid = false;
         let n = self.cfg.frame_len();
-        let mut frame = vec![0u8; n];
+        let mut frame = std::mem::take(&mut self.frame);
         self.process(&mut frame, have_prev && self.cfg.max_pool);
         let s = self.stack.len();
         self.stack.copy_within(n..s, 0);
         self.stack[s - n..].copy_from_slice(&frame);
+        self.frame = frame;
 
         let ep = &mut self.episode;
         ep.length += 1;

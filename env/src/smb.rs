@@ -269,6 +269,15 @@ impl SmbEnv {
         }
     }
 
+    /// Like [`SmbEnv::save`] into an existing state, reusing its buffers (no allocation).
+    pub fn save_into(&self, s: &mut EnvState) {
+        self.nes.snapshot_into(&mut s.nes);
+        s.time_last = self.time_last;
+        s.x_last = self.x_last;
+        s.done = self.done;
+        s.frames = self.frames;
+    }
+
     pub fn load(&mut self, s: &EnvState) {
         self.nes.restore(&s.nes);
         self.time_last = s.time_last;

@@ -1,34 +1,194 @@
 //! N environments in one process, stepped in parallel on a fixed pool of threads.
 //!
-//! Each worker thread owns a contiguous block of envs; the caller sees one contiguous
-//! observation buffer. Finished episodes reset automatically, and the observation they
-//! ended on is kept in `final_obs` so the terminal transition stored in replay is real.
+//! The calling thread steps envs too, next to `threads - 1` helper threads, so a step
+//! never has more runnable threads than the pool has cores (the caller used to sit
+//! blocked beside `threads` workers). Each thread owns a block of envs and steps it
+//! first, so an env's state stays in one core's cache; a thread that runs out of its own
+//! envs takes the unclaimed ones of the others from their shared counters. A thread that
+//! starts late (a slow wake-up, a core taken by another process) then costs only the
+//! envs the others step in its place, not a whole block everyone waits for.
+//!
+//! Between steps the threads poll for a while before they park, so that in a tight
+//! stepping loop nobody parks at all: the KVM guests this runs on halt an idle virtual
+//! CPU at once (cpuidle haltpoll with no guest polling), and waking a parked thread then
+//! goes through the hypervisor, a cost per step that separate processes, which never
+//! park, do not pay.
+//!
+//! An env's trajectory depends only on its seed and its actions, never on the thread
+//! that steps it, so results are identical for any number of threads. The caller sees
+//! one contiguous observation buffer; finished episodes reset automatically, and the
+//! observation they ended on is kept in `final_obs` so the terminal transition stored
+//! in replay is real.
 
 use crate::EnvError;
 use crate::config::EnvConfig;
 use crate::pipeline::{AgentStep, EpisodeStats, MarioEnv};
 use crate::ram::Info;
-use crossbeam_channel::{Receiver, Sender, bounded};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::SeqCst};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 use warpzone_emu::Rom;
 
-enum Cmd {
-    Step { actions: Vec<usize>, buf: Vec<u8> },
-    Shutdown,
+/// How long a helper polls for the next step before it parks. A step takes about 0.5 ms
+/// per env and the gap between two steps in a tight loop is a few microseconds, so a
+/// short poll catches the next step without a futex wake-up (tens of microseconds to
+/// milliseconds on a loaded VM), while bounding what an idle pool burns when the caller
+/// does other work (inference) between steps.
+const HELPER_POLL: Duration = Duration::from_micros(200);
+/// How long the caller polls for the envs still in flight on helpers: at most about one
+/// env step each, and the caller has nothing else to do until they are done.
+const CALLER_POLL: Duration = Duration::from_millis(2);
+
+/// Polls `ready` for up to `limit`: spins briefly, then yields the core to any other
+/// runnable thread between checks. True if `ready` held in time.
+fn poll(ready: impl Fn() -> bool, limit: Duration) -> bool {
+    for _ in 0..64 {
+        if ready() {
+            return true;
+        }
+        std::hint::spin_loop();
+    }
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if ready() {
+            return true;
+        }
+        std::thread::yield_now();
+    }
+    ready()
 }
 
-struct Reply {
-    obs: Vec<u8>,
-    steps: Vec<AgentStep>,
-    final_obs: Vec<Option<Vec<u8>>>,
+/// Keeps each value on cache lines of its own: neighbouring slots are written by
+/// different threads at the same time.
+#[repr(align(128))]
+struct Padded<T>(T);
+
+struct Slot {
+    env: MarioEnv,
+    action: usize,
+    /// The outcome of this step, taken by the caller.
+    result: Option<Result<AgentStep, EnvError>>,
+    final_obs: Option<Vec<u8>>,
+    /// Set when stepping this env panicked: its state is unknown from then on.
+    broken: bool,
 }
 
-struct Worker {
-    first: usize,
-    count: usize,
-    tx: Sender<Cmd>,
-    rx: Receiver<Result<Reply, EnvError>>,
-    handle: Option<JoinHandle<()>>,
+impl Slot {
+    fn step(&mut self) {
+        if self.broken {
+            self.result = Some(Err(EnvError::Thread(
+                "this env panicked in an earlier step".into(),
+            )));
+            return;
+        }
+        let action = self.action;
+        let env = &mut self.env;
+        let run = catch_unwind(AssertUnwindSafe(
+            || -> Result<(AgentStep, Option<Vec<u8>>), EnvError> {
+                let s = env.step(action)?;
+                if s.done() {
+                    let last = env.obs().to_vec();
+                    env.reset()?;
+                    Ok((s, Some(last)))
+                } else {
+                    Ok((s, None))
+                }
+            },
+        ));
+        self.result = Some(match run {
+            Ok(Ok((s, last))) => {
+                self.final_obs = last;
+                Ok(s)
+            }
+            Ok(Err(e)) => Err(e),
+            Err(_) => {
+                self.broken = true;
+                Err(EnvError::Thread("an env panicked while stepping".into()))
+            }
+        });
+    }
+}
+
+struct Shared {
+    slots: Vec<Padded<Mutex<Slot>>>,
+    /// Thread t's own envs are `blocks[t].0..blocks[t].1`; it steps them first, so an
+    /// env's state stays in one core's cache while no thread falls behind.
+    blocks: Vec<(usize, usize)>,
+    /// Per block, the next env to claim in the current step (>= its end when all are).
+    next: Vec<Padded<AtomicUsize>>,
+    /// Envs of the current step not finished yet.
+    pending: Padded<AtomicUsize>,
+    /// Step counter the helpers wait on; changed only under `park`.
+    round: Padded<AtomicU64>,
+    shutdown: AtomicBool,
+    park: Mutex<()>,
+    work: Condvar,
+    done: Condvar,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // Panics while stepping are caught inside the lock, so poisoning carries no
+    // half-updated state worth refusing.
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl Shared {
+    /// Thread `t` steps envs of its own block, then of the others, until none is left.
+    fn claim(&self, t: usize) {
+        let k = self.blocks.len();
+        for b in (t..k).chain(0..t) {
+            let end = self.blocks[b].1;
+            loop {
+                let i = self.next[b].0.fetch_add(1, SeqCst);
+                if i >= end {
+                    break;
+                }
+                lock(&self.slots[i].0).step();
+                if self.pending.0.fetch_sub(1, SeqCst) == 1 {
+                    let _g = lock(&self.park);
+                    self.done.notify_one();
+                }
+            }
+        }
+    }
+
+    /// Opens a step: every env unclaimed.
+    fn rewind(&self) {
+        for (n, &(first, _)) in self.next.iter().zip(&self.blocks) {
+            n.0.store(first, SeqCst);
+        }
+    }
+
+    fn helper(&self, t: usize) {
+        let mut seen = 0u64;
+        loop {
+            let ready = || self.round.0.load(SeqCst) != seen || self.shutdown.load(SeqCst);
+            if !poll(ready, HELPER_POLL) {
+                let mut g = lock(&self.park);
+                while !ready() {
+                    g = self.work.wait(g).unwrap_or_else(PoisonError::into_inner);
+                }
+            }
+            if self.shutdown.load(SeqCst) {
+                return;
+            }
+            seen = self.round.0.load(SeqCst);
+            self.claim(t);
+        }
+    }
+
+    /// Waits until every env of the current step is finished.
+    fn wait_done(&self) {
+        let done = || self.pending.0.load(SeqCst) == 0;
+        if !poll(done, CALLER_POLL) {
+            let mut g = lock(&self.park);
+            while !done() {
+                g = self.done.wait(g).unwrap_or_else(PoisonError::into_inner);
+            }
+        }
+    }
 }
 
 /// Results of the last [`VecEnv::step`], one entry per env.
@@ -51,7 +211,8 @@ pub struct VecEnv {
     frame_len: usize,
     actions: usize,
     obs: Vec<u8>,
-    workers: Vec<Worker>,
+    shared: Arc<Shared>,
+    helpers: Vec<JoinHandle<()>>,
     last: VecStep,
 }
 
@@ -59,47 +220,33 @@ impl std::fmt::Debug for VecEnv {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("VecEnv")
             .field("n", &self.n)
-            .field("threads", &self.workers.len())
+            .field("threads", &(self.helpers.len() + 1))
             .finish_non_exhaustive()
     }
 }
 
-fn worker_loop(mut envs: Vec<MarioEnv>, rx: Receiver<Cmd>, tx: Sender<Result<Reply, EnvError>>) {
-    while let Ok(cmd) = rx.recv() {
-        let (actions, mut buf) = match cmd {
-            Cmd::Step { actions, buf } => (actions, buf),
-            Cmd::Shutdown => return,
-        };
-        let run = |envs: &mut Vec<MarioEnv>, buf: &mut Vec<u8>| -> Result<Reply, EnvError> {
-            let mut steps = Vec::with_capacity(envs.len());
-            let mut final_obs = Vec::with_capacity(envs.len());
-            buf.clear();
-            for (env, &a) in envs.iter_mut().zip(&actions) {
-                let s = env.step(a)?;
-                if s.done() {
-                    final_obs.push(Some(env.obs().to_vec()));
-                    env.reset()?;
-                } else {
-                    final_obs.push(None);
-                }
-                buf.extend_from_slice(env.obs());
-                steps.push(s);
-            }
-            Ok(Reply {
-                obs: std::mem::take(buf),
-                steps,
-                final_obs,
+/// Builds envs `first..end` (env i with seed `cfg.seed + i`).
+fn build(rom: &Rom, cfg: &EnvConfig, first: usize, end: usize) -> Result<Vec<Slot>, EnvError> {
+    (first..end)
+        .map(|i| {
+            let c = EnvConfig {
+                seed: cfg.seed.wrapping_add(i as u64),
+                ..cfg.clone()
+            };
+            Ok(Slot {
+                env: MarioEnv::new(rom, c)?,
+                action: 0,
+                result: None,
+                final_obs: None,
+                broken: false,
             })
-        };
-        let r = run(&mut envs, &mut buf);
-        if tx.send(r).is_err() {
-            return;
-        }
-    }
+        })
+        .collect()
 }
 
 impl VecEnv {
-    /// Builds `n` envs (env i gets seed `cfg.seed + i`) on `threads` worker threads.
+    /// Builds `n` envs (env i gets seed `cfg.seed + i`) stepped by `threads` threads: the
+    /// caller of [`VecEnv::step`] and `threads - 1` helpers.
     pub fn new(rom: &Rom, cfg: &EnvConfig, n: usize, threads: usize) -> Result<Self, EnvError> {
         cfg.validate()?;
         if n == 0 {
@@ -109,74 +256,72 @@ impl VecEnv {
         }
         let threads = threads.clamp(1, n);
         let obs_len = cfg.obs_len();
-        let mut workers = Vec::with_capacity(threads);
-        let mut first = 0;
-        for w in 0..threads {
-            let count = n / threads + usize::from(w < n % threads);
-            let (cmd_tx, cmd_rx) = bounded::<Cmd>(1);
-            let (rep_tx, rep_rx) = bounded::<Result<Reply, EnvError>>(1);
-            let rom = rom.clone();
-            let cfgs: Vec<EnvConfig> = (first..first + count)
-                .map(|i| EnvConfig {
-                    seed: cfg.seed.wrapping_add(i as u64),
-                    ..cfg.clone()
-                })
-                .collect();
-            let handle = std::thread::Builder::new()
-                .name(format!("env-{w}"))
-                .spawn(move || {
-                    let mut envs = Vec::with_capacity(cfgs.len());
-                    let mut obs = Vec::new();
-                    for c in cfgs {
-                        match MarioEnv::new(&rom, c) {
-                            Ok(e) => {
-                                obs.extend_from_slice(e.obs());
-                                envs.push(e);
-                            }
-                            Err(e) => {
-                                let _ = rep_tx.send(Err(e));
-                                return;
-                            }
-                        }
-                    }
-                    let ready = Reply {
-                        obs,
-                        steps: vec![],
-                        final_obs: vec![],
-                    };
-                    if rep_tx.send(Ok(ready)).is_err() {
-                        return;
-                    }
-                    worker_loop(envs, cmd_rx, rep_tx);
-                })
-                .map_err(|e| EnvError::Config(format!("cannot start env thread: {e}")))?;
-            workers.push(Worker {
-                first,
-                count,
-                tx: cmd_tx,
-                rx: rep_rx,
-                handle: Some(handle),
+        let actions = cfg.actions.build()?.len();
+        // Building runs the start-screen skip of every env; spread it over the threads.
+        let blocks: Vec<(usize, usize)> = (0..threads)
+            .scan(0, |first, t| {
+                let count = n / threads + usize::from(t < n % threads);
+                let b = (*first, *first + count);
+                *first += count;
+                Some(b)
+            })
+            .collect();
+        let built: Vec<Result<Vec<Slot>, EnvError>> =
+            std::thread::scope(|s| {
+                let handles: Vec<_> = blocks[1..]
+                    .iter()
+                    .map(|&(first, end)| s.spawn(move || build(rom, cfg, first, end)))
+                    .collect();
+                let mut out = vec![build(rom, cfg, blocks[0].0, blocks[0].1)];
+                for h in handles {
+                    out.push(h.join().unwrap_or_else(|_| {
+                        Err(EnvError::Thread("building an env panicked".into()))
+                    }));
+                }
+                out
             });
-            first += count;
+        let mut slots = Vec::with_capacity(n);
+        for b in built {
+            slots.extend(b?.into_iter().map(|s| Padded(Mutex::new(s))));
         }
         let mut obs = vec![0u8; n * obs_len];
-        for w in &workers {
-            let r = w
-                .rx
-                .recv()
-                .map_err(|_| EnvError::Config("an env thread stopped during start-up".into()))??;
-            obs[w.first * obs_len..(w.first + w.count) * obs_len].copy_from_slice(&r.obs);
+        for (o, s) in obs.chunks_exact_mut(obs_len).zip(&slots) {
+            o.copy_from_slice(lock(&s.0).env.obs());
         }
-        let actions = cfg.actions.build()?.len();
-        Ok(Self {
+        let shared = Arc::new(Shared {
+            slots,
+            next: blocks
+                .iter()
+                .map(|&(_, end)| Padded(AtomicUsize::new(end)))
+                .collect(),
+            blocks,
+            pending: Padded(AtomicUsize::new(0)),
+            round: Padded(AtomicU64::new(0)),
+            shutdown: AtomicBool::new(false),
+            park: Mutex::new(()),
+            work: Condvar::new(),
+            done: Condvar::new(),
+        });
+        let mut venv = Self {
             n,
             obs_len,
             frame_len: cfg.frame_len(),
             actions,
             obs,
-            workers,
+            shared,
+            helpers: Vec::with_capacity(threads - 1),
             last: VecStep::default(),
-        })
+        };
+        for t in 1..threads {
+            let shared = Arc::clone(&venv.shared);
+            let h = std::thread::Builder::new()
+                .name(format!("env-{t}"))
+                .spawn(move || shared.helper(t))
+                .map_err(|e| EnvError::Thread(format!("cannot start env thread: {e}")))?;
+            // Dropping `venv` on a later error stops the helpers started so far.
+            venv.helpers.push(h);
+        }
+        Ok(venv)
     }
 
     pub fn len(&self) -> usize {
@@ -184,6 +329,10 @@ impl VecEnv {
     }
     pub fn is_empty(&self) -> bool {
         self.n == 0
+    }
+    /// Threads that step envs, the caller included.
+    pub fn threads(&self) -> usize {
+        self.helpers.len() + 1
     }
     pub fn action_count(&self) -> usize {
         self.actions
@@ -216,14 +365,23 @@ impl VecEnv {
                 self.n
             )));
         }
-        for w in &self.workers {
-            let cmd = Cmd::Step {
-                actions: actions[w.first..w.first + w.count].to_vec(),
-                buf: Vec::with_capacity(w.count * self.obs_len),
-            };
-            w.tx.send(cmd)
-                .map_err(|_| EnvError::Config("an env thread stopped".into()))?;
+        let sh = &*self.shared;
+        // Every thread is between steps here: nothing is claimed or pending.
+        for (s, &a) in sh.slots.iter().zip(actions) {
+            lock(&s.0).action = a;
         }
+        sh.pending.0.store(self.n, SeqCst);
+        sh.rewind();
+        if !self.helpers.is_empty() {
+            {
+                let _g = lock(&sh.park);
+                sh.round.0.fetch_add(1, SeqCst);
+            }
+            sh.work.notify_all();
+        }
+        sh.claim(0);
+        sh.wait_done();
+
         let last = &mut self.last;
         last.rewards.clear();
         last.terminated.clear();
@@ -232,26 +390,30 @@ impl VecEnv {
         last.episodes.clear();
         last.final_obs.clear();
         let mut first_err = None;
-        for w in &self.workers {
-            let r = match w.rx.recv() {
-                Ok(r) => r,
-                Err(_) => Err(EnvError::Config("an env thread stopped".into())),
-            };
+        for (o, s) in self.obs.chunks_exact_mut(self.obs_len).zip(&sh.slots) {
+            let mut s = lock(&s.0);
+            o.copy_from_slice(s.env.obs());
+            let r = s
+                .result
+                .take()
+                .unwrap_or_else(|| Err(EnvError::Thread("an env was not stepped".into())));
             match r {
-                Ok(rep) => {
-                    self.obs[w.first * self.obs_len..(w.first + w.count) * self.obs_len]
-                        .copy_from_slice(&rep.obs);
-                    for (s, f) in rep.steps.iter().zip(rep.final_obs) {
-                        last.rewards.push(s.reward);
-                        last.terminated.push(s.terminated);
-                        last.truncated.push(s.truncated);
-                        last.infos.push(Some(s.info));
-                        last.episodes.push(s.episode);
-                        last.final_obs.push(f);
-                    }
+                Ok(st) => {
+                    last.rewards.push(st.reward);
+                    last.terminated.push(st.terminated);
+                    last.truncated.push(st.truncated);
+                    last.infos.push(Some(st.info));
+                    last.episodes.push(st.episode);
+                    last.final_obs.push(s.final_obs.take());
                 }
                 Err(e) => {
                     first_err.get_or_insert(e);
+                    last.rewards.push(0.0);
+                    last.terminated.push(false);
+                    last.truncated.push(false);
+                    last.infos.push(None);
+                    last.episodes.push(None);
+                    last.final_obs.push(None);
                 }
             }
         }
@@ -264,13 +426,13 @@ impl VecEnv {
 
 impl Drop for VecEnv {
     fn drop(&mut self) {
-        for w in &self.workers {
-            let _ = w.tx.send(Cmd::Shutdown);
+        {
+            let _g = lock(&self.shared.park);
+            self.shared.shutdown.store(true, SeqCst);
         }
-        for w in &mut self.workers {
-            if let Some(h) = w.handle.take() {
-                let _ = h.join();
-            }
+        self.shared.work.notify_all();
+        for h in self.helpers.drain(..) {
+            let _ = h.join();
         }
     }
 }

@@ -425,8 +425,15 @@ impl Stream {
 
 #[derive(Debug)]
 enum TorsoNet {
-    Conv { convs: Vec<nn::Conv2D>, scale: f64 },
-    Mlp { layers: Vec<nn::Linear>, scale: f64 },
+    /// Each layer with its stride (tch keeps a layer's config private).
+    Conv {
+        convs: Vec<(nn::Conv2D, i64)>,
+        scale: f64,
+    },
+    Mlp {
+        layers: Vec<nn::Linear>,
+        scale: f64,
+    },
 }
 
 /// What a forward pass produces.
@@ -466,13 +473,14 @@ impl QNetwork {
                         stride: l.stride as i64,
                         ..Default::default()
                     };
-                    convs.push(nn::conv2d(
+                    let conv = nn::conv2d(
                         &torso_p / format!("conv{i}"),
                         c_in,
                         l.channels as i64,
                         l.kernel as i64,
                         cfg,
-                    ));
+                    );
+                    convs.push((conv, l.stride as i64));
                     c_in = l.channels as i64;
                 }
                 TorsoNet::Conv {
@@ -542,29 +550,78 @@ impl QNetwork {
         }
     }
 
-    /// Features of a `[batch, stack, height, width]` observation (uint8 or float).
-    pub fn features(&self, obs: &Tensor) -> Tensor {
+    /// The network input for a `[batch, stack, height, width]` observation (uint8 or
+    /// float): float32, unscaled. The torso's input scale is applied to the first layer's
+    /// weights instead (see [`QNetwork::features`]), which is the same function but
+    /// saves a pass over the whole batch; callers that run several networks of the same
+    /// config on one observation convert it once and use [`QNetwork::forward_input`].
+    pub fn input(&self, obs: &Tensor) -> Tensor {
+        match &self.torso {
+            TorsoNet::Conv { .. } if obs.device() == Device::Cpu && obs.dim() == 4 => {
+                // oneDNN's CPU convolutions (forward and backward) run markedly faster on
+                // channels-last data; the conversion writes that layout in the same pass.
+                // The logical shape stays [batch, stack, height, width].
+                let s = obs.size();
+                let mut x = Tensor::empty([s[0], s[2], s[3], s[1]], (Kind::Float, Device::Cpu));
+                x.copy_(&obs.permute([0, 2, 3, 1]));
+                x.permute([0, 3, 1, 2])
+            }
+            TorsoNet::Conv { .. } => obs.to_kind(Kind::Float),
+            TorsoNet::Mlp { .. } => obs.flatten(1, -1).to_kind(Kind::Float),
+        }
+    }
+
+    /// Features of an input made by [`QNetwork::input`].
+    pub fn features(&self, x: &Tensor) -> Tensor {
+        // Scaling the input by s before a linear map equals scaling the map's weights by
+        // s; the weights are far smaller than a batch of frames.
+        let scaled = |w: &Tensor, s: f64| if s == 1.0 { w.shallow_clone() } else { w * s };
         match &self.torso {
             TorsoNet::Conv { convs, scale } => {
-                let mut x = obs.to_kind(Kind::Float) * *scale;
-                for c in convs {
-                    x = x.apply(c).relu();
+                let mut x = x.shallow_clone();
+                for (i, (c, stride)) in convs.iter().enumerate() {
+                    let w = if i == 0 {
+                        scaled(&c.ws, *scale)
+                    } else {
+                        c.ws.shallow_clone()
+                    };
+                    x = x
+                        .conv2d(&w, c.bs.as_ref(), [*stride; 2], [0; 2], [1; 2], 1)
+                        .relu();
                 }
                 x.flatten(1, -1)
             }
             TorsoNet::Mlp { layers, scale } => {
-                let mut x = obs.flatten(1, -1).to_kind(Kind::Float) * *scale;
-                for l in layers {
-                    x = x.apply(l).relu();
+                if layers.is_empty() {
+                    return if *scale == 1.0 {
+                        x.shallow_clone()
+                    } else {
+                        x * *scale
+                    };
+                }
+                let mut x = x.shallow_clone();
+                for (i, l) in layers.iter().enumerate() {
+                    let w = if i == 0 {
+                        scaled(&l.ws, *scale)
+                    } else {
+                        l.ws.shallow_clone()
+                    };
+                    x = x.linear(&w, l.bs.as_ref()).relu();
                 }
                 x
             }
         }
     }
 
-    /// Q-values (and C51 log-probabilities); `noise` uses the current noise sample.
+    /// Q-values (and C51 log-probabilities) of a `[batch, stack, height, width]`
+    /// observation; `noise` uses the current noise sample.
     pub fn forward(&self, obs: &Tensor, noise: bool) -> NetOutput {
-        let f = self.features(obs);
+        self.forward_input(&self.input(obs), noise)
+    }
+
+    /// [`QNetwork::forward`] on an input made by [`QNetwork::input`].
+    pub fn forward_input(&self, x: &Tensor, noise: bool) -> NetOutput {
+        let f = self.features(x);
         let b = f.size()[0];
         let a = self.config.num_actions as i64;
         let atoms = self.config.head.distributional.map_or(1, |d| d.atoms) as i64;

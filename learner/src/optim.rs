@@ -14,13 +14,18 @@ pub enum OptimError {
     Missing(String),
 }
 
-/// Adam (Kingma and Ba 2015), the same arithmetic as PyTorch's single-tensor Adam.
+/// Adam (Kingma and Ba 2015) on PyTorch's semantics (bias-corrected moments, eps added to
+/// the bias-corrected sqrt(v)), arranged so that an update allocates nothing and makes
+/// as few passes over the parameters as tch's operators allow: every large temporary
+/// lives in a per-parameter scratch buffer, because a fresh multi-megabyte buffer per
+/// update costs page faults on CPU.
 #[derive(Debug)]
 pub struct Adam {
     names: Vec<String>,
     params: Vec<Tensor>,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
+    scratch: Vec<Tensor>,
     step: u64,
     cfg: OptimizerConfig,
 }
@@ -36,69 +41,77 @@ impl Adam {
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let m = vars.iter().map(|(_, t)| t.zeros_like()).collect();
         let v = vars.iter().map(|(_, t)| t.zeros_like()).collect();
+        let scratch = vars.iter().map(|(_, t)| t.empty_like()).collect();
         let (names, params) = vars.into_iter().unzip();
         Self {
             names,
             params,
             m,
             v,
+            scratch,
             step: 0,
             cfg: cfg.clone(),
         }
     }
 
-    pub fn zero_grad(&mut self) {
-        for p in &mut self.params {
-            p.zero_grad();
-        }
+    /// Gradients of `loss` with respect to the parameters, in parameter order, as fresh
+    /// tensors (undefined for a parameter the loss does not depend on). Nothing is
+    /// accumulated into `.grad`, so there is no zeroing pass and no accumulation pass,
+    /// as with PyTorch's `zero_grad(set_to_none=True)`.
+    pub fn gradients(&self, loss: &Tensor) -> Result<Vec<Tensor>, OptimError> {
+        Ok(Tensor::f_run_backward(&[loss], &self.params, false, false)?)
     }
 
-    /// Scales gradients so their global L2 norm is at most `max`; returns the norm
-    /// before clipping as a device scalar (no host sync).
-    pub fn clip_grad_norm(&mut self, max: f64) -> Tensor {
-        let grads: Vec<Tensor> = self
-            .params
+    /// Scales `grads` so their global L2 norm is at most `max`; returns the norm before
+    /// clipping as a device scalar (no host sync).
+    pub fn clip_grad_norm(&self, grads: &mut [Tensor], max: f64) -> Result<Tensor, OptimError> {
+        let norms: Vec<Tensor> = grads
             .iter()
-            .map(|p| p.grad())
             .filter(|g| g.defined())
-            .collect();
-        if grads.is_empty() {
-            return Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+            .map(|g| g.f_norm())
+            .collect::<Result<_, _>>()?;
+        if norms.is_empty() {
+            return Ok(Tensor::zeros([], (Kind::Float, tch::Device::Cpu)));
         }
-        let norms: Vec<Tensor> = grads.iter().map(|g| g.norm()).collect();
-        let total = Tensor::stack(&norms, 0).norm();
+        let total = Tensor::f_stack(&norms, 0)?.f_norm()?;
         // As PyTorch: coefficient max / (norm + 1e-6) clamped to 1, applied on the device
         // so the training thread does not wait for the norm.
-        let coef = (max / (&total + 1e-6)).clamp_max(1.0);
-        tch::no_grad(|| {
-            for mut g in grads {
-                let _ = g.g_mul_(&coef);
-            }
-        });
-        total
+        let coef = (max / (&total + 1e-6)).f_clamp_max(1.0)?;
+        for g in grads.iter_mut().filter(|g| g.defined()) {
+            let _ = g.f_mul_(&coef)?;
+        }
+        Ok(total)
     }
 
-    /// One Adam step on the current gradients.
-    pub fn step(&mut self) {
+    /// One Adam step with `grads` (from [`Adam::gradients`], in parameter order).
+    pub fn step(&mut self, grads: &[Tensor]) -> Result<(), OptimError> {
         self.step += 1;
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
-        let bc1 = 1.0 - b1.powi(self.step.min(i32::MAX as u64) as i32);
-        let bc2_sqrt = (1.0 - b2.powi(self.step.min(i32::MAX as u64) as i32)).sqrt();
-        let step_size = self.cfg.lr / bc1;
-        tch::no_grad(|| {
-            for ((p, m), v) in self.params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
-                let g = p.grad();
+        let t = self.step.min(i32::MAX as u64) as i32;
+        let bc1 = 1.0 - b1.powi(t);
+        let bc2_sqrt = (1.0 - b2.powi(t)).sqrt();
+        // p -= lr / bc1 * m / (sqrt(v) / bc2_sqrt + eps), with bc2_sqrt moved out of the
+        // denominator so that no pass divides by it:
+        // p += m / d with d = -(sqrt(v) + eps * bc2_sqrt) / (lr * bc2_sqrt / bc1).
+        let eps = self.cfg.eps * bc2_sqrt;
+        let neg_inv_step = -bc1 / (self.cfg.lr * bc2_sqrt);
+        tch::no_grad(|| -> Result<(), tch::TchError> {
+            let state = self.params.iter_mut().zip(&mut self.m).zip(&mut self.v);
+            for ((((p, m), v), d), g) in state.zip(&mut self.scratch).zip(grads) {
                 if !g.defined() {
                     continue;
                 }
-                let _ = m.lerp_(&g, 1.0 - b1);
-                let _ = v.g_mul_scalar_(b2);
-                let _ = v.addcmul_(&(&g * (1.0 - b2)), &g);
-                let mut denom = v.sqrt() / bc2_sqrt;
-                let _ = denom.g_add_scalar_(self.cfg.eps);
-                let _ = p.addcdiv_(&(&*m * -step_size), &denom);
+                let _ = m.f_lerp_(g, 1.0 - b1)?;
+                let _ = g.f_mul_out(d, g)?;
+                let _ = v.f_lerp_(&*d, 1.0 - b2)?;
+                let _ = v.f_sqrt_out(d)?;
+                let _ = d.f_add_scalar_(eps)?;
+                let _ = d.f_mul_scalar_(neg_inv_step)?;
+                let _ = p.f_addcdiv_(m, d)?;
             }
-        });
+            Ok(())
+        })?;
+        Ok(())
     }
 
     pub fn step_count(&self) -> u64 {

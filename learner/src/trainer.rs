@@ -210,6 +210,34 @@ fn update_seed(seed: u64, updates: u64) -> i64 {
     (z ^ (z >> 31)) as i64 & i64::MAX
 }
 
+/// Keeps freed libtorch buffers in the process heap instead of returning them to the
+/// kernel. glibc's defaults give each multi-megabyte tensor of an update (activations,
+/// gradients, convolution workspaces) fresh pages from mmap or a re-grown heap, and the
+/// page faults on them cost the CPU learner about a tenth of every update. A learner's
+/// working set is the same every update, so holding it costs no more memory than its
+/// peak. Process-wide and idempotent; a no-op outside glibc.
+pub fn retain_host_memory() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        {
+            // glibc's upper limit for the mmap threshold on 64-bit targets: larger
+            // requests (rare: batch-256 inputs stay below it) are still mapped.
+            const MMAP_THRESHOLD: libc::c_int = 32 << 20;
+            const TRIM_THRESHOLD: libc::c_int = 1 << 30;
+            // SAFETY: mallopt only changes allocator tuning parameters; it is safe to
+            // call at any time, from any thread.
+            let ok = unsafe {
+                libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+                    && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+            };
+            if !ok {
+                tracing::debug!("glibc refused the allocator tuning; continuing with its defaults");
+            }
+        }
+    });
+}
+
 /// Online + target networks, optimizer and counters.
 #[derive(Debug)]
 pub struct Trainer {
@@ -240,6 +268,7 @@ impl Trainer {
         if device.is_cuda() {
             tch::Cuda::cudnn_set_benchmark(true);
         }
+        retain_host_memory();
         // Initialisation draws from libtorch's process-global generator: hold the init
         // lock so another thread's draws cannot interleave between seeding and init.
         let (online_vs, online, mut target_vs, target) = {
@@ -302,13 +331,12 @@ impl Trainer {
             .last_mean_q
             .take()
             .unwrap_or_else(|| Tensor::zeros([], (Kind::Float, self.device)));
-        self.adam.zero_grad();
-        loss.f_backward()?;
+        let mut grads = self.adam.gradients(&loss)?;
         let grad_norm = match self.config.optimizer.grad_clip {
-            Some(max) => self.adam.clip_grad_norm(max),
+            Some(max) => self.adam.clip_grad_norm(&mut grads, max)?,
             None => Tensor::zeros([], (Kind::Float, self.device)),
         };
-        self.adam.step();
+        self.adam.step(&grads)?;
         self.updates += 1;
         match self.config.target {
             TargetSync::Hard { every } => {
@@ -339,9 +367,10 @@ impl Trainer {
                     .squeeze_dim(1)
                     .to_kind(Kind::Float);
                 let m = tch::no_grad(|| {
-                    let t = self.target.forward(&b.next_obs, true);
+                    let next_x = self.target.input(&b.next_obs);
+                    let t = self.target.forward_input(&next_x, true);
                     let next_a = if double {
-                        self.online.forward(&b.next_obs, true).q.argmax(1, false)
+                        self.online.forward_input(&next_x, true).q.argmax(1, false)
                     } else {
                         t.q.argmax(1, false)
                     };
@@ -366,15 +395,17 @@ impl Trainer {
                     .squeeze_dim(1)
                     .to_kind(Kind::Float);
                 let target = tch::no_grad(|| {
+                    // Online and target share the config: convert next_obs once.
+                    let next_x = self.target.input(&b.next_obs);
                     let next_t = self
                         .target
-                        .forward(&b.next_obs, true)
+                        .forward_input(&next_x, true)
                         .q
                         .to_kind(Kind::Float);
                     if double {
                         let next_o = self
                             .online
-                            .forward(&b.next_obs, true)
+                            .forward_input(&next_x, true)
                             .q
                             .to_kind(Kind::Float);
                         double_q_target(&next_o, &next_t, &b.returns, &b.discounts)

@@ -42,6 +42,8 @@ pub enum WeightsError {
     Model(#[from] ModelError),
     #[error("weight service failed: {0}")]
     Serve(#[from] tonic::transport::Error),
+    #[error("transport security: {0}")]
+    Security(#[from] warpzone_proto::net::NetError),
 }
 
 /// One published version.
@@ -239,6 +241,7 @@ impl StatsTracker {
 /// Refuses clients speaking another protocol version (the one place this is decided).
 #[allow(clippy::result_large_err)]
 pub fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
+    warpzone_proto::net::authorize(&req)?;
     let got = req
         .metadata()
         .get(PROTOCOL_HEADER)
@@ -328,11 +331,20 @@ pub async fn serve(
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
     let store = service.store.clone();
     let stats = pb::learner_stats_service_server::LearnerStatsServiceServer::new(service);
+    // Health stays outside the token check so container and Kubernetes probes need no secret.
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter
+        .set_serving::<pb::weight_service_server::WeightServiceServer<WeightService>>()
+        .await;
     let shutdown = async move {
         shutdown.await;
         store.close();
+        reporter
+            .set_not_serving::<pb::weight_service_server::WeightServiceServer<WeightService>>()
+            .await;
     };
-    tonic::transport::Server::builder()
+    warpzone_proto::net::server_builder()?
+        .add_service(health)
         .add_service(InterceptedService::new(weights, check_protocol))
         .add_service(InterceptedService::new(stats, check_protocol))
         .serve_with_incoming_shutdown(
@@ -351,6 +363,7 @@ impl tonic::service::Interceptor for ProtocolHeader {
     fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
         req.metadata_mut()
             .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
+        warpzone_proto::net::attach_token(&mut req);
         Ok(req)
     }
 }
@@ -369,16 +382,10 @@ pub struct WeightsClient {
 }
 
 impl WeightsClient {
-    /// Connects to `addr` (`host:port` or a full `http://` URI).
+    /// Connects to `addr` (`host:port` or a full `http(s)://` URI), with the process's
+    /// transport security (token, TLS).
     pub async fn connect(addr: &str) -> Result<Self, WeightsError> {
-        let uri = if addr.contains("://") {
-            addr.to_owned()
-        } else {
-            format!("http://{addr}")
-        };
-        let endpoint = Channel::from_shared(uri.clone()).map_err(|e| {
-            WeightsError::BadReply(format!("invalid learner address {addr:?}: {e}"))
-        })?;
+        let endpoint = warpzone_proto::net::endpoint(addr)?;
         let channel = endpoint
             .connect()
             .await

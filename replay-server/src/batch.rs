@@ -97,6 +97,18 @@ impl CompressedBatch {
     /// Rebuilds uint8 stacks. Each distinct frame is decompressed once, straight into the first
     /// place it appears; its other appearances are copies of that place.
     pub fn decode(&self) -> Result<SampledBatch, BatchError> {
+        self.decode_reusing(Vec::new(), Vec::new())
+    }
+
+    /// [`CompressedBatch::decode`] into the `obs` and `next_obs` buffers of an earlier batch.
+    /// A batch of 256 4x84x84 stacks is 14 MB; fresh memory that size costs page faults and
+    /// the kernel's zeroing of every page, as much CPU as the decompression itself, while
+    /// reused buffers of the right length are overwritten in place without even a memset.
+    pub fn decode_reusing(
+        &self,
+        mut obs: Vec<u8>,
+        mut next_obs: Vec<u8>,
+    ) -> Result<SampledBatch, BatchError> {
         let shape = self.shape.unwrap_or(ObsShape {
             stack: 0,
             height: 0,
@@ -134,8 +146,10 @@ impl CompressedBatch {
             }
         }
 
-        let mut obs = vec![0u8; want_idx * fl];
-        let mut next_obs = vec![0u8; want_idx * fl];
+        // Every byte is written below (each frame slot is decompressed, length checked, or
+        // copied), so what an old buffer held never shows; only growth is zero-filled.
+        obs.resize(want_idx * fl, 0);
+        next_obs.resize(want_idx * fl, 0);
         // Decompression dominates; split large batches across two threads by transition
         // (each half decompresses the frames it uses, straight into its own rows).
         if n >= 64 {
@@ -180,28 +194,28 @@ impl CompressedBatch {
     ) -> Result<(), BatchError> {
         let fl = shape.frame_len();
         let range = lo * shape.stack..hi * shape.stack;
-        // Where each distinct frame was first decompressed: (in next_obs?, offset).
-        let mut first: std::collections::HashMap<u32, (bool, usize)> =
-            std::collections::HashMap::new();
+        // Where each distinct frame was first decompressed: (in next_obs?, offset). Indices
+        // were checked against `frames` by the caller.
+        let mut first: Vec<Option<(bool, usize)>> = vec![None; self.frames.len()];
         for (pos, &fi) in self.obs_frames[range.clone()].iter().enumerate() {
             let dst = pos * fl;
-            match first.get(&fi) {
-                Some(&(_, src)) => obs.copy_within(src..src + fl, dst),
+            match first[fi as usize] {
+                Some((_, src)) => obs.copy_within(src..src + fl, dst),
                 None => {
                     frames::decompress_into(&self.frames[fi as usize], &mut obs[dst..dst + fl])
                         .map_err(|source| BatchError::Frame {
                             index: fi as usize,
                             source,
                         })?;
-                    first.insert(fi, (false, dst));
+                    first[fi as usize] = Some((false, dst));
                 }
             }
         }
         for (pos, &fi) in self.next_obs_frames[range].iter().enumerate() {
             let dst = pos * fl;
-            match first.get(&fi) {
-                Some(&(false, src)) => next_obs[dst..dst + fl].copy_from_slice(&obs[src..src + fl]),
-                Some(&(true, src)) => next_obs.copy_within(src..src + fl, dst),
+            match first[fi as usize] {
+                Some((false, src)) => next_obs[dst..dst + fl].copy_from_slice(&obs[src..src + fl]),
+                Some((true, src)) => next_obs.copy_within(src..src + fl, dst),
                 None => {
                     frames::decompress_into(
                         &self.frames[fi as usize],
@@ -211,7 +225,7 @@ impl CompressedBatch {
                         index: fi as usize,
                         source,
                     })?;
-                    first.insert(fi, (true, dst));
+                    first[fi as usize] = Some((true, dst));
                 }
             }
         }

@@ -6,6 +6,8 @@
 //! stored, a sample one transition delivered (a batch of 256 counts 256), fully decoded into
 //! uint8 stacks on the learner side.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
@@ -43,6 +45,12 @@ pub struct BenchOptions {
     /// DQN learner sets); `None` runs both flat out behind Reverb's MinSize limiter, where the
     /// cheap inserts take most of a small machine's CPU.
     pub samples_per_insert: Option<f64>,
+    /// Give each batch's buffers back to the stream once used, as a learner should
+    /// ([`crate::client::SampleStream::recycle`]); `false` drops every batch.
+    pub recycle: bool,
+    /// After the measurement, under the same load, write a checkpoint (to a temporary folder)
+    /// and report how long it held inserts and samples up.
+    pub checkpoint_stall: bool,
 }
 
 impl Default for BenchOptions {
@@ -59,6 +67,8 @@ impl Default for BenchOptions {
             update_priorities: true,
             selector: SelectorKind::Prioritized,
             samples_per_insert: None,
+            recycle: true,
+            checkpoint_stall: true,
         }
     }
 }
@@ -82,6 +92,52 @@ pub struct BenchReport {
     pub insert_blocked_s: f64,
     pub sample_blocked_s: f64,
     pub samples_per_insert: Option<f64>,
+    pub recycle: bool,
+    /// With `checkpoint_stall`: see [`StallReport`].
+    pub checkpoint: Option<StallReport>,
+}
+
+/// A checkpoint written under load. Gaps are the longest time between two acknowledged
+/// inserts of one actor, or between two batches the learner got; the reference gaps come from
+/// a second of the same load just before the checkpoint, so the difference is its stall.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StallReport {
+    pub checkpoint_s: f64,
+    pub items: u64,
+    pub bytes: u64,
+    /// The longest the checkpoint held the table locked at once (server side).
+    pub max_lock_ms: f64,
+    pub max_insert_gap_ms: f64,
+    pub max_sample_gap_ms: f64,
+    pub reference_max_insert_gap_ms: f64,
+    pub reference_max_sample_gap_ms: f64,
+}
+
+/// Longest gaps seen per phase: 0 outside any window, 1 reference, 2 checkpoint.
+#[derive(Debug, Default)]
+struct GapProbe {
+    phase: AtomicU8,
+    insert_ns: [AtomicU64; 3],
+}
+
+impl GapProbe {
+    fn record_insert(&self, gap: Duration) {
+        let phase = self.phase.load(Ordering::Relaxed) as usize;
+        self.insert_ns[phase.min(2)].fetch_max(gap.as_nanos() as u64, Ordering::Relaxed);
+    }
+
+    fn insert_ms(&self, phase: usize) -> f64 {
+        self.insert_ns[phase].load(Ordering::Relaxed) as f64 / 1e6
+    }
+}
+
+/// Removes the bench's checkpoint folder however the bench ends.
+struct TempDir(std::path::PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// Runs the benchmark on its own multi-threaded runtime.
@@ -179,6 +235,21 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         },
         ..Default::default()
     };
+    let ckpt_dir = opts.checkpoint_stall.then(|| {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        TempDir(std::env::temp_dir().join(format!(
+            "warpzone-replay-bench-{}-{nanos}",
+            std::process::id()
+        )))
+    });
+    let mut config = config;
+    if let Some(d) = &ckpt_dir {
+        config.checkpoint.dir = Some(d.0.clone());
+        config.checkpoint.restore = false;
+        config.checkpoint.period_s = 0;
+    }
     let listener = TcpListener::bind("127.0.0.1:0")
         .await
         .context("binding the bench server")?;
@@ -189,10 +260,12 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     }));
 
     let deadline = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let probe = Arc::new(GapProbe::default());
     let mut actors = Vec::new();
     for a in 0..opts.actors {
         let addr = addr.clone();
         let stop = deadline.clone();
+        let probe = probe.clone();
         let chunk_steps = opts.chunk_steps.max(1);
         actors.push(tokio::spawn(async move {
             let client = ReplayClient::connect(&addr).await?;
@@ -207,6 +280,7 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
                 .collect();
             let (mut raw, mut packed) = (0u64, 0u64);
             let mut episode = 0u64;
+            let mut last_send = Instant::now();
             'episodes: while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 let len = 200 + rng.below(1800) as u64;
                 let mut x = rng.below(10_000) as u64;
@@ -250,6 +324,10 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
                         }
                         return Err(e.into());
                     }
+                    // A send returns once the server acknowledged enough earlier chunks.
+                    let now = Instant::now();
+                    probe.record_insert(now - last_send);
+                    last_send = now;
                     if stop.load(std::sync::atomic::Ordering::Relaxed) {
                         break 'episodes;
                     }
@@ -280,21 +358,20 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let start = Instant::now();
     let measure = Duration::from_secs_f64(opts.duration_s.max(0.1));
     let mut sampled = 0u64;
-    let mut rng = Rng::new(99);
-    let mut checksum = 0u64;
+    let mut learn = Learner {
+        rng: Rng::new(99),
+        checksum: 0,
+    };
     while start.elapsed() < measure {
-        let b = batches.next().await.context("sample stream ended")??;
-        sampled += b.len() as u64;
-        // Touch the data so decoding cannot be skipped.
-        checksum =
-            checksum.wrapping_add(u64::from(b.obs[b.obs.len() / 2]) + u64::from(b.next_obs[7]));
-        if opts.update_priorities {
-            let p: Vec<f64> = b.keys.iter().map(|_| 0.1 + rng.next_f64()).collect();
-            learner.update_priorities(&b.keys, &p).await?;
-        }
+        sampled += learn.step(&learner, &mut batches, opts).await? as u64;
     }
     let elapsed = start.elapsed().as_secs_f64();
     let end_info = learner.info().await?;
+    let checkpoint = if opts.checkpoint_stall {
+        Some(checkpoint_stall(&learner, &mut batches, &mut learn, &probe, opts).await?)
+    } else {
+        None
+    };
     deadline.store(true, std::sync::atomic::Ordering::Relaxed);
     drop(batches);
     // Stop the server first: actors waiting on the rate limiter are released by its closing.
@@ -306,7 +383,8 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         packed += p;
     }
     server.await.context("server task panicked")??;
-    tracing::debug!(checksum, "bench done");
+    tracing::debug!(checksum = learn.checksum, "bench done");
+    drop(ckpt_dir);
 
     let bpt = end_info.bytes_per_transition;
     Ok(BenchReport {
@@ -326,5 +404,82 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         insert_blocked_s: end_info.insert_blocked_seconds - start_info.insert_blocked_seconds,
         sample_blocked_s: end_info.sample_blocked_seconds - start_info.sample_blocked_seconds,
         samples_per_insert: opts.samples_per_insert,
+        recycle: opts.recycle,
+        checkpoint,
+    })
+}
+
+/// The learner's side of the bench: takes, touches and (optionally) recycles batches and
+/// sends priorities back.
+struct Learner {
+    rng: Rng,
+    checksum: u64,
+}
+
+impl Learner {
+    /// One batch; returns its transitions.
+    async fn step(
+        &mut self,
+        client: &ReplayClient,
+        batches: &mut crate::client::SampleStream,
+        opts: &BenchOptions,
+    ) -> anyhow::Result<usize> {
+        let b = batches.next().await.context("sample stream ended")??;
+        let n = b.len();
+        // Touch the data so decoding cannot be skipped.
+        self.checksum = self
+            .checksum
+            .wrapping_add(u64::from(b.obs[b.obs.len() / 2]) + u64::from(b.next_obs[7]));
+        if opts.update_priorities {
+            let p: Vec<f64> = b.keys.iter().map(|_| 0.1 + self.rng.next_f64()).collect();
+            client.update_priorities(&b.keys, &p).await?;
+        }
+        if opts.recycle {
+            batches.recycle(b);
+        }
+        Ok(n)
+    }
+}
+
+/// A reference second of load, then a checkpoint under the same load, recording the longest
+/// gaps between inserts and between batches in each.
+async fn checkpoint_stall(
+    client: &ReplayClient,
+    batches: &mut crate::client::SampleStream,
+    learn: &mut Learner,
+    probe: &GapProbe,
+    opts: &BenchOptions,
+) -> anyhow::Result<StallReport> {
+    let mut sample_gap = [Duration::ZERO; 3];
+    let mut last = Instant::now();
+    probe.phase.store(1, Ordering::Relaxed);
+    let reference = Instant::now();
+    while reference.elapsed() < Duration::from_secs(1) {
+        learn.step(client, batches, opts).await?;
+        let now = Instant::now();
+        sample_gap[1] = sample_gap[1].max(now - last);
+        last = now;
+    }
+    probe.phase.store(2, Ordering::Relaxed);
+    let c = client.clone();
+    let job = tokio::spawn(async move { c.checkpoint().await });
+    while !job.is_finished() {
+        learn.step(client, batches, opts).await?;
+        let now = Instant::now();
+        sample_gap[2] = sample_gap[2].max(now - last);
+        last = now;
+    }
+    probe.phase.store(0, Ordering::Relaxed);
+    let written = job.await.context("checkpoint task panicked")??;
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    Ok(StallReport {
+        checkpoint_s: written.seconds,
+        items: written.items,
+        bytes: written.bytes,
+        max_lock_ms: written.max_lock_seconds * 1e3,
+        max_insert_gap_ms: probe.insert_ms(2),
+        max_sample_gap_ms: ms(sample_gap[2]),
+        reference_max_insert_gap_ms: probe.insert_ms(1),
+        reference_max_sample_gap_ms: ms(sample_gap[1]),
     })
 }

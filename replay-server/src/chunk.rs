@@ -192,6 +192,50 @@ impl Chunk {
             + self.reset_frame.as_ref().map_or(0, Bytes::len)
     }
 
+    /// CRC-32 of everything the chunk carries: tells an exact resend of a stored chunk from a
+    /// different chunk that claims the same steps.
+    pub fn fingerprint(&self) -> u32 {
+        let mut h = crc32fast::Hasher::new();
+        for v in [
+            self.stream_id,
+            self.episode_id,
+            self.first_step,
+            self.policy_version,
+            u64::from(self.height),
+            u64::from(self.width),
+            self.len() as u64,
+        ] {
+            h.update(&v.to_le_bytes());
+        }
+        // Lengths go in before data so that different splits of the same bytes differ.
+        let reset = self.reset_frame.as_deref().unwrap_or(&[]);
+        h.update(&(reset.len() as u64).to_le_bytes());
+        h.update(reset);
+        for f in &self.frames {
+            h.update(&(f.len() as u64).to_le_bytes());
+            h.update(f);
+        }
+        for a in &self.actions {
+            h.update(&a.to_le_bytes());
+        }
+        for r in &self.rewards {
+            h.update(&r.to_bits().to_le_bytes());
+        }
+        for (&te, &tr) in self.terminated.iter().zip(&self.truncated) {
+            h.update(&[u8::from(te) | (u8::from(tr) << 1)]);
+        }
+        match &self.priorities {
+            Some(p) => {
+                h.update(&[1]);
+                for v in p {
+                    h.update(&v.to_bits().to_le_bytes());
+                }
+            }
+            None => h.update(&[0]),
+        }
+        h.finalize()
+    }
+
     pub fn into_proto(self) -> v1::ReplayChunk {
         v1::ReplayChunk {
             stream_id: self.stream_id,

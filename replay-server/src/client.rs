@@ -4,6 +4,7 @@
 
 use std::collections::VecDeque;
 use std::pin::Pin;
+use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 
 use tokio::sync::mpsc;
@@ -13,7 +14,7 @@ use tonic::Streaming;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 use warpzone_common::batch::SampledBatch;
 use warpzone_proto::v1::{self, replay_client::ReplayClient as Grpc};
 use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
@@ -26,7 +27,7 @@ const MAX_DECODED_BYTES: usize = 256 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
-    #[error("invalid replay server address {0:?}; use host:port or http://host:port")]
+    #[error("invalid replay server address {0:?}; use host:port or http(s)://host:port")]
     Address(String),
     #[error("cannot connect to the replay server at {addr}: {source}")]
     Connect {
@@ -60,6 +61,7 @@ impl Interceptor for ProtocolHeader {
     fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
         req.metadata_mut()
             .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
+        warpzone_proto::net::attach_token(&mut req);
         Ok(req)
     }
 }
@@ -72,16 +74,17 @@ pub struct ReplayClient {
 }
 
 impl ReplayClient {
-    /// Connects to `addr` (`host:port` or `http://host:port`).
+    /// Connects to `addr` (`host:port`, `http://` or `https://`), with the process's
+    /// transport security (token, TLS).
     pub async fn connect(addr: impl AsRef<str>) -> Result<Self, ClientError> {
         let addr = addr.as_ref();
-        let uri = if addr.contains("://") {
-            addr.to_string()
-        } else {
-            format!("http://{addr}")
-        };
-        let endpoint =
-            Endpoint::from_shared(uri).map_err(|_| ClientError::Address(addr.to_string()))?;
+        let endpoint = warpzone_proto::net::endpoint(addr).map_err(|e| match e {
+            warpzone_proto::net::NetError::Tls(source) => ClientError::Connect {
+                addr: addr.to_string(),
+                source,
+            },
+            _ => ClientError::Address(addr.to_string()),
+        })?;
         let channel = endpoint
             .tcp_nodelay(true)
             .initial_stream_window_size(Some(8 << 20))
@@ -147,15 +150,22 @@ impl ReplayClient {
         };
         let mut inbound = self.inner.clone().sample(req).await?.into_inner();
         let (tx, rx) = mpsc::channel(prefetch);
+        // Enough for the batches queued here, one being decoded and a few the caller holds.
+        let recycler = BatchRecycler::new(prefetch + 4);
+        let pool = recycler.clone();
         let task = tokio::spawn(async move {
             loop {
                 let item = match inbound.message().await {
-                    Ok(Some(msg)) => tokio::task::spawn_blocking(move || {
-                        CompressedBatch::from_proto(msg).decode()
-                    })
-                    .await
-                    .map_err(|e| ClientError::Worker(e.to_string()))
-                    .and_then(|r| r.map_err(ClientError::from)),
+                    Ok(Some(msg)) => {
+                        let pool = pool.clone();
+                        tokio::task::spawn_blocking(move || {
+                            let (obs, next_obs) = pool.take();
+                            CompressedBatch::from_proto(msg).decode_reusing(obs, next_obs)
+                        })
+                        .await
+                        .map_err(|e| ClientError::Worker(e.to_string()))
+                        .and_then(|r| r.map_err(ClientError::from))
+                    }
                     Ok(None) => break,
                     Err(status) => Err(ClientError::Status(status)),
                 };
@@ -165,7 +175,7 @@ impl ReplayClient {
                 }
             }
         });
-        Ok(SampleStream { rx, task })
+        Ok(SampleStream { rx, task, recycler })
     }
 
     pub async fn update_priorities(
@@ -260,6 +270,7 @@ impl InsertStream {
                     episode_id: a.episode_id,
                     next_step: a.next_step,
                     items_created: a.items_created,
+                    duplicate: a.duplicate,
                 });
                 Ok(())
             }
@@ -299,12 +310,63 @@ impl InsertStream {
 pub struct SampleStream {
     rx: mpsc::Receiver<Result<SampledBatch, ClientError>>,
     task: JoinHandle<()>,
+    recycler: BatchRecycler,
 }
 
 impl SampleStream {
     /// The next batch; `None` once the server ended the stream cleanly.
     pub async fn next(&mut self) -> Option<Result<SampledBatch, ClientError>> {
         self.rx.recv().await
+    }
+
+    /// Gives a used batch's stack buffers back for the stream's next batches (optional: a
+    /// batch that is simply dropped costs fresh memory for a later one).
+    pub fn recycle(&self, batch: SampledBatch) {
+        self.recycler.recycle(batch);
+    }
+
+    /// A handle that recycles batches into this stream from any thread, for a consumer that
+    /// hands batches on before it is done with them.
+    pub fn recycler(&self) -> BatchRecycler {
+        self.recycler.clone()
+    }
+}
+
+/// The obs and next-obs buffers of one batch.
+type StackBuffers = (Vec<u8>, Vec<u8>);
+
+/// Stack buffers of used batches, kept for the next ones. Reusing them saves the page
+/// faults and kernel zeroing of ~14 MB of fresh memory per batch of 256 4x84x84 stacks,
+/// which cost as much CPU as decompressing the frames.
+#[derive(Debug, Clone)]
+pub struct BatchRecycler {
+    buffers: Arc<Mutex<Vec<StackBuffers>>>,
+    max: usize,
+}
+
+impl BatchRecycler {
+    fn new(max: usize) -> Self {
+        BatchRecycler {
+            buffers: Arc::new(Mutex::new(Vec::with_capacity(max))),
+            max,
+        }
+    }
+
+    /// Keeps `batch`'s obs and next-obs buffers, unless enough are kept already.
+    pub fn recycle(&self, batch: SampledBatch) {
+        let mut b = self.buffers.lock().unwrap_or_else(|e| e.into_inner());
+        if b.len() < self.max {
+            b.push((batch.obs, batch.next_obs));
+        }
+    }
+
+    /// A kept pair of buffers, or empty ones.
+    fn take(&self) -> StackBuffers {
+        self.buffers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_default()
     }
 }
 

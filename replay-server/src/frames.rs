@@ -2,9 +2,9 @@
 //! with a reference count of the items (and open streams) that use it. Stacked observations
 //! are lists of frame ids, rebuilt into pixels only at sample time (on the client).
 
-use std::collections::HashMap;
-
 use bytes::Bytes;
+
+use crate::ids::IdMap;
 
 /// Bookkeeping bytes charged per stored frame on top of its compressed data (hash-map entry
 /// and `Bytes` header), so the byte budget tracks real memory rather than payload alone.
@@ -100,16 +100,125 @@ pub fn validate(src: &[u8], expected: usize) -> Result<(), FrameError> {
     }
 }
 
-/// Decompresses into `out`, which must be exactly the frame's raw size.
+/// Decompresses into `out`, which must be exactly the frame's raw size. Never panics, whatever
+/// `src` holds.
+///
+/// Our own block decoder rather than lz4_flex's: game frames are mostly long runs (sky, rows
+/// repeating the row above), which lz4 encodes as matches overlapping their own output, and
+/// lz4_flex copies those a byte at a time. Here a match of offset 1 is a fill and any other
+/// overlapping match is copied in doubling spans, so runs decode at memcpy speed.
 pub fn decompress_into(src: &[u8], out: &mut [u8]) -> Result<(), FrameError> {
     let expected = out.len();
-    match lz4_flex::block::decompress_into(src, out) {
-        Ok(n) if n == expected => Ok(()),
-        Ok(n) => Err(FrameError::WrongSize { expected, got: n }),
-        Err(e) => Err(FrameError::Corrupt {
-            expected,
-            reason: e.to_string(),
-        }),
+    let corrupt = |reason: &str| FrameError::Corrupt {
+        expected,
+        reason: reason.to_string(),
+    };
+    // Reads the 255-continued extension of a 4-bit length.
+    let ext = |i: &mut usize, mut len: usize| -> Result<usize, FrameError> {
+        loop {
+            let b = *src
+                .get(*i)
+                .ok_or_else(|| corrupt("a length runs past the end"))?;
+            *i += 1;
+            len = len
+                .checked_add(b as usize)
+                .ok_or_else(|| corrupt("a length overflows"))?;
+            if b != 255 {
+                return Ok(len);
+            }
+        }
+    };
+    let mut i = 0usize;
+    let mut o = 0usize;
+    loop {
+        let token = *src
+            .get(i)
+            .ok_or_else(|| corrupt("the block ends without a final literal run"))?;
+        i += 1;
+        let mut lit = (token >> 4) as usize;
+        if lit == 15 {
+            lit = ext(&mut i, lit)?;
+        }
+        let lit_end = i
+            .checked_add(lit)
+            .filter(|&e| e <= src.len())
+            .ok_or_else(|| corrupt("literals run past the end"))?;
+        let out_end = o + lit;
+        if out_end > expected {
+            return Err(FrameError::WrongSize {
+                expected,
+                got: out_end,
+            });
+        }
+        if lit <= WILD && i + WILD <= src.len() && o + WILD <= expected {
+            // Most literal runs are short: one fixed-size copy instead of a memcpy call. The
+            // bytes past the run are overwritten by what follows.
+            out[o..o + WILD].copy_from_slice(&src[i..i + WILD]);
+        } else {
+            out[o..out_end].copy_from_slice(&src[i..lit_end]);
+        }
+        i = lit_end;
+        o = out_end;
+        if i == src.len() {
+            break;
+        }
+        let off = src
+            .get(i..i + 2)
+            .ok_or_else(|| corrupt("a match offset runs past the end"))?;
+        let offset = u16::from_le_bytes([off[0], off[1]]) as usize;
+        i += 2;
+        if offset == 0 || offset > o {
+            return Err(corrupt("a match refers before the start of the frame"));
+        }
+        let mut mlen = (token & 15) as usize;
+        if mlen == 15 {
+            mlen = ext(&mut i, mlen)?;
+        }
+        let mlen = mlen + 4;
+        let end = o
+            .checked_add(mlen)
+            .ok_or_else(|| corrupt("output size overflows"))?;
+        if end > expected {
+            return Err(FrameError::WrongSize { expected, got: end });
+        }
+        copy_match(out, o, offset, mlen);
+        o = end;
+    }
+    if o == expected {
+        Ok(())
+    } else {
+        Err(FrameError::WrongSize { expected, got: o })
+    }
+}
+
+/// Length of the fixed-size copies of short literal runs and matches.
+const WILD: usize = 16;
+
+/// Writes `len` bytes at `pos` repeating the `offset` bytes before it (an lz4 match); the
+/// caller checked `0 < offset <= pos` and `pos + len <= out.len()`.
+#[inline]
+fn copy_match(out: &mut [u8], pos: usize, offset: usize, len: usize) {
+    let src = pos - offset;
+    if len <= WILD && offset >= WILD / 2 && pos + WILD <= out.len() {
+        // Short matches dominate textured areas: two fixed-size copies, the second reading
+        // what the first wrote when the offset is under 16. The bytes past the match are
+        // overwritten by what follows.
+        out.copy_within(src..src + WILD / 2, pos);
+        out.copy_within(src + WILD / 2..src + WILD, pos + WILD / 2);
+    } else if offset >= len {
+        out.copy_within(src..src + len, pos);
+    } else if offset == 1 {
+        let b = out[src];
+        out[pos..pos + len].fill(b);
+    } else {
+        // Copied spans stay whole periods of the pattern, so each copy may double the last.
+        out.copy_within(src..pos, pos);
+        let mut done = offset;
+        while done < len {
+            let n = done.min(len - done);
+            out.copy_within(pos..pos + n, pos + done);
+            done += n;
+        }
     }
 }
 
@@ -121,7 +230,7 @@ struct Slot {
 
 #[derive(Debug, Default)]
 pub struct FrameStore {
-    slots: HashMap<u64, Slot>,
+    slots: IdMap<Slot>,
     next_id: u64,
     bytes: usize,
 }
@@ -235,6 +344,57 @@ mod tests {
             Err(FrameError::WrongSize { .. })
         ));
         assert!(decompress_into(&[0xff, 0xff, 0xff], &mut out).is_err());
+    }
+
+    #[test]
+    fn decoder_matches_lz4_flex_on_runs_patterns_and_noise() {
+        let mut rng = crate::rng::Rng::new(5);
+        let mut inputs: Vec<Vec<u8>> = vec![
+            vec![],
+            vec![7],
+            vec![146; 7056],
+            (0..7056u32).map(|i| (i % 3) as u8).collect(),
+            (0..7056u32).map(|i| (i % 84 / 10) as u8).collect(),
+            (0..5000).map(|_| rng.below(256) as u8).collect(),
+            crate::bench::synthetic_frame(84, 84, 1234, 40),
+        ];
+        for period in 1..40usize {
+            let mut v: Vec<u8> = (0..period).map(|_| rng.below(256) as u8).collect();
+            let n = 100 + rng.below(900);
+            while v.len() < n {
+                v.push(v[v.len() - period]);
+            }
+            inputs.push(v);
+        }
+        for raw in inputs {
+            let c = compress(&raw);
+            let mut ours = vec![0xAAu8; raw.len()];
+            decompress_into(&c, &mut ours).unwrap();
+            assert_eq!(ours, raw);
+            let theirs = lz4_flex::block::decompress(&c, raw.len()).unwrap();
+            assert_eq!(theirs, raw);
+        }
+    }
+
+    #[test]
+    fn decoder_refuses_every_truncation_and_survives_corruption() {
+        let frame = crate::bench::synthetic_frame(84, 84, 99, 50);
+        let c = compress(&frame);
+        let mut out = vec![0u8; frame.len()];
+        for cut in 0..c.len() {
+            assert!(decompress_into(&c[..cut], &mut out).is_err(), "cut {cut}");
+        }
+        let mut rng = crate::rng::Rng::new(11);
+        for _ in 0..2000 {
+            let mut bad = c.to_vec();
+            for _ in 0..1 + rng.below(4) {
+                let at = rng.below(bad.len());
+                bad[at] = rng.below(256) as u8;
+            }
+            // Whatever it returns, it must not panic, and it must agree with validation.
+            let d = decompress_into(&bad, &mut out).is_ok();
+            assert_eq!(validate(&bad, frame.len()).is_ok(), d);
+        }
     }
 
     #[test]

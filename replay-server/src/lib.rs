@@ -12,6 +12,7 @@ pub mod chunk;
 pub mod client;
 pub mod config;
 pub mod frames;
+pub mod ids;
 pub mod metrics;
 pub mod rate_limiter;
 pub mod rng;

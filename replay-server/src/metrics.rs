@@ -130,6 +130,12 @@ pub fn render(info: &TableInfo, rates: Rates, selector: &str) -> String {
         info.abandoned_steps as f64,
     );
     metric(
+        "duplicate_chunks_total",
+        "counter",
+        "Exact resends of stored chunks, acknowledged without storing them again.",
+        info.duplicate_chunks as f64,
+    );
+    metric(
         "priority_max",
         "gauge",
         "Largest priority seen (new items without one get it).",

@@ -2,8 +2,9 @@
 //! (oldest first). Selectors are keyed by the table's u64 item keys, never by slot, so a late
 //! priority update cannot land on an item that replaced an evicted one.
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::BTreeSet;
 
+use crate::ids::IdMap;
 use crate::rng::Rng;
 use crate::sumtree::SumTree;
 
@@ -160,7 +161,7 @@ fn check_priority(p: f64) -> Result<(), SelectorError> {
 pub struct Prioritized {
     alpha: f64,
     tree: SumTree,
-    slot_of: HashMap<u64, usize>,
+    slot_of: IdMap<usize>,
     key_at: Vec<u64>,
 }
 
@@ -169,7 +170,7 @@ impl Prioritized {
         Prioritized {
             alpha,
             tree: SumTree::new(capacity.min(1 << 20)),
-            slot_of: HashMap::new(),
+            slot_of: IdMap::default(),
             key_at: Vec::new(),
         }
     }
@@ -266,7 +267,7 @@ impl Prioritized {
 #[derive(Debug, Default)]
 pub struct Uniform {
     keys: Vec<u64>,
-    slot: HashMap<u64, usize>,
+    slot: IdMap<usize>,
 }
 
 impl Uniform {

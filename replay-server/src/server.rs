@@ -93,6 +93,8 @@ pub enum ServerError {
     },
     #[error("gRPC transport failed: {0}")]
     Transport(#[from] tonic::transport::Error),
+    #[error("transport security: {0}")]
+    Security(#[from] warpzone_proto::net::NetError),
     #[error("a startup task failed: {0}")]
     Worker(String),
 }
@@ -114,7 +116,8 @@ struct Shared {
 }
 
 impl Shared {
-    async fn checkpoint(&self) -> Result<(Written, Duration), ServiceError> {
+    /// Writes a checkpoint; returns it, its duration and the longest the table was locked.
+    async fn checkpoint(&self) -> Result<(Written, Duration, Duration), ServiceError> {
         let dir = self
             .checkpoint_dir
             .clone()
@@ -122,17 +125,17 @@ impl Shared {
         let _one = self.checkpointing.lock().await;
         let table = self.table.clone();
         let start = Instant::now();
-        let written = tokio::task::spawn_blocking(move || {
-            let snap = table.snapshot(SNAPSHOT_SLICE);
+        let (written, locked) = tokio::task::spawn_blocking(move || {
+            let (snap, locked) = table.snapshot_timed(SNAPSHOT_SLICE);
             let w = checkpoint::write(&dir, &snap)?;
             table.note_checkpoint();
-            Ok::<_, CheckpointError>(w)
+            Ok::<_, CheckpointError>((w, locked))
         })
         .await
         .map_err(|e| ServiceError::Worker(e.to_string()))??;
         let took = start.elapsed();
-        tracing::info!(items = written.items, bytes = written.bytes, secs = took.as_secs_f64(), path = %written.path.display(), "replay checkpoint written");
-        Ok((written, took))
+        tracing::info!(items = written.items, bytes = written.bytes, secs = took.as_secs_f64(), max_lock_ms = locked.as_secs_f64() * 1e3, path = %written.path.display(), "replay checkpoint written");
+        Ok((written, took, locked))
     }
 }
 
@@ -142,6 +145,7 @@ pub struct ReplayService {
 }
 
 fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
+    warpzone_proto::net::authorize(&req)?;
     let got = req
         .metadata()
         .get(PROTOCOL_HEADER)
@@ -210,6 +214,7 @@ impl Replay for ReplayService {
                             episode_id: ack.episode_id,
                             next_step: ack.next_step,
                             items_created: ack.items_created,
+                            duplicate: ack.duplicate,
                         };
                         if tx.send(Ok(resp)).await.is_err() {
                             break;
@@ -334,6 +339,7 @@ impl Replay for ReplayService {
             protocol_version: PROTOCOL_VERSION,
             inserts_waiting: i.inserts_waiting,
             samples_waiting: i.samples_waiting,
+            duplicate_chunks: i.duplicate_chunks,
         }))
     }
 
@@ -341,13 +347,14 @@ impl Replay for ReplayService {
         &self,
         _request: Request<v1::CheckpointRequest>,
     ) -> Result<Response<v1::CheckpointResponse>, Status> {
-        let (w, took) = self.shared.checkpoint().await?;
+        let (w, took, locked) = self.shared.checkpoint().await?;
         Ok(Response::new(v1::CheckpointResponse {
             path: w.path.display().to_string(),
             items: w.items,
             frames: w.frames,
             bytes: w.bytes,
             seconds: took.as_secs_f64(),
+            max_lock_seconds: locked.as_secs_f64(),
         }))
     }
 }
@@ -467,7 +474,7 @@ pub async fn serve_with(
             .set_not_serving::<ReplayServer<ReplayService>>()
             .await;
     };
-    let result = tonic::transport::Server::builder()
+    let result = warpzone_proto::net::server_builder()?
         .tcp_nodelay(true)
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
@@ -482,7 +489,7 @@ pub async fn serve_with(
 
     let final_checkpoint = if config.checkpoint.dir.is_some() {
         match shared.checkpoint().await {
-            Ok((w, _)) => Some(w),
+            Ok((w, _, _)) => Some(w),
             Err(e) => {
                 tracing::error!(error = %e, "final replay checkpoint failed");
                 None

@@ -11,7 +11,7 @@
 //! with its reset frame. Steps still pending when a stream starts a new episode without
 //! ending the old one are dropped (counted as `abandoned_steps`).
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -24,6 +24,7 @@ use crate::batch::CompressedBatch;
 use crate::chunk::Chunk;
 use crate::config::ReplayConfig;
 use crate::frames::FrameStore;
+use crate::ids::IdMap;
 use crate::rate_limiter::{RateLimiter, RateLimiterCounts};
 use crate::rng::Rng;
 use crate::selector::{Selector, SelectorError, SelectorKind};
@@ -34,6 +35,13 @@ pub const MAX_BATCH: usize = 16_384;
 /// Bookkeeping bytes charged per item besides its frame ids: the item itself, its entries in
 /// the item map, FIFO order and selector (map entry, slot, sum-tree leaf and parent).
 const ITEM_OVERHEAD_BYTES: usize = std::mem::size_of::<Item>() + 112;
+
+/// Chunks remembered per stream to recognise resends: well above the chunks an actor keeps
+/// unacknowledged, which are the ones it may send again after a broken connection.
+const RECENT_CHUNKS: usize = 64;
+
+/// How long a snapshot holds the table's lock at once before letting inserts and samples in.
+const SNAPSHOT_HOLD: Duration = Duration::from_millis(2);
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TableError {
@@ -128,6 +136,15 @@ struct Stream {
     pending: VecDeque<Pending>,
 }
 
+/// A chunk a stream had stored, kept to recognise an exact resend of it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ChunkRecord {
+    episode_id: u64,
+    first_step: u64,
+    steps: u64,
+    fingerprint: u32,
+}
+
 /// What the table accepted from one chunk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct InsertAck {
@@ -136,6 +153,8 @@ pub struct InsertAck {
     /// Every step of the episode below this index is stored.
     pub next_step: u64,
     pub items_created: u64,
+    /// The chunk was an exact resend of one already stored: acknowledged, not stored again.
+    pub duplicate: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,6 +175,8 @@ pub struct TableInfo {
     pub samples_total: u64,
     pub evictions_total: u64,
     pub abandoned_steps: u64,
+    /// Exact resends of stored chunks, acknowledged without storing them again.
+    pub duplicate_chunks: u64,
     pub next_key: u64,
     pub open_streams: u64,
     pub insert_blocked: Duration,
@@ -217,6 +238,7 @@ struct Stats {
     samples_total: u64,
     evictions_total: u64,
     abandoned_steps: u64,
+    duplicate_chunks: u64,
     insert_blocked: Duration,
     sample_blocked: Duration,
     restored_items: u64,
@@ -227,13 +249,15 @@ struct Stats {
 
 #[derive(Debug)]
 struct State {
-    items: HashMap<u64, Item>,
+    items: IdMap<Item>,
     /// Keys in insertion order, possibly holding keys already removed (skipped lazily).
     order: VecDeque<u64>,
     selector: Selector,
     limiter: RateLimiter,
     frames: FrameStore,
     streams: HashMap<u64, Stream>,
+    /// The last [`RECENT_CHUNKS`] chunks stored per stream, open episode or not.
+    recent: HashMap<u64, VecDeque<ChunkRecord>>,
     next_key: u64,
     rng: Rng,
     max_priority: f64,
@@ -279,12 +303,13 @@ impl Table {
             selector: config.selector,
         };
         let state = State {
-            items: HashMap::new(),
+            items: IdMap::default(),
             order: VecDeque::new(),
             selector: Selector::new(config.selector, config.alpha, config.capacity),
             limiter: RateLimiter::new(config.rate_limiter.clone()),
             frames: FrameStore::default(),
             streams: HashMap::new(),
+            recent: HashMap::new(),
             next_key: 0,
             rng: Rng::new(config.seed),
             max_priority: 1.0,
@@ -419,11 +444,24 @@ impl Table {
     /// Stores a chunk, waiting while the rate limiter holds inserts back (until `cancel` or
     /// [`Table::close`]). A chunk is let in once one insert is allowed; it may then complete
     /// up to its length in transitions, so the limiter can overshoot by one chunk.
+    ///
+    /// An exact resend of a chunk the stream stored among its last [`RECENT_CHUNKS`] (same
+    /// stream, episode, steps and content) is acknowledged again without storing anything and
+    /// without waiting on the rate limiter, so an actor may resend what was in flight when a
+    /// connection broke.
     pub fn insert(&self, chunk: Chunk, cancel: &AtomicBool) -> Result<InsertAck, TableError> {
         self.check_chunk(&chunk)?;
-        let g = self.lock();
-        let mut g = self.wait(g, Waiter::Insert, None, cancel)?;
-        let ack = g.apply_chunk(chunk, &self.settings)?;
+        let fingerprint = chunk.fingerprint();
+        let mut g = self.lock();
+        if let Some(ack) = g.duplicate(&chunk, fingerprint) {
+            return Ok(ack);
+        }
+        g = self.wait(g, Waiter::Insert, None, cancel)?;
+        // The same chunk may have come in on another connection while this one waited.
+        if let Some(ack) = g.duplicate(&chunk, fingerprint) {
+            return Ok(ack);
+        }
+        let ack = g.apply_chunk(chunk, fingerprint, &self.settings)?;
         drop(g);
         if ack.items_created > 0 {
             self.sample_cv.notify_all();
@@ -500,8 +538,8 @@ impl Table {
         out.keys.reserve(batch_size);
         out.obs_frames.reserve(batch_size * stack);
         out.next_obs_frames.reserve(batch_size * stack);
-        let mut dedup: HashMap<u64, u32> =
-            HashMap::with_capacity(batch_size * (stack + self.settings.n_step));
+        let mut dedup: IdMap<u32> =
+            crate::ids::map_with_capacity(batch_size * (stack + self.settings.n_step));
         let mut raw_weights = Vec::with_capacity(batch_size);
         let prioritized = self.settings.selector == SelectorKind::Prioritized;
 
@@ -630,6 +668,7 @@ impl Table {
             samples_total: g.stats.samples_total,
             evictions_total: g.stats.evictions_total,
             abandoned_steps: g.stats.abandoned_steps,
+            duplicate_chunks: g.stats.duplicate_chunks,
             next_key: g.next_key,
             open_streams: g.streams.len() as u64,
             insert_blocked: g.stats.insert_blocked,
@@ -652,13 +691,27 @@ impl Table {
     }
 
     /// Collects the table's items and their frames, holding the lock for at most `slice`
-    /// items at a time so inserts and samples go on in between. Items are those with keys
-    /// below the next key at the start; ones removed meanwhile are left out.
+    /// items or about [`SNAPSHOT_HOLD`] at a time so inserts and samples go on in between.
+    /// Items are those with keys below the next key at the start; ones removed meanwhile are
+    /// left out.
     pub fn snapshot(&self, slice: usize) -> Snapshot {
+        self.snapshot_timed(slice).0
+    }
+
+    /// [`Table::snapshot`] and the longest it held the table's lock at once: the most a
+    /// checkpoint delays an insert or a sample by.
+    pub fn snapshot_timed(&self, slice: usize) -> (Snapshot, Duration) {
         let slice = slice.max(1) as u64;
-        let (end_key, counts, max_priority) = {
+        let mut longest = Duration::ZERO;
+        let (end_key, counts, max_priority, n_items, n_frames) = {
             let g = self.lock();
-            (g.next_key, g.limiter.counts(), g.max_priority)
+            (
+                g.next_key,
+                g.limiter.counts(),
+                g.max_priority,
+                g.items.len(),
+                g.frames.len(),
+            )
         };
         let mut snap = Snapshot {
             shape: Some(self.settings.shape),
@@ -667,14 +720,32 @@ impl Table {
             max_priority,
             ..Default::default()
         };
-        let mut seen = HashSet::new();
+        // Grown here rather than while holding the lock: rehashing a set of a million ids or
+        // moving a vector of them takes milliseconds.
+        let mut seen = crate::ids::set_with_capacity(n_frames + n_frames / 4);
+        snap.frames.reserve(n_frames + n_frames / 4);
+        snap.items.reserve(n_items + n_items / 4);
         let mut cursor = 0u64;
+        // The most frames one hold can add.
+        let room = slice as usize * (self.settings.shape.stack + self.settings.n_step);
         while cursor < end_key {
+            if seen.capacity() - seen.len() < room {
+                seen.reserve(room.max(seen.len() / 2));
+            }
+            snap.frames.reserve(room);
+            snap.items.reserve(slice as usize);
             let g = self.lock();
+            let held = Instant::now();
             cursor = cursor.max(g.order.front().copied().unwrap_or(end_key));
             let stop = cursor.saturating_add(slice).min(end_key);
-            for key in cursor..stop {
-                let Some(item) = g.items.get(&key) else {
+            let mut key = cursor;
+            while key < stop {
+                if (key - cursor) % 64 == 63 && held.elapsed() >= SNAPSHOT_HOLD {
+                    break;
+                }
+                let k = key;
+                key += 1;
+                let Some(item) = g.items.get(&k) else {
                     continue;
                 };
                 for &id in item.frames.iter() {
@@ -685,7 +756,7 @@ impl Table {
                     }
                 }
                 snap.items.push(SnapshotItem {
-                    key,
+                    key: k,
                     frames: item.frames.to_vec(),
                     action: item.action,
                     ret: item.ret,
@@ -695,9 +766,11 @@ impl Table {
                     times_sampled: item.times_sampled,
                 });
             }
-            cursor = stop;
+            cursor = key;
+            drop(g);
+            longest = longest.max(held.elapsed());
         }
-        snap
+        (snap, longest)
     }
 
     /// Loads a snapshot into this (empty) table. Items whose frames are missing are skipped;
@@ -788,11 +861,52 @@ impl State {
         self.frames.bytes() + self.item_bytes
     }
 
-    fn apply_chunk(&mut self, chunk: Chunk, cfg: &Settings) -> Result<InsertAck, TableError> {
+    /// The ack of an exact resend of a recently stored chunk, counted; `None` for any other
+    /// chunk (one claiming stored steps with other content goes on to the ordering checks).
+    fn duplicate(&mut self, chunk: &Chunk, fingerprint: u32) -> Option<InsertAck> {
+        let record = ChunkRecord {
+            episode_id: chunk.episode_id,
+            first_step: chunk.first_step,
+            steps: chunk.len() as u64,
+            fingerprint,
+        };
+        if !self
+            .recent
+            .get(&chunk.stream_id)
+            .is_some_and(|r| r.contains(&record))
+        {
+            return None;
+        }
+        self.stats.duplicate_chunks += 1;
+        Some(InsertAck {
+            stream_id: chunk.stream_id,
+            episode_id: chunk.episode_id,
+            next_step: chunk.end_step(),
+            items_created: 0,
+            duplicate: true,
+        })
+    }
+
+    fn apply_chunk(
+        &mut self,
+        chunk: Chunk,
+        fingerprint: u32,
+        cfg: &Settings,
+    ) -> Result<InsertAck, TableError> {
         let sid = chunk.stream_id;
+        let record = ChunkRecord {
+            episode_id: chunk.episode_id,
+            first_step: chunk.first_step,
+            steps: chunk.len() as u64,
+            fingerprint,
+        };
         let mut stream = if chunk.first_step == 0 {
             if let Some(old) = self.streams.remove(&sid) {
                 self.abandon(old);
+            }
+            // A restarted episode id makes the records of its earlier start stale.
+            if let Some(r) = self.recent.get_mut(&sid) {
+                r.retain(|c| c.episode_id != chunk.episode_id);
             }
             let reset = chunk.reset_frame.clone().ok_or(TableError::Inconsistent(
                 "first_step 0 without a reset frame",
@@ -847,7 +961,13 @@ impl State {
             episode_id: stream.episode_id,
             next_step: stream.next_step,
             items_created,
+            duplicate: false,
         };
+        let recent = self.recent.entry(sid).or_default();
+        if recent.len() == RECENT_CHUNKS {
+            recent.pop_front();
+        }
+        recent.push_back(record);
         if chunk.ends_episode() {
             for id in stream.window.drain(..) {
                 self.frames.release(id);

@@ -1,0 +1,152 @@
+//! Operator commands against running services: `health` (the gRPC health check, for
+//! container health checks and probes) and `status` (what a run is doing, as text or JSON).
+
+use crate::services::runtime;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use std::time::Duration;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+
+#[derive(Args, Debug)]
+pub struct HealthArgs {
+    /// Server to check, `host:port` or `http(s)://host:port`.
+    addr: String,
+    /// Service name to check (default: the server as a whole).
+    #[arg(long, default_value = "")]
+    service: String,
+    /// Seconds to wait for an answer.
+    #[arg(long, default_value_t = 3.0)]
+    timeout: f64,
+}
+
+/// Exits 0 when the server reports SERVING; anything else is an error naming what it said.
+pub fn health(a: &HealthArgs) -> Result<()> {
+    if !(a.timeout.is_finite() && a.timeout > 0.0) {
+        bail!(
+            "--timeout {} must be a positive number of seconds",
+            a.timeout
+        );
+    }
+    let timeout = Duration::from_secs_f64(a.timeout);
+    runtime()?.block_on(async {
+        let ep = warpzone_proto::net::endpoint(&a.addr)?
+            .connect_timeout(timeout)
+            .timeout(timeout);
+        let ch = ep
+            .connect()
+            .await
+            .with_context(|| format!("cannot reach {}", a.addr))?;
+        let r = HealthClient::new(ch)
+            .check(HealthCheckRequest {
+                service: a.service.clone(),
+            })
+            .await
+            .with_context(|| format!("health check of {} failed", a.addr))?
+            .into_inner();
+        match ServingStatus::try_from(r.status) {
+            Ok(ServingStatus::Serving) => {
+                println!("{} serving", a.addr);
+                Ok(())
+            }
+            Ok(s) => bail!("{} reports {}", a.addr, s.as_str_name()),
+            Err(_) => bail!("{} sent an unknown health status {}", a.addr, r.status),
+        }
+    })
+}
+
+#[derive(Args, Debug)]
+pub struct StatusArgs {
+    /// Replay server.
+    #[arg(
+        long,
+        env = "WARPZONE_REPLAY_ADDR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    replay_addr: String,
+    /// Learner weight service.
+    #[arg(
+        long,
+        env = "WARPZONE_LEARNER_ADDR",
+        default_value = "http://127.0.0.1:50052"
+    )]
+    learner_addr: String,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Replay size and counters and the learner's weight version. A service that can't be
+/// reached is reported as such (and makes the command fail) rather than hiding the other.
+pub fn status(a: &StatusArgs) -> Result<()> {
+    runtime()?.block_on(async {
+        let replay = match warpzone_replay::client::ReplayClient::connect(&a.replay_addr).await {
+            Ok(c) => c.info().await.map_err(anyhow::Error::from),
+            Err(e) => Err(e.into()),
+        };
+        let learner = match warpzone_learner::weights::WeightsClient::connect(&a.learner_addr).await
+        {
+            // An empty report is the cheapest call that answers with the latest version.
+            Ok(mut c) => c
+                .report_episodes("status", Vec::new())
+                .await
+                .map_err(anyhow::Error::from),
+            Err(e) => Err(e.into()),
+        };
+        let mut out = serde_json::Map::new();
+        match &replay {
+            Ok(i) => {
+                out.insert(
+                    "replay".into(),
+                    serde_json::json!({
+                        "size": i.size,
+                        "capacity": i.capacity,
+                        "bytes": i.bytes,
+                        "inserts_total": i.inserts_total,
+                        "samples_total": i.samples_total,
+                        "open_streams": i.open_streams,
+                        "restored_items": i.restored_items,
+                        "checkpoints_total": i.checkpoints_total,
+                    }),
+                );
+            }
+            Err(e) => {
+                out.insert("replay_error".into(), format!("{e:#}").into());
+            }
+        }
+        match &learner {
+            Ok(v) => {
+                out.insert("learner".into(), serde_json::json!({ "weights_version": v }));
+            }
+            Err(e) => {
+                out.insert("learner_error".into(), format!("{e:#}").into());
+            }
+        }
+        if a.json {
+            println!("{}", serde_json::Value::Object(out));
+        } else {
+            match &replay {
+                Ok(i) => println!(
+                    "replay  {}: {} / {} transitions, {} inserted, {} sampled, {} open streams, {} restored",
+                    a.replay_addr,
+                    i.size,
+                    i.capacity,
+                    i.inserts_total,
+                    i.samples_total,
+                    i.open_streams,
+                    i.restored_items
+                ),
+                Err(e) => println!("replay  {}: {e:#}", a.replay_addr),
+            }
+            match &learner {
+                Ok(v) => println!("learner {}: weights version {v}", a.learner_addr),
+                Err(e) => println!("learner {}: {e:#}", a.learner_addr),
+            }
+        }
+        match (replay, learner) {
+            (Ok(_), Ok(_)) => Ok(()),
+            _ => bail!("some services did not answer"),
+        }
+    })
+}

@@ -1,0 +1,139 @@
+# warpzone on one workstation: replay server, learner, N actors, a continuous evaluator and
+# (profile `tensorboard`) TensorBoard, on a private network.
+#
+#   scripts/setup.sh --no-build              # fetches the ROM into .assets/ (mounted below)
+#   cd deploy && docker compose up --build   # trains with the ddqn-1-1 preset
+#   docker compose up --scale actor=8        # more actors; each names itself after its container
+#   docker compose --profile tensorboard up  # also TensorBoard on 127.0.0.1:6006
+#
+# Settings (environment or deploy/.env): WARPZONE_PRESET (default ddqn-1-1), WARPZONE_ACTORS
+# (epsilon spread, default 4), WARPZONE_TOKEN (shared secret every service demands),
+# WARPZONE_ASSETS (folder with super-mario-bros.nes), WARPZONE_IMAGE, WARPZONE_BASE_IMAGE and
+# WARPZONE_BUILDER_IMAGE (see deploy/base/make-images.sh for machines without a registry).
+# GPU learner: add -f docker-compose.gpu.yml. Ports are published on 127.0.0.1 only.
+#
+# The file uses the Compose Specification without a `version` key, which both `docker compose`
+# (v2) and docker-compose 1.27+ read.
+
+x-warpzone: &warpzone
+  image: ${WARPZONE_IMAGE:-warpzone:latest}
+  environment:
+    WARPZONE_PRESET: ${WARPZONE_PRESET:-ddqn-1-1}
+    WARPZONE_ROM: /assets/super-mario-bros.nes
+    WARPZONE_TOKEN:
+    RUST_LOG: ${RUST_LOG:-info}
+  volumes:
+    - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+  networks: [warpzone]
+  stop_grace_period: 30s
+
+services:
+  replay-server:
+    <<: *warpzone
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile
+      args:
+        BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
+        BUILDER_IMAGE: ${WARPZONE_BUILDER_IMAGE:-rust:1.95-bookworm}
+        TORCH_FLAVOUR: ${WARPZONE_TORCH_FLAVOUR:-cpu}
+      target: runtime
+    command:
+      - replay-server
+      - --listen=0.0.0.0:50051
+      - --metrics-listen=0.0.0.0:9101
+      - --checkpoint-dir=/data/replay
+    volumes:
+      - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - replay-data:/data
+    ports:
+      - "127.0.0.1:${WARPZONE_REPLAY_PORT:-50051}:50051"
+    healthcheck:
+      test: ["CMD", "warpzone", "health", "127.0.0.1:50051"]
+      interval: 5s
+      timeout: 5s
+      retries: 12
+      start_period: 10s
+    restart: unless-stopped
+
+  learner:
+    <<: *warpzone
+    command:
+      - learner
+      - --listen=0.0.0.0:50052
+      - --replay-addr=http://replay-server:50051
+      - --metrics-listen=0.0.0.0:9102
+      - --run-dir=/runs/learner
+      - --resume
+    volumes:
+      - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - runs:/runs
+    ports:
+      - "127.0.0.1:${WARPZONE_LEARNER_PORT:-50052}:50052"
+    depends_on:
+      replay-server:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "warpzone", "health", "127.0.0.1:50052"]
+      interval: 5s
+      timeout: 5s
+      retries: 12
+      start_period: 20s
+    restart: unless-stopped
+
+  actor:
+    <<: *warpzone
+    command:
+      - actor
+      - --replay-addr=http://replay-server:50051
+      - --learner-addr=http://learner:50052
+      - --index=auto
+      - --actors=${WARPZONE_ACTORS:-4}
+    depends_on:
+      learner:
+        condition: service_healthy
+    restart: unless-stopped
+
+  evaluator:
+    <<: *warpzone
+    command:
+      - eval
+      - --from=http://learner:50052
+      - --continuous=${WARPZONE_EVAL_EVERY:-20}
+      - --episodes=${WARPZONE_EVAL_EPISODES:-5}
+      - --out=/runs/eval
+    volumes:
+      - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - runs:/runs
+    depends_on:
+      learner:
+        condition: service_healthy
+    restart: unless-stopped
+
+  tensorboard:
+    profiles: [tensorboard]
+    image: ${WARPZONE_TENSORBOARD_IMAGE:-warpzone-tensorboard:latest}
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile
+      target: tensorboard
+      args:
+        BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
+        BUILDER_IMAGE: ${WARPZONE_BUILDER_IMAGE:-rust:1.95-bookworm}
+    command: ["--logdir=/runs", "--host=0.0.0.0", "--port=6006"]
+    volumes:
+      - runs:/runs:ro
+    ports:
+      - "127.0.0.1:${WARPZONE_TENSORBOARD_PORT:-6006}:6006"
+    networks: [warpzone]
+    restart: unless-stopped
+
+networks:
+  warpzone:
+    # Services talk among themselves; the host reaches them only through the published
+    # loopback ports.
+    driver: bridge
+
+volumes:
+  replay-data:
+  runs:

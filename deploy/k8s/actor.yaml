@@ -1,0 +1,39 @@
+# Actors: stateless, scale with `kubectl scale deployment/actor --replicas=N`. Each names
+# itself after its pod (--index=auto), so replicas never share replay streams; set
+# WARPZONE_ACTORS near the replica count to spread the Ape-X epsilons.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: actor
+  labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: actor}
+spec:
+  replicas: 8
+  selector:
+    matchLabels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: actor}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: actor}
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext: {runAsUser: 10001, runAsGroup: 10001}
+      containers:
+        - name: actor
+          image: warpzone
+          args:
+            - actor
+            - --replay-addr=http://replay-server:50051
+            - --learner-addr=http://learner:50052
+            - --index=auto
+          env:
+            - {name: WARPZONE_PRESET, value: ddqn-1-1}
+            - {name: WARPZONE_ACTORS, value: "8"}
+            - name: WARPZONE_TOKEN
+              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+          resources:
+            requests: {cpu: "1", memory: 1Gi}
+            limits: {memory: 2Gi}
+          volumeMounts:
+            - {name: rom, mountPath: /assets, readOnly: true}
+      volumes:
+        - name: rom
+          configMap: {name: warpzone-rom}

@@ -1,0 +1,49 @@
+# The evaluator: evaluates every Nth new weights version and writes its reports (and the
+# best weights) to its own volume, which need not share a node with the learner's.
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: warpzone-eval
+spec:
+  accessModes: [ReadWriteOnce]
+  resources:
+    requests: {storage: 5Gi}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: evaluator
+  labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: evaluator}
+spec:
+  replicas: 1
+  strategy: {type: Recreate}
+  selector:
+    matchLabels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: evaluator}
+  template:
+    metadata:
+      labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: evaluator}
+    spec:
+      securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}
+      containers:
+        - name: evaluator
+          image: warpzone
+          args:
+            - eval
+            - --from=http://learner:50052
+            - --continuous=50
+            - --episodes=10
+            - --out=/runs/eval
+          env:
+            - {name: WARPZONE_PRESET, value: ddqn-1-1}
+            - name: WARPZONE_TOKEN
+              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+          resources:
+            requests: {cpu: "1", memory: 1Gi}
+          volumeMounts:
+            - {name: rom, mountPath: /assets, readOnly: true}
+            - {name: runs, mountPath: /runs}
+      volumes:
+        - name: rom
+          configMap: {name: warpzone-rom}
+        - name: runs
+          persistentVolumeClaim: {claimName: warpzone-eval}

@@ -1,0 +1,16 @@
+# warpzone on Kubernetes: `kubectl apply -k deploy/k8s` after creating the ROM config map and
+# (optionally) the token secret, see README "Kubernetes". Push the image built from
+# deploy/Dockerfile to your registry and set it here.
+apiVersion: kustomize.config.k8s.io/v1beta1
+kind: Kustomization
+namespace: warpzone
+resources:
+  - namespace.yaml
+  - replay-server.yaml
+  - learner.yaml
+  - actor.yaml
+  - evaluator.yaml
+images:
+  - name: warpzone
+    newName: warpzone
+    newTag: latest

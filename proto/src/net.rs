@@ -1,0 +1,315 @@
+//! Transport security of every warpzone server and client: a shared bearer token and TLS.
+//!
+//! A process installs its [`Security`] once at start (the binary reads it from the
+//! environment with [`Security::from_env`]); every server built with [`server_builder`] and
+//! every channel made with [`endpoint`] then follows it, so no component can forget it.
+//! Without anything installed, servers and clients speak plaintext without a token, which is
+//! what loopback runs want.
+//!
+//! - `WARPZONE_TOKEN`: servers refuse requests that don't carry it (`authorization: Bearer`);
+//!   clients send it. The gRPC health service stays open so probes need no secret.
+//! - `WARPZONE_TLS_CERT` + `WARPZONE_TLS_KEY` (PEM files): servers serve TLS.
+//! - `WARPZONE_TLS_CA` (PEM file): clients trust this CA and connect with TLS; an address
+//!   written `https://...` also means TLS (with the web PKI roots when no CA is given).
+//! - `WARPZONE_TLS_DOMAIN`: the name to check the server certificate against, when the
+//!   address is an IP or a name the certificate doesn't carry.
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+use tonic::metadata::MetadataValue;
+use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, Server, ServerTlsConfig};
+use tonic::{Request, Status};
+
+/// Errors of setting up transport security or an endpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("cannot read {what} {path}: {source}")]
+    Read {
+        what: &'static str,
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{0} is set but {1} is not: set both to serve TLS")]
+    Half(&'static str, &'static str),
+    #[error("WARPZONE_TOKEN is set but empty: unset it or give it a value")]
+    EmptyToken,
+    #[error("WARPZONE_TOKEN is not a valid header value: use printable ASCII only")]
+    BadToken,
+    #[error("invalid address {addr:?}: {reason} (write host:port or http(s)://host:port)")]
+    Address { addr: String, reason: String },
+    #[error("tls set-up failed: {0}")]
+    Tls(#[from] tonic::transport::Error),
+    #[error("transport security was already installed with different settings")]
+    AlreadyInstalled,
+}
+
+/// TLS material, as PEM bytes.
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct Tls {
+    /// Server certificate chain and key: set on processes that serve TLS.
+    pub server: Option<(Vec<u8>, Vec<u8>)>,
+    /// CA a client trusts; `None` with TLS on means the web PKI roots.
+    pub ca: Option<Vec<u8>>,
+    /// Clients connect with TLS even to addresses written without `https://`.
+    pub client: bool,
+    /// Name checked against the server certificate instead of the address's host.
+    pub domain: Option<String>,
+}
+
+impl std::fmt::Debug for Tls {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Tls")
+            .field("server", &self.server.is_some())
+            .field("ca", &self.ca.is_some())
+            .field("client", &self.client)
+            .field("domain", &self.domain)
+            .finish()
+    }
+}
+
+/// What a process's servers demand and its clients present.
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct Security {
+    token: Option<String>,
+    tls: Tls,
+}
+
+impl std::fmt::Debug for Security {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The token is a secret: never in logs.
+        f.debug_struct("Security")
+            .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("tls", &self.tls)
+            .finish()
+    }
+}
+
+fn read(what: &'static str, path: PathBuf) -> Result<Vec<u8>, NetError> {
+    std::fs::read(&path).map_err(|source| NetError::Read { what, path, source })
+}
+
+impl Security {
+    /// No token, no TLS.
+    pub fn none() -> Self {
+        Self::default()
+    }
+
+    /// Requires and sends `token`.
+    pub fn with_token(mut self, token: impl Into<String>) -> Result<Self, NetError> {
+        let token = token.into();
+        if token.is_empty() {
+            return Err(NetError::EmptyToken);
+        }
+        MetadataValue::try_from(format!("Bearer {token}")).map_err(|_| NetError::BadToken)?;
+        self.token = Some(token);
+        Ok(self)
+    }
+
+    pub fn with_tls(mut self, tls: Tls) -> Self {
+        self.tls = tls;
+        self
+    }
+
+    pub fn token(&self) -> Option<&str> {
+        self.token.as_deref()
+    }
+
+    pub fn tls(&self) -> &Tls {
+        &self.tls
+    }
+
+    /// Reads the `WARPZONE_TOKEN` and `WARPZONE_TLS_*` variables (see the module docs).
+    pub fn from_env() -> Result<Self, NetError> {
+        Self::from_vars(|k| {
+            std::env::var(k)
+                .ok()
+                .filter(|v| !v.is_empty() || k == "WARPZONE_TOKEN")
+        })
+    }
+
+    /// [`Security::from_env`] over any variable source (tests use a map).
+    pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> Result<Self, NetError> {
+        let mut s = Security::none();
+        if let Some(t) = var("WARPZONE_TOKEN") {
+            s = s.with_token(t)?;
+        }
+        let cert = var("WARPZONE_TLS_CERT");
+        let key = var("WARPZONE_TLS_KEY");
+        s.tls.server = match (cert, key) {
+            (Some(c), Some(k)) => Some((
+                read("WARPZONE_TLS_CERT", c.into())?,
+                read("WARPZONE_TLS_KEY", k.into())?,
+            )),
+            (Some(_), None) => return Err(NetError::Half("WARPZONE_TLS_CERT", "WARPZONE_TLS_KEY")),
+            (None, Some(_)) => return Err(NetError::Half("WARPZONE_TLS_KEY", "WARPZONE_TLS_CERT")),
+            (None, None) => None,
+        };
+        if let Some(ca) = var("WARPZONE_TLS_CA") {
+            s.tls.ca = Some(read("WARPZONE_TLS_CA", ca.into())?);
+            s.tls.client = true;
+        }
+        s.tls.domain = var("WARPZONE_TLS_DOMAIN");
+        Ok(s)
+    }
+}
+
+static INSTALLED: OnceLock<Security> = OnceLock::new();
+static NONE: OnceLock<Security> = OnceLock::new();
+
+/// Sets this process's security; a second call must pass the same settings.
+pub fn install(s: Security) -> Result<(), NetError> {
+    let got = INSTALLED.get_or_init(|| s.clone());
+    if *got == s {
+        Ok(())
+    } else {
+        Err(NetError::AlreadyInstalled)
+    }
+}
+
+/// This process's security (none until [`install`]).
+pub fn current() -> &'static Security {
+    INSTALLED
+        .get()
+        .unwrap_or_else(|| NONE.get_or_init(Security::none))
+}
+
+/// A server builder serving TLS when a certificate is installed.
+pub fn server_builder() -> Result<Server, NetError> {
+    let mut b = Server::builder();
+    if let Some((cert, key)) = &current().tls.server {
+        b = b.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
+    }
+    Ok(b)
+}
+
+/// The endpoint for `addr` (`host:port`, `http://` or `https://`), with TLS as installed.
+pub fn endpoint(addr: &str) -> Result<Endpoint, NetError> {
+    let sec = current();
+    let bad = |reason: String| NetError::Address {
+        addr: addr.to_owned(),
+        reason,
+    };
+    let uri = if addr.contains("://") {
+        addr.to_owned()
+    } else if sec.tls.client {
+        format!("https://{addr}")
+    } else {
+        format!("http://{addr}")
+    };
+    let tls = uri.starts_with("https://");
+    let mut ep = Endpoint::from_shared(uri).map_err(|e| bad(e.to_string()))?;
+    if tls {
+        let mut cfg = ClientTlsConfig::new();
+        cfg = match &sec.tls.ca {
+            Some(ca) => cfg.ca_certificate(Certificate::from_pem(ca)),
+            None => cfg.with_webpki_roots(),
+        };
+        if let Some(d) = &sec.tls.domain {
+            cfg = cfg.domain_name(d.clone());
+        }
+        ep = ep.tls_config(cfg)?;
+    }
+    Ok(ep)
+}
+
+/// Adds the installed token to an outgoing request.
+pub fn attach_token<T>(req: &mut Request<T>) {
+    if let Some(t) = &current().token {
+        // Checked to be a valid header value when the token was set.
+        if let Ok(v) = MetadataValue::try_from(format!("Bearer {t}")) {
+            req.metadata_mut().insert("authorization", v);
+        }
+    }
+}
+
+/// Equal-time comparison, so the token can't be guessed byte by byte from response times.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Refuses a request without the installed token (the one place servers decide this).
+#[allow(clippy::result_large_err)]
+pub fn authorize<T>(req: &Request<T>) -> Result<(), Status> {
+    let Some(want) = &current().token else {
+        return Ok(());
+    };
+    let got = req
+        .metadata()
+        .get("authorization")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    match got {
+        Some(t) if same(t.as_bytes(), want.as_bytes()) => Ok(()),
+        Some(_) => Err(Status::unauthenticated(
+            "wrong token: set WARPZONE_TOKEN to the token this server was started with",
+        )),
+        None => Err(Status::unauthenticated(
+            "this server requires a token: set WARPZONE_TOKEN on the client",
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn vars(pairs: &[(&str, &str)]) -> impl Fn(&str) -> Option<String> {
+        let m: HashMap<String, String> = pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        move |k| m.get(k).cloned()
+    }
+
+    #[test]
+    fn empty_environment_means_no_security() {
+        let s = Security::from_vars(vars(&[])).unwrap();
+        assert_eq!(s, Security::none());
+        assert!(s.token().is_none());
+    }
+
+    #[test]
+    fn token_is_checked_and_never_printed() {
+        let s = Security::from_vars(vars(&[("WARPZONE_TOKEN", "s3cret")])).unwrap();
+        assert_eq!(s.token(), Some("s3cret"));
+        assert!(!format!("{s:?}").contains("s3cret"));
+        assert!(matches!(
+            Security::from_vars(vars(&[("WARPZONE_TOKEN", "")])),
+            Err(NetError::EmptyToken)
+        ));
+        assert!(matches!(
+            Security::none().with_token("bad\ntoken"),
+            Err(NetError::BadToken)
+        ));
+    }
+
+    #[test]
+    fn half_a_server_identity_is_refused_by_name() {
+        let e = Security::from_vars(vars(&[("WARPZONE_TLS_CERT", "/x.pem")])).unwrap_err();
+        assert!(e.to_string().contains("WARPZONE_TLS_KEY"), "{e}");
+        let e = Security::from_vars(vars(&[("WARPZONE_TLS_CA", "/no/such/ca.pem")])).unwrap_err();
+        assert!(e.to_string().contains("/no/such/ca.pem"), "{e}");
+    }
+
+    #[test]
+    fn equal_time_compare() {
+        assert!(same(b"abc", b"abc"));
+        assert!(!same(b"abc", b"abd"));
+        assert!(!same(b"abc", b"abcd"));
+        assert!(!same(b"", b"a"));
+    }
+
+    #[test]
+    fn addresses_get_a_scheme() {
+        // Nothing installed in this test binary: plaintext.
+        let e = endpoint("127.0.0.1:5").unwrap();
+        assert_eq!(e.uri().scheme_str(), Some("http"));
+        let e = endpoint("http://[::1]:7").unwrap();
+        assert_eq!(e.uri().port_u16(), Some(7));
+        assert!(matches!(
+            endpoint("http://bad host:1"),
+            Err(NetError::Address { .. })
+        ));
+    }
+}

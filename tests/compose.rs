@@ -1,0 +1,345 @@
+//! The compose deployment on this machine's Docker engine: builds the image from locally made
+//! base images (deploy/base/make-images.sh: no registry is needed), brings up
+//! deploy/docker-compose.yml with the smoke preset and 2 actors, and checks that training
+//! happens (replay grows, the learner publishes, actors act with newer weights, the evaluator
+//! writes a report); then scales to 4 actors, kills one actor container and sees training go
+//! on, restarts the replay server and sees it restore its checkpoint, and tears everything
+//! down. Containers talk on the project's private network; the test reaches them through
+//! `exec` only, so no host port is opened.
+//!
+//! Needs Docker (the engine and `docker compose` or `docker-compose`), root for debootstrap
+//! the first time, and the ROM from scripts/setup.sh. The first run builds the images (about
+//! 15 minutes on 2 cores); later runs reuse the base images and Docker's layer cache.
+//! `WARPZONE_COMPOSE_REUSE_IMAGE=1` skips the build and reuses `warpzone:compose-test`.
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the cli crate sits in the workspace")
+        .to_path_buf()
+}
+
+fn output_text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// One compose project; `down -v` when dropped, whatever happened.
+struct Compose {
+    program: Vec<String>,
+    project: String,
+    file: PathBuf,
+    env: Vec<(String, String)>,
+}
+
+impl Compose {
+    fn new(project: &str, env: Vec<(String, String)>) -> Result<Self> {
+        let v2 = Command::new("docker")
+            .args(["compose", "version"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        let program = if v2 {
+            vec!["docker".to_owned(), "compose".to_owned()]
+        } else {
+            let o = Command::new("docker-compose")
+                .arg("version")
+                .output()
+                .context(
+                    "neither `docker compose` nor `docker-compose` runs: install Docker Compose",
+                )?;
+            if !o.status.success() {
+                bail!("docker-compose version failed: {}", output_text(&o));
+            }
+            vec!["docker-compose".to_owned()]
+        };
+        Ok(Self {
+            program,
+            project: project.to_owned(),
+            file: repo().join("deploy/docker-compose.yml"),
+            env,
+        })
+    }
+
+    fn command(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(&self.program[0]);
+        c.args(&self.program[1..])
+            .arg("--project-name")
+            .arg(&self.project)
+            .arg("--file")
+            .arg(&self.file)
+            .args(args)
+            .envs(self.env.iter().map(|(k, v)| (k, v)));
+        c
+    }
+
+    /// Runs and fails with the command's output when it fails.
+    fn run(&self, args: &[&str]) -> Result<String> {
+        let o = self
+            .command(args)
+            .output()
+            .with_context(|| format!("cannot run compose {args:?}"))?;
+        if !o.status.success() {
+            bail!("compose {args:?} failed:\n{}", output_text(&o));
+        }
+        Ok(String::from_utf8_lossy(&o.stdout).into_owned())
+    }
+
+    fn logs(&self, service: &str) -> String {
+        self.command(&["logs", "--no-color", service])
+            .output()
+            .map(|o| output_text(&o))
+            .unwrap_or_default()
+    }
+
+    fn container_ids(&self, service: &str) -> Result<Vec<String>> {
+        Ok(self
+            .run(&["ps", "-q", service])?
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .map(str::to_owned)
+            .collect())
+    }
+
+    /// `warpzone status --json` run inside the replay-server container, on the private
+    /// network.
+    fn status(&self) -> Result<Value> {
+        let o = self
+            .command(&[
+                "exec",
+                "-T",
+                "replay-server",
+                "warpzone",
+                "status",
+                "--json",
+                "--replay-addr=http://127.0.0.1:50051",
+                "--learner-addr=http://learner:50052",
+            ])
+            .output()
+            .context("cannot run compose exec")?;
+        let text = String::from_utf8_lossy(&o.stdout);
+        let line = text.lines().last().unwrap_or_default();
+        serde_json::from_str(line)
+            .with_context(|| format!("status printed no JSON: {}", output_text(&o)))
+    }
+}
+
+impl Drop for Compose {
+    fn drop(&mut self) {
+        let _ = self
+            .command(&["down", "--volumes", "--remove-orphans", "--timeout", "20"])
+            .output();
+    }
+}
+
+fn num(v: &Value, path: &[&str]) -> Option<u64> {
+    let mut v = v;
+    for p in path {
+        v = v.get(p)?;
+    }
+    v.as_u64()
+}
+
+/// Polls `probe` until it returns `Some`, or fails after `timeout` with what it saw last.
+fn wait_for<T>(
+    what: &str,
+    timeout: Duration,
+    mut probe: impl FnMut() -> Result<Option<T>>,
+) -> Result<T> {
+    let start = Instant::now();
+    let mut last = String::from("nothing yet");
+    loop {
+        match probe() {
+            Ok(Some(t)) => return Ok(t),
+            Ok(None) => {}
+            Err(e) => last = format!("{e:#}"),
+        }
+        if start.elapsed() > timeout {
+            bail!("timed out after {timeout:?} waiting for {what}; last: {last}");
+        }
+        std::thread::sleep(Duration::from_millis(1000));
+    }
+}
+
+fn status_where(
+    c: &Compose,
+    what: &str,
+    timeout: Duration,
+    ok: impl Fn(&Value) -> bool,
+) -> Result<Value> {
+    let mut seen = Value::Null;
+    wait_for(what, timeout, || {
+        let s = c.status()?;
+        seen = s.clone();
+        Ok(ok(&s).then_some(s))
+    })
+    .with_context(|| format!("last status: {seen}"))
+}
+
+fn build_images(env: &[(String, String)]) -> Result<()> {
+    let script = repo().join("deploy/base/make-images.sh");
+    let o = Command::new("bash")
+        .arg(&script)
+        .envs(env.iter().map(|(k, v)| (k, v)))
+        .output()
+        .context("cannot run deploy/base/make-images.sh")?;
+    if !o.status.success() {
+        bail!("make-images.sh failed:\n{}", output_text(&o));
+    }
+    Ok(())
+}
+
+#[test]
+fn compose_stack_trains_scales_and_recovers() -> Result<()> {
+    let explicit = std::env::var_os("WARPZONE_ROM").map(PathBuf::from);
+    let rom = warpzone_common::rom::locate(explicit.as_deref())
+        .context("the compose test mounts the ROM into the containers: run scripts/setup.sh")?;
+    let rom_file = rom.path.canonicalize()?;
+    // The containers expect the file under its canonical name in the mounted folder.
+    anyhow::ensure!(
+        rom_file
+            .file_name()
+            .is_some_and(|n| n == "super-mario-bros.nes"),
+        "the ROM at {} must be named super-mario-bros.nes for the compose mount",
+        rom_file.display()
+    );
+    let assets = rom_file
+        .parent()
+        .context("the ROM path has a folder")?
+        .to_path_buf();
+    let project = format!("wztest{}", std::process::id());
+    let env: Vec<(String, String)> = [
+        ("WARPZONE_IMAGE", "warpzone:compose-test"),
+        ("WARPZONE_BASE_IMAGE", "warpzone-base:bookworm"),
+        ("WARPZONE_BUILDER_IMAGE", "warpzone-builder:bookworm"),
+        ("WARPZONE_PRESET", "smoke"),
+        ("WARPZONE_ACTORS", "4"),
+        ("WARPZONE_EVAL_EVERY", "5"),
+        ("WARPZONE_EVAL_EPISODES", "2"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v.to_owned()))
+    .chain([("WARPZONE_ASSETS".to_owned(), assets.display().to_string())])
+    .collect();
+
+    let c = Compose::new(&project, env.clone())?;
+    // WARPZONE_COMPOSE_REUSE_IMAGE=1 runs the stack on the image a previous run built
+    // (iterating on the compose file or this test); CI always builds.
+    if std::env::var_os("WARPZONE_COMPOSE_REUSE_IMAGE").is_none() {
+        build_images(&env)?;
+        c.run(&["build", "replay-server"])?;
+    }
+    let minute = Duration::from_secs(60);
+
+    // Two actors, smoke preset.
+    c.run(&["up", "-d", "--scale", "actor=2"])?;
+    let first = status_where(
+        &c,
+        "replay to fill and the learner to publish",
+        4 * minute,
+        |s| {
+            num(s, &["replay", "size"]).unwrap_or(0) >= 200
+                && num(s, &["learner", "weights_version"]).unwrap_or(0) >= 3
+        },
+    )
+    .with_context(|| c.logs("learner"))?;
+    let grown = status_where(&c, "replay to keep growing", 2 * minute, |s| {
+        num(s, &["replay", "inserts_total"]) > num(&first, &["replay", "inserts_total"])
+            && num(s, &["learner", "weights_version"])
+                > num(&first, &["learner", "weights_version"])
+    })?;
+    eprintln!("compose: training with 2 actors: {first} then {grown}");
+    assert_eq!(c.container_ids("actor")?.len(), 2);
+    wait_for("actors to act with newer weights", 2 * minute, || {
+        Ok(c.logs("actor")
+            .contains("acting with newer weights")
+            .then_some(()))
+    })?;
+    // Continuous evaluation: one report folder per evaluated version, best.json on top.
+    wait_for("the evaluator's report", 4 * minute, || {
+        let o = c
+            .command(&[
+                "exec",
+                "-T",
+                "evaluator",
+                "sh",
+                "-c",
+                "ls /runs/eval/best.json /runs/eval/v*/report.json",
+            ])
+            .output()?;
+        let listing = String::from_utf8_lossy(&o.stdout);
+        Ok((listing.contains("best.json") && listing.contains("/report.json")).then_some(()))
+    })
+    .with_context(|| c.logs("evaluator"))?;
+
+    // Scale to 4 actors: the new two name themselves after their containers.
+    c.run(&["up", "-d", "--no-recreate", "--scale", "actor=4"])?;
+    let ids = wait_for("4 running actors", 2 * minute, || {
+        let ids = c.container_ids("actor")?;
+        Ok((ids.len() == 4).then_some(ids))
+    })?;
+    // Every actor, the two new ones too, connected and acts with the learner's weights.
+    wait_for("all 4 actors to stream", 2 * minute, || {
+        for id in &ids {
+            let o = Command::new("docker").args(["logs", id]).output()?;
+            let log = output_text(&o);
+            if !(log.contains("connected to the replay server")
+                && log.contains("first weights received"))
+            {
+                return Ok(None);
+            }
+        }
+        Ok(Some(()))
+    })?;
+    let before_kill = status_where(&c, "inserts from 4 actors", 2 * minute, |s| {
+        num(s, &["replay", "inserts_total"]) > num(&grown, &["replay", "inserts_total"])
+    })?;
+
+    eprintln!("compose: 4 actors streaming: {before_kill}");
+    // Kill one actor container outright: training goes on with the others.
+    let out = Command::new("docker").args(["kill", &ids[0]]).output()?;
+    assert!(out.status.success(), "docker kill: {}", output_text(&out));
+    let after_kill = status_where(&c, "training to go on after the kill", 2 * minute, |s| {
+        num(s, &["replay", "inserts_total"]).unwrap_or(0)
+            > num(&before_kill, &["replay", "inserts_total"]).unwrap_or(0) + 200
+            && num(s, &["learner", "weights_version"])
+                > num(&before_kill, &["learner", "weights_version"])
+    })?;
+
+    eprintln!("compose: after killing {}: {after_kill}", ids[0]);
+    // Restart the replay server: it checkpoints on SIGTERM and restores at start.
+    c.run(&["restart", "replay-server"])?;
+    let restored = status_where(
+        &c,
+        "the replay server to restore its checkpoint",
+        3 * minute,
+        |s| num(s, &["replay", "restored_items"]).unwrap_or(0) > 0,
+    )?;
+    let restored_items = num(&restored, &["replay", "restored_items"]).unwrap_or(0);
+    // Every transition it held is back (eviction can only have happened at capacity).
+    let held = num(&after_kill, &["replay", "size"]).unwrap_or(0);
+    assert!(
+        restored_items >= held.min(20_000),
+        "restored {restored_items} items, but the server held {held} before the restart"
+    );
+    eprintln!("compose: replay server restarted: {restored}");
+    // Actors reconnect and stream again.
+    let inserts = num(&restored, &["replay", "inserts_total"]);
+    status_where(
+        &c,
+        "actors to stream into the restarted server",
+        3 * minute,
+        |s| num(s, &["replay", "inserts_total"]) > inserts,
+    )
+    .with_context(|| c.logs("actor"))?;
+    Ok(())
+}
