@@ -48,7 +48,7 @@ fn cfg() -> LearnerConfig {
 
 fn steps(t: &mut Trainer, src: &SyntheticSource, range: std::ops::Range<u64>) {
     for i in range {
-        let hb = HostBatch::from_sampled(src.batch(i), src.shape, src.num_actions, false).unwrap();
+        let hb = HostBatch::from_sampled(&src.batch(i), src.shape, src.num_actions, false).unwrap();
         t.step(&hb.tensors).unwrap();
     }
 }

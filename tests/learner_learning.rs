@@ -102,7 +102,7 @@ fn train(cfg: &LearnerConfig) -> (Vec<u32>, f32) {
         }
         let b = replay.sample(cfg.replay.batch_size, cfg.replay.beta_at(trainer.updates()));
         let keys = b.keys.clone();
-        let hb = HostBatch::from_sampled(b, cfg.model.obs, 2, false).unwrap();
+        let hb = HostBatch::from_sampled(&b, cfg.model.obs, 2, false).unwrap();
         let out = trainer.step(&hb.tensors).unwrap();
         if cfg.replay.prioritized {
             replay.update_priorities(&keys, &Vec::<f32>::try_from(&out.priorities).unwrap());

@@ -122,7 +122,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
     );
     // One batch resident on the device, as the peer does: this measures the update,
     // not the input pipeline.
-    let hb = HostBatch::from_sampled(src.batch(0), cfg.model.obs, cfg.model.num_actions, false)?;
+    let hb = HostBatch::from_sampled(&src.batch(0), cfg.model.obs, cfg.model.num_actions, false)?;
     let db = hb.tensors.to_device(device, false);
     for _ in 0..opts.warmup {
         trainer.step(&db)?;

@@ -37,6 +37,8 @@ pub trait BatchSource: Send {
     fn next_batch(&mut self) -> Result<Option<SampledBatch>, SourceError>;
     /// The importance-sampling exponent changed (annealing); sources may reopen streams.
     fn set_beta(&mut self, _beta: f64) {}
+    /// A batch the learner is done with: sources may reuse its buffers.
+    fn recycle(&mut self, _batch: SampledBatch) {}
 }
 
 /// Where priorities go.
@@ -136,7 +138,10 @@ fn sampler_loop(
         match src.next_batch() {
             Ok(Some(batch)) => {
                 backoff = Duration::from_millis(10);
-                match HostBatch::from_sampled(batch, shape, actions, pin) {
+                let host = HostBatch::from_sampled(&batch, shape, actions, pin);
+                // The tensors own copies now: the stack buffers can serve the next batch.
+                src.recycle(batch);
+                match host {
                     Ok(hb) => {
                         if tx.send(hb).is_err() {
                             return;

@@ -75,6 +75,12 @@ impl std::fmt::Debug for GrpcSource {
 }
 
 impl BatchSource for GrpcSource {
+    fn recycle(&mut self, batch: SampledBatch) {
+        if let Some(s) = &self.stream {
+            s.recycle(batch);
+        }
+    }
+
     fn next_batch(&mut self) -> Result<Option<SampledBatch>, SourceError> {
         let cfg = self.cfg.clone();
         let (client, stream) = (&mut self.client, &mut self.stream);

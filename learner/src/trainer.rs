@@ -110,9 +110,10 @@ fn check_len(field: &'static str, expected: usize, got: usize) -> Result<(), Bat
 impl HostBatch {
     /// Validates a sampled batch against the model and turns it into host tensors; with
     /// `pin` (CUDA) the uint8 observations go to page-locked memory so the upload can
-    /// run asynchronously. Runs on sampler threads, off the training thread.
+    /// run asynchronously. Runs on sampler threads, off the training thread. Borrows the
+    /// batch so its buffers can go back to the replay client for reuse.
     pub fn from_sampled(
-        b: SampledBatch,
+        b: &SampledBatch,
         expected: ObsShape,
         num_actions: usize,
         pin: bool,
@@ -136,7 +137,7 @@ impl HostBatch {
         let weights = if b.weights.is_empty() {
             vec![1.0; n]
         } else {
-            b.weights
+            b.weights.clone()
         };
         check_len("weights", n, weights.len())?;
         if let Some(&a) = b.actions.iter().find(|&&a| a as usize >= num_actions) {
@@ -178,10 +179,10 @@ impl HostBatch {
             discounts: Tensor::from_slice(&b.discounts),
             weights: Tensor::from_slice(&weights),
         };
-        let mut policy_versions = b.policy_versions;
+        let mut policy_versions = b.policy_versions.clone();
         policy_versions.resize(n, 0);
         Ok(Self {
-            keys: b.keys,
+            keys: b.keys.clone(),
             policy_versions,
             tensors,
         })

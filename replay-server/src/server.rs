@@ -115,6 +115,17 @@ struct Shared {
     shutdown: watch::Receiver<bool>,
 }
 
+/// Makes the calling thread yield the CPU to the server's other threads (Linux: a thread's
+/// nice value is its own). Best effort: without it the checkpoint just competes normally.
+fn lower_thread_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority only read their integer arguments.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 15);
+    }
+}
+
 impl Shared {
     /// Writes a checkpoint; returns it, its duration and the longest the table was locked.
     async fn checkpoint(&self) -> Result<(Written, Duration, Duration), ServiceError> {
@@ -125,14 +136,28 @@ impl Shared {
         let _one = self.checkpointing.lock().await;
         let table = self.table.clone();
         let start = Instant::now();
-        let (written, locked) = tokio::task::spawn_blocking(move || {
-            let (snap, locked) = table.snapshot_timed(SNAPSHOT_SLICE);
-            let w = checkpoint::write(&dir, &snap)?;
-            table.note_checkpoint();
-            Ok::<_, CheckpointError>((w, locked))
-        })
-        .await
-        .map_err(|e| ServiceError::Worker(e.to_string()))??;
+        // Its own thread at a lower CPU priority: copying and writing hundreds of MB must not
+        // take cores from inserts and samples (measured on 2 cores: 160 ms gaps in both at
+        // normal priority, against ~25 ms without a checkpoint).
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        std::thread::Builder::new()
+            .name("replay-checkpoint".into())
+            .spawn(move || {
+                lower_thread_priority();
+                let r = (|| {
+                    let (snap, locked) = table.snapshot_timed(SNAPSHOT_SLICE);
+                    let w = checkpoint::write(&dir, &snap)?;
+                    table.note_checkpoint();
+                    Ok::<_, CheckpointError>((w, locked))
+                })();
+                let _ = tx.send(r);
+            })
+            .map_err(|e| {
+                ServiceError::Worker(format!("cannot start the checkpoint thread: {e}"))
+            })?;
+        let (written, locked) = rx
+            .await
+            .map_err(|_| ServiceError::Worker("the checkpoint thread died".into()))??;
         let took = start.elapsed();
         tracing::info!(items = written.items, bytes = written.bytes, secs = took.as_secs_f64(), max_lock_ms = locked.as_secs_f64() * 1e3, path = %written.path.display(), "replay checkpoint written");
         Ok((written, took, locked))
