@@ -324,12 +324,6 @@ impl SampleStream {
     pub fn recycle(&self, batch: SampledBatch) {
         self.recycler.recycle(batch);
     }
-
-    /// A handle that recycles batches into this stream from any thread, for a consumer that
-    /// hands batches on before it is done with them.
-    pub fn recycler(&self) -> BatchRecycler {
-        self.recycler.clone()
-    }
 }
 
 /// The obs and next-obs buffers of one batch.
@@ -339,7 +333,7 @@ type StackBuffers = (Vec<u8>, Vec<u8>);
 /// faults and kernel zeroing of ~14 MB of fresh memory per batch of 256 4x84x84 stacks,
 /// which cost as much CPU as decompressing the frames.
 #[derive(Debug, Clone)]
-pub struct BatchRecycler {
+struct BatchRecycler {
     buffers: Arc<Mutex<Vec<StackBuffers>>>,
     max: usize,
 }

@@ -107,6 +107,10 @@ pub fn validate(src: &[u8], expected: usize) -> Result<(), FrameError> {
 /// repeating the row above), which lz4 encodes as matches overlapping their own output, and
 /// lz4_flex copies those a byte at a time. Here a match of offset 1 is a fill and any other
 /// overlapping match is copied in doubling spans, so runs decode at memcpy speed.
+///
+/// It parses sequences the way [`validate`] does, written out again on purpose: sharing one
+/// parser through a callback measured 11% fewer samples/s in `warpzone bench replay`
+/// (35.7-36.3k vs 31.6-32.2k), and this loop is the sampling hot path.
 pub fn decompress_into(src: &[u8], out: &mut [u8]) -> Result<(), FrameError> {
     let expected = out.len();
     let corrupt = |reason: &str| FrameError::Corrupt {
