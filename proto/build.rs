@@ -15,6 +15,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("cargo:rerun-if-changed={}", f.display());
     }
     let fds = protox::compile(&files, [&root])?;
-    tonic_prost_build::configure().bytes(".").compile_fds(fds)?;
+    // Our codec sizes the encode buffer to each message (see src/codec.rs).
+    tonic_prost_build::configure()
+        .bytes(".")
+        .codec_path("crate::codec::ProstCodec")
+        .compile_fds(fds)?;
     Ok(())
 }

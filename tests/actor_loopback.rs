@@ -418,3 +418,160 @@ async fn an_unreachable_learner_is_retried_then_given_up_with_a_clear_error() ->
     assert!(err.to_string().contains("after 3 attempts"), "{err}");
     Ok(())
 }
+
+/// A weight service that serves one fixed set of initial weights (no learner needed).
+async fn static_weights(
+    stop: &watch::Receiver<bool>,
+) -> Result<(
+    SocketAddr,
+    tokio::task::JoinHandle<Result<(), warpzone_learner::weights::WeightsError>>,
+)> {
+    let store = WeightStore::new();
+    store.publish(warpzone_actor::bench::initial_weights(&model(5)).map_err(anyhow::Error::msg)?);
+    let svc = WeightService {
+        store,
+        stats: StatsTracker::new(Arc::default()),
+    };
+    let l = TcpListener::bind("127.0.0.1:0").await?;
+    let addr = l.local_addr()?;
+    Ok((
+        addr,
+        tokio::spawn(warpzone_learner::weights::serve(l, svc, stop_future(stop))),
+    ))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replay_restart_from_its_final_checkpoint_loses_nothing_acknowledged() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let ckpt = dir.path().join("replay");
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let (learner_addr, weights) = static_weights(&stop_rx).await?;
+
+    // The first server holds inserts back once 64 items are in (a samples-per-insert ratio
+    // and nobody sampling), so the actor stalls with a full window of chunks in flight and
+    // its queue full: when the server stops, exactly that window is unacknowledged, and
+    // none of it is stored (the waiting insert is refused with "shutting down", the chunks
+    // behind it are never read).
+    let mut first_cfg = replay_cfg();
+    first_cfg.checkpoint.dir = Some(ckpt.clone());
+    first_cfg.rate_limiter.samples_per_insert = Some(1.0);
+    first_cfg.rate_limiter.error_buffer = 32.0;
+    let listener = TcpListener::bind("127.0.0.1:0").await?;
+    let replay_addr = listener.local_addr()?;
+    let (rstop_tx, rstop_rx) = watch::channel(false);
+    let replay = tokio::spawn(warpzone_replay::server::serve(
+        first_cfg,
+        listener,
+        stop_future(&rstop_rx),
+    ));
+
+    let envs = 6;
+    let mut cfg = actor_cfg(0, replay_addr, learner_addr, dir.path().join("a0.jsonl"));
+    cfg.actors = 1;
+    cfg.num_envs = envs;
+    cfg.weight_sync = WeightSync::Watch;
+    // Longer episodes than the other tests': a stream is between episodes (no open stream
+    // on the server) only from an episode's last chunk to the next one's first.
+    cfg.env.max_episode_steps = 400;
+    let window = cfg.max_in_flight as u64 + 1;
+    let stats = Arc::new(ActorStats::default());
+    let actor = tokio::spawn(warpzone_actor::run_actor_with(
+        cfg,
+        rom(),
+        stats.clone(),
+        stop_future(&stop_rx),
+    ));
+
+    wait_for("the actor to stall on the rate limiter", LIMIT, || async {
+        // Acks first: a chunk is counted as sent before its ack can be.
+        let acked = ActorStats::get(&stats.chunks_acked);
+        let in_flight = ActorStats::get(&stats.chunks_sent).saturating_sub(acked);
+        in_flight == window
+            && replay_info(replay_addr)
+                .await
+                .is_some_and(|i| i.inserts_waiting == 1)
+    })
+    .await?;
+    let held = replay_info(replay_addr).await.context("info")?;
+    assert_eq!(
+        held.abandoned_steps, 0,
+        "no stream restarted while connected"
+    );
+    assert_eq!(ActorStats::get(&stats.resent_chunks), 0);
+
+    // Stop it gracefully: its final checkpoint holds the open streams.
+    let _ = rstop_tx.send(true);
+    let stopped = replay.await??;
+    let last = stopped.final_checkpoint.context("a final checkpoint")?;
+    assert_eq!(last.items, held.size);
+    // Each stream is open unless its last stored chunk ended an episode.
+    assert!(last.streams > 0, "no open stream at the stop: {last:?}");
+
+    // A new server on the same port and folder, inserts no longer held back.
+    let mut second_cfg = replay_cfg();
+    second_cfg.checkpoint.dir = Some(ckpt.clone());
+    let (rstop_tx, rstop_rx) = watch::channel(false);
+    let replay = tokio::spawn(warpzone_replay::server::serve(
+        second_cfg,
+        TcpListener::bind(replay_addr).await?,
+        stop_future(&rstop_rx),
+    ));
+    let restored = replay_info(replay_addr).await.context("info")?;
+    assert_eq!(restored.restored_streams, last.streams);
+    assert_eq!(restored.restored_items, held.size);
+
+    wait_for("the actor to resend and go on", LIMIT, || async {
+        ActorStats::get(&stats.reconnects) >= 1
+            && replay_info(replay_addr)
+                .await
+                .is_some_and(|i| i.inserts_total >= 64)
+    })
+    .await?;
+
+    let _ = stop_tx.send(true);
+    let summary = actor.await??;
+    let fresh = replay_info(replay_addr).await.context("info")?;
+    eprintln!(
+        "actor: {summary:?}\nrestored server: restored {} streams, {} inserts, {} abandoned",
+        fresh.restored_streams, fresh.inserts_total, fresh.abandoned_steps
+    );
+    // Every chunk in flight at the stop was resent once, first, and the restored server took
+    // each as the continuation of its stream (a server without the streams refuses a
+    // continuation as unknown, and the actor then resets every segment).
+    assert_eq!(summary.resent_chunks, window, "{summary:?}");
+    assert_eq!(summary.segment_resets, 0, "{summary:?}");
+    assert_eq!(summary.unconfirmed_steps, 0, "{summary:?}");
+    assert_eq!(summary.reconnects, 1, "{summary:?}");
+    // None of them had been stored, so none is a duplicate.
+    assert_eq!((summary.duplicate_acks, fresh.duplicate_chunks), (0, 0));
+    // Every chunk handed over was acknowledged, by one server or the other.
+    assert_eq!(summary.chunks_sent, summary.chunks_acked, "{summary:?}");
+    assert_eq!(
+        fresh.inserts_total,
+        ActorStats::get(&stats.items_acked_connection),
+        "the restored server holds exactly what it acknowledged"
+    );
+    // And every item either server made (the restored one's include the steps its restored
+    // streams held back) reached the actor as acknowledged.
+    assert_eq!(
+        summary.items_acked,
+        held.inserts_total + fresh.inserts_total,
+        "{summary:?}"
+    );
+    // Loss is confined to what the outage forced: chunks built while no server was up are
+    // dropped (acting must not wait), which breaks their stream's continuity, so such a
+    // stream restarts its segment and the restored server drops the at most n-1 steps it
+    // held back of it. The actor accounts for exactly those, and nothing else was abandoned.
+    assert_eq!(
+        summary.abandoned_steps, fresh.abandoned_steps,
+        "{summary:?}"
+    );
+    assert!(fresh.abandoned_steps <= 2 * envs as u64, "{summary:?}");
+    if summary.dropped_steps == 0 {
+        assert_eq!(summary.abandoned_steps, 0, "{summary:?}");
+    }
+    let _ = rstop_tx.send(true);
+    replay.await??;
+    weights.await??;
+    Ok(())
+}

@@ -54,7 +54,7 @@ async fn refuse_raw(addr: &str, chunk: v1::ReplayChunk) -> tonic::Status {
     let mut c = raw(addr).await;
     let req = with_version(
         tokio_stream::iter(vec![v1::InsertRequest { chunk: Some(chunk) }]),
-        Some("1"),
+        Some(&warpzone_proto::PROTOCOL_VERSION.to_string()),
     );
     let mut acks = match c.insert(req).await {
         Ok(r) => r.into_inner(),
@@ -173,15 +173,18 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
     let e = client.sample_stream(4, f64::NAN, 1).await.unwrap_err();
     assert!(e.status().unwrap().message().contains("beta"));
 
-    // Another protocol version, and none at all.
+    // Another protocol version (the one before this build's), and none at all.
     let mut r = raw(&server.addr).await;
+    let old = (warpzone_proto::PROTOCOL_VERSION - 1).to_string();
     let s = r
-        .info(with_version(v1::InfoRequest {}, Some("2")))
+        .info(with_version(v1::InfoRequest {}, Some(&old)))
         .await
         .unwrap_err();
     assert_eq!(s.code(), Code::FailedPrecondition);
     assert!(
-        s.message().contains("protocol 2") && s.message().contains("speaks 1"),
+        s.message().contains(&format!("protocol {old}"))
+            && s.message()
+                .contains(&format!("speaks {}", warpzone_proto::PROTOCOL_VERSION)),
         "{}",
         s.message()
     );

@@ -158,3 +158,63 @@ async fn periodic_checkpoints_and_corrupt_files_refused() {
     assert_eq!(e.status().unwrap().code(), tonic::Code::FailedPrecondition);
     server.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn open_streams_survive_a_graceful_restart() {
+    use std::sync::atomic::AtomicBool;
+    use warpzone_replay::table::Table;
+
+    let dir = tempfile::tempdir().unwrap();
+    // Two episodes in progress and one finished when the server stops.
+    let mut a = episode_chunks(1, 10, 12, 4, StepEnd::Terminated, H, W);
+    let mut b = episode_chunks(2, 11, 9, 3, StepEnd::Truncated, H, W);
+    let c = episode_chunks(3, 12, 5, 5, StepEnd::Terminated, H, W);
+    let after = vec![a.remove(1), b.remove(1), a.remove(1), b.remove(1)];
+    let before: Vec<_> = a.into_iter().chain(b).chain(c).collect();
+    // What a server that never restarts acknowledges.
+    let reference = Table::new(&config(dir.path()));
+    let never = AtomicBool::new(false);
+    let mut want = Vec::new();
+    for ch in before.iter().chain(&after) {
+        want.push(reference.insert(ch.clone(), &never).unwrap());
+    }
+
+    let server = TestServer::start(config(dir.path())).await;
+    let client = ReplayClient::connect(&server.addr).await.unwrap();
+    let mut ins = client.insert_stream(2).await.unwrap();
+    for ch in &before {
+        ins.send(ch.clone()).await.unwrap();
+    }
+    let acks = ins.finish().await.unwrap();
+    assert_eq!(acks, want[..before.len()]);
+    let held = client.info().await.unwrap();
+    assert_eq!(held.open_streams, 2);
+    let summary = server.stop().await;
+    let last = summary.final_checkpoint.expect("a final checkpoint");
+    assert_eq!((last.streams, last.items), (2, held.size));
+
+    let server = TestServer::start(config(dir.path())).await;
+    let client = ReplayClient::connect(&server.addr).await.unwrap();
+    let info = client.info().await.unwrap();
+    assert_eq!((info.restored_streams, info.open_streams), (2, 2));
+    // The windows' frames came back with the items': the same bytes as before the stop.
+    assert_eq!((info.restored_items, info.bytes), (held.size, held.bytes));
+    let mut ins = client.insert_stream(2).await.unwrap();
+    // What was in flight when the connection broke goes first: the last chunk of each
+    // stream, already stored, is acknowledged as a duplicate.
+    for ch in [&before[0], &before[1], &before[before.len() - 1]] {
+        ins.send(ch.clone()).await.unwrap();
+    }
+    for ch in &after {
+        ins.send(ch.clone()).await.unwrap();
+    }
+    let acks = ins.finish().await.unwrap();
+    assert!(acks[..3].iter().all(|a| a.duplicate), "{acks:?}");
+    assert_eq!(acks[3..], want[before.len()..], "continuation differs");
+    let info = client.info().await.unwrap();
+    let r = reference.info();
+    assert_eq!((info.size, info.next_key), (r.size, r.next_key));
+    assert_eq!((info.open_streams, info.abandoned_steps), (0, 0));
+    assert_eq!(info.duplicate_chunks, 3);
+    server.stop().await;
+}

@@ -573,3 +573,151 @@ fn samples_per_insert_holds_inserts_back_until_samples_come() {
     assert_eq!(t.info().inserts_total, 40);
     assert!(sampled >= 30);
 }
+
+/// Chunks of three streams, split at a checkpoint: two episodes mid-way (one with initial
+/// priorities), one that ended before it.
+fn split_streams() -> (Vec<Chunk>, Vec<Chunk>) {
+    let mut s1 = episode_chunks(1, 20, 10, 3, StepEnd::Terminated, 4, 4);
+    let mut s2 = episode_chunks(2, 21, 7, 2, StepEnd::Truncated, 4, 4);
+    for (i, c) in s2.iter_mut().enumerate() {
+        c.priorities = Some((0..c.len()).map(|k| 0.5 + (i * 2 + k) as f32).collect());
+    }
+    let s3 = episode_chunks(3, 22, 4, 4, StepEnd::Terminated, 4, 4);
+    let after = vec![s1.remove(2), s2.remove(2), s1.remove(2), s2.remove(2)];
+    let before = [s1, s2, s3].concat();
+    (before, after)
+}
+
+#[test]
+fn open_streams_survive_a_checkpoint_and_continue_like_a_never_restarted_table() {
+    let config = cfg(3, 3);
+    let never = AtomicBool::new(false);
+    let (before, after) = split_streams();
+    let reference = Table::new(&config);
+    let first = Table::new(&config);
+    for c in &before {
+        let a = reference.insert(c.clone(), &never).unwrap();
+        assert_eq!(first.insert(c.clone(), &never).unwrap(), a);
+    }
+    let held = first.info();
+    assert_eq!(held.open_streams, 2);
+
+    let dir = tempfile::tempdir().unwrap();
+    let snap = first.snapshot(2);
+    assert_eq!(snap.streams.len(), 2);
+    let pending: usize = snap.streams.iter().map(|s| s.pending.len()).sum();
+    assert_eq!(pending, 2 + 2, "n-1 steps of each open episode are pending");
+    let written = warpzone_replay::checkpoint::write(dir.path(), &snap).unwrap();
+    assert_eq!(written.streams, 2);
+    let read = warpzone_replay::checkpoint::read(dir.path())
+        .unwrap()
+        .unwrap();
+    assert_eq!(read, snap);
+
+    let restored = Table::new(&config);
+    let report = restored.restore(read).unwrap();
+    assert_eq!((report.streams, report.skipped_streams), (2, 0));
+    let info = restored.info();
+    assert_eq!((info.open_streams, info.restored_streams), (2, 2));
+    // Window frames hold their references: same frames, same bytes as the live table.
+    assert_eq!((info.frames, info.bytes), (held.frames, held.bytes));
+    // And it snapshots back to what it was restored from.
+    let again = restored.snapshot(1000);
+    assert_eq!(
+        (&again.streams, &again.recent),
+        (&snap.streams, &snap.recent)
+    );
+    assert_eq!(again.items, snap.items);
+
+    // Resends of chunks stored before the checkpoint are recognised, an ended episode's too.
+    for c in [&before[1], &before[3], &before[before.len() - 1]] {
+        let ack = restored.insert(c.clone(), &never).unwrap();
+        assert!(ack.duplicate, "{ack:?}");
+        assert!(reference.insert(c.clone(), &never).unwrap().duplicate);
+    }
+    // The continuation makes exactly the items a never-restarted table makes.
+    for c in &after {
+        let want = reference.insert(c.clone(), &never).unwrap();
+        let got = restored.insert(c.clone(), &never).unwrap();
+        assert_eq!(got, want);
+    }
+    let (ri, ti) = (reference.info(), restored.info());
+    assert_eq!(
+        (ti.size, ti.next_key, ti.open_streams),
+        (ri.size, ri.next_key, 0)
+    );
+    assert_eq!(ti.abandoned_steps, 0);
+    let (want, got) = (drain(&reference), drain(&restored));
+    assert_eq!(got.len(), 10 + 7 + 4);
+    assert_eq!(got.keys, want.keys);
+    assert_eq!(got.actions, want.actions);
+    assert_eq!(got.returns, want.returns);
+    assert_eq!(got.discounts, want.discounts);
+    assert_eq!(got.policy_versions, want.policy_versions);
+    assert!(
+        got.obs == want.obs && got.next_obs == want.next_obs,
+        "stacks differ"
+    );
+    // Every reference taken at the restore was given back: sampled out, nothing is left.
+    assert_eq!(restored.info().frames, 0);
+}
+
+#[test]
+fn without_its_streams_a_restored_table_refuses_their_continuations() {
+    // What a format 1 checkpoint restores: items and frames only.
+    let config = cfg(3, 3);
+    let never = AtomicBool::new(false);
+    let (before, after) = split_streams();
+    let first = Table::new(&config);
+    for c in &before {
+        first.insert(c.clone(), &never).unwrap();
+    }
+    let mut snap = first.snapshot(1000);
+    snap.streams.clear();
+    snap.recent.clear();
+    let restored = Table::new(&config);
+    let report = restored.restore(snap).unwrap();
+    assert_eq!(report.streams, 0);
+    assert_eq!(restored.info().frames, {
+        // Only the items' frames are kept.
+        let t = Table::new(&config);
+        let mut s = first.snapshot(1000);
+        s.streams.clear();
+        t.restore(s).unwrap();
+        t.info().frames
+    });
+    let err = restored.insert(after[0].clone(), &never).unwrap_err();
+    assert!(matches!(err, TableError::UnknownStream { .. }), "{err}");
+    // A resend is not recognised either: it claims steps of an episode the table lacks.
+    let err = restored.insert(before[1].clone(), &never).unwrap_err();
+    assert!(matches!(err, TableError::UnknownStream { .. }), "{err}");
+}
+
+#[test]
+fn a_restored_stream_missing_a_frame_is_skipped_but_its_records_kept() {
+    let config = cfg(3, 3);
+    let never = AtomicBool::new(false);
+    let (before, after) = split_streams();
+    let first = Table::new(&config);
+    for c in &before {
+        first.insert(c.clone(), &never).unwrap();
+    }
+    let mut snap = first.snapshot(1000);
+    let victim = snap.streams[0].stream_id;
+    let last = *snap.streams[0].window.last().unwrap();
+    snap.frames.retain(|(id, _)| *id != last);
+    let restored = Table::new(&config);
+    let report = restored.restore(snap).unwrap();
+    assert_eq!((report.streams, report.skipped_streams), (1, 1));
+    assert_eq!(restored.info().open_streams, 1);
+    let c = after.iter().find(|c| c.stream_id == victim).unwrap();
+    let err = restored.insert(c.clone(), &never).unwrap_err();
+    assert!(matches!(err, TableError::UnknownStream { .. }), "{err}");
+    // Its records are kept: a resend of a stored chunk is acknowledged, not stored twice.
+    let frames = restored.info().frames;
+    let resend = before.iter().find(|c| c.stream_id == victim).unwrap();
+    assert!(restored.insert(resend.clone(), &never).unwrap().duplicate);
+    assert_eq!(restored.info().frames, frames);
+    let other = after.iter().find(|c| c.stream_id != victim).unwrap();
+    assert!(restored.insert(other.clone(), &never).is_ok());
+}

@@ -224,7 +224,7 @@ pub async fn run_actor_with(
         Ok(Ok(())) => {}
     }
     acting.map_err(|_| ActorError::Panicked)??;
-    tracing::info!(parent: &span, steps = summary.agent_steps, acked = summary.steps_acked, dropped = summary.dropped_steps, "actor finished");
+    tracing::info!(parent: &span, steps = summary.agent_steps, acked = summary.steps_acked, dropped = summary.dropped_steps, resent = summary.resent_chunks, unconfirmed = summary.unconfirmed_steps, "actor finished");
     Ok(summary)
 }
 

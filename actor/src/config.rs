@@ -119,7 +119,8 @@ pub struct ActorConfig {
     pub priorities: bool,
     /// Most steps per chunk sent to replay.
     pub chunk_len: usize,
-    /// Chunks sent but not yet acknowledged by the replay server.
+    /// Chunks sent but not yet acknowledged by the replay server (at most 63); these are
+    /// kept and resent after a broken connection.
     pub max_in_flight: usize,
     /// Chunks queued between the acting thread and the network task; when full, acting
     /// waits (backpressure).
@@ -258,6 +259,19 @@ impl ActorConfig {
         }
         if self.max_in_flight == 0 || self.queue_chunks == 0 {
             return Err(invalid("max_in_flight/queue_chunks", "must be at least 1"));
+        }
+        // Resent after a broken connection: the in-flight chunks and the one being sent, all
+        // of which the server must still recognise if it had stored them.
+        let most = warpzone_replay::table::RECENT_CHUNKS - 1;
+        if self.max_in_flight > most {
+            return Err(invalid(
+                "max_in_flight",
+                format!(
+                    "is {}, at most {most}: the replay server recognises a resent chunk among a stream's last {} only",
+                    self.max_in_flight,
+                    warpzone_replay::table::RECENT_CHUNKS
+                ),
+            ));
         }
         if self.backoff.initial_ms == 0 {
             return Err(invalid("backoff.initial_ms", "is 0, must be at least 1"));

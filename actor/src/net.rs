@@ -1,7 +1,7 @@
 //! The actor's network side, on tokio: the replay insert stream with reconnection, weight
 //! pulls, and episode reports.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -104,13 +104,6 @@ impl StreamHealth {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Sent {
-    stream: u64,
-    segment: u64,
-    steps: u64,
-}
-
 /// Acked steps and items of a stream's current segment: the difference is what the server
 /// still holds back for n-step returns.
 #[derive(Debug, Default, Clone, Copy)]
@@ -118,6 +111,13 @@ struct SegmentAcks {
     segment: u64,
     steps: u64,
     items: u64,
+}
+
+impl SegmentAcks {
+    /// Acknowledged steps the server holds back for their n-step return.
+    fn held(&self) -> u64 {
+        self.steps.saturating_sub(self.items)
+    }
 }
 
 enum Connect {
@@ -164,10 +164,141 @@ async fn connect_replay(cfg: &ActorConfig, expect: &ReplayExpect) -> Connect {
     }
 }
 
-/// The replay streaming task. Sends chunks from `rx` in order; on a broken connection it
-/// counts what was in doubt, asks the acting thread to restart every stream's segment, and
-/// reconnects with backoff, dropping (and counting) chunks meanwhile so acting goes on.
-/// Returns once `rx` is closed and drained (graceful) or on a fatal mismatch.
+/// Whether the server refused what it was sent, so that sending it again cannot help: a
+/// continuation of a stream it does not know or out of order (it restarted from an older
+/// checkpoint or without one), a chunk it cannot take. Anything else (the server shutting
+/// down, a reset connection) is a broken connection, after which chunks are resent.
+fn refused(e: &ClientError) -> bool {
+    use tonic::Code;
+    match e.status().map(tonic::Status::code) {
+        None => false,
+        Some(
+            Code::Unavailable
+            | Code::Unknown
+            | Code::Cancelled
+            | Code::DeadlineExceeded
+            | Code::Aborted
+            | Code::Internal,
+        ) => false,
+        Some(_) => true,
+    }
+}
+
+/// What the sender keeps across connections.
+struct Sender<'a> {
+    health: &'a StreamHealth,
+    stats: &'a ActorStats,
+    n_step: u64,
+    /// Streams whose segment is abandoned: their chunks are dropped until one starts a new
+    /// segment at step 0.
+    dropping: HashSet<u64>,
+    segs: HashMap<u64, SegmentAcks>,
+    /// Chunks handed to an insert stream and not acknowledged yet, oldest first: at most
+    /// `max_in_flight + 1` (the in-flight ones and the one being sent).
+    unacked: VecDeque<Chunk>,
+}
+
+impl Sender<'_> {
+    /// Matches received acks (in order) to the oldest unacknowledged chunks; returns how
+    /// many it matched.
+    fn settle(&mut self, stream: &mut InsertStream) -> usize {
+        let stats = self.stats;
+        let mut matched = 0;
+        for ack in stream.take_acks() {
+            let Some(sent) = self.unacked.pop_front() else {
+                tracing::warn!(
+                    stream = ack.stream_id,
+                    "replay server acknowledged more chunks than were sent"
+                );
+                continue;
+            };
+            matched += 1;
+            if sent.stream_id != ack.stream_id || sent.episode_id != ack.episode_id {
+                tracing::warn!(
+                    sent = sent.stream_id,
+                    acked = ack.stream_id,
+                    "replay ack does not match the chunk sent"
+                );
+            }
+            let steps = sent.len() as u64;
+            ActorStats::add(&stats.chunks_acked, 1);
+            ActorStats::add(&stats.steps_acked, steps);
+            let e = self.segs.entry(sent.stream_id).or_default();
+            if e.segment != sent.episode_id {
+                // A new segment of the stream: the server dropped what it still held back of
+                // the previous one (nothing when that one ended its episode).
+                ActorStats::add(&stats.abandoned_steps, e.held());
+                *e = SegmentAcks {
+                    segment: sent.episode_id,
+                    steps: 0,
+                    items: 0,
+                };
+            }
+            e.steps += steps;
+            let items = if ack.duplicate {
+                // The server had stored this chunk, and the ack of that first send was lost
+                // with its item count. The server's n-step assembly fixes it: every step of
+                // the segment so far but the last n-1, or all of them at the episode's end.
+                ActorStats::add(&stats.duplicate_acks, 1);
+                let held = if sent.ends_episode() {
+                    0
+                } else {
+                    e.steps.min(self.n_step - 1)
+                };
+                (e.steps - held).saturating_sub(e.items)
+            } else {
+                ActorStats::add(&stats.items_acked_connection, ack.items_created);
+                ack.items_created
+            };
+            e.items += items;
+            ActorStats::add(&stats.items_acked, items);
+        }
+        matched
+    }
+
+    /// Counts every chunk still unacknowledged as unconfirmed and forgets it.
+    fn give_up(&mut self) {
+        for c in self.unacked.drain(..) {
+            ActorStats::add(&self.stats.unconfirmed_steps, c.len() as u64);
+        }
+    }
+
+    /// The server's view of the streams is unknown: give up what had no ack and restart
+    /// every stream's segment (what the server held back of them is abandoned).
+    fn reset_all(&mut self) {
+        self.give_up();
+        for (stream_id, s) in self.segs.drain() {
+            ActorStats::add(&self.stats.abandoned_steps, s.held());
+            self.dropping.insert(stream_id);
+        }
+        for i in 0..self.health.restart.len() {
+            self.dropping.insert(self.health.stream_base + i as u64);
+        }
+        self.health.flag_all();
+        ActorStats::add(&self.stats.segment_resets, 1);
+    }
+
+    /// A chunk that cannot be sent (no connection): it breaks its stream's continuity, so
+    /// the stream restarts its segment and its chunks are dropped until then.
+    fn drop_chunk(&mut self, c: &Chunk) {
+        ActorStats::add(&self.stats.dropped_steps, c.len() as u64);
+        self.dropping.insert(c.stream_id);
+        self.health.flag(c.stream_id);
+    }
+}
+
+/// The replay streaming task. Sends chunks from `rx` in order and keeps each until its ack.
+///
+/// On a broken connection it reconnects with backoff, dropping (and counting) the chunks
+/// acting produces meanwhile so acting goes on; a dropped chunk breaks its stream's
+/// continuity, so that stream restarts its segment. Once reconnected it first resends, in
+/// order, every chunk that had no ack: a server that had stored one acknowledges it as a
+/// duplicate without storing it again, and a server restored from the checkpoint it wrote
+/// when it stopped continues every open stream, so nothing acknowledged or in flight is
+/// lost. Only when the server refuses a resent or continuing chunk (it restarted from an
+/// older checkpoint or without one) or the connection breaks again before the resent chunks
+/// are acknowledged does it fall back to restarting every stream's segment, counting what
+/// was in doubt. Returns once `rx` is closed and drained (graceful) or on a fatal mismatch.
 pub(crate) async fn replay_sender(
     cfg: ActorConfig,
     expect: ReplayExpect,
@@ -177,19 +308,27 @@ pub(crate) async fn replay_sender(
     mut hard_stop: watch::Receiver<bool>,
 ) -> Result<(), NetError> {
     let addr = cfg.replay_addr.clone();
-    // Streams whose segment is abandoned: their chunks are dropped until one starts a new
-    // segment at step 0.
-    let mut dropping: HashMap<u64, ()> = HashMap::new();
-    let mut segs: HashMap<u64, SegmentAcks> = HashMap::new();
+    let mut s = Sender {
+        health: &health,
+        stats: &stats,
+        n_step: u64::from(expect.n_step.max(1)),
+        dropping: HashSet::new(),
+        segs: HashMap::new(),
+        unacked: VecDeque::new(),
+    };
     let mut attempt = 0u32;
     let mut connected_once = false;
     loop {
         let (_client, mut stream) = loop {
             match connect_replay(&cfg, &expect).await {
-                Connect::Ok(c, s) => break (c, s),
-                Connect::Fatal(e) => return Err(e),
+                Connect::Ok(c, st) => break (c, st),
+                Connect::Fatal(e) => {
+                    s.give_up();
+                    return Err(e);
+                }
                 Connect::Retry(why) => {
                     if cfg.backoff.max_attempts.is_some_and(|m| attempt + 1 >= m) {
+                        s.give_up();
                         return Err(NetError::ReplayUnavailable {
                             addr,
                             attempts: attempt + 1,
@@ -206,10 +345,16 @@ pub(crate) async fn replay_sender(
                     loop {
                         tokio::select! {
                             _ = &mut sleep => break,
-                            _ = stopped(&mut hard_stop) => return Ok(()),
+                            _ = stopped(&mut hard_stop) => {
+                                s.give_up();
+                                return Ok(());
+                            }
                             c = rx.recv() => match c {
-                                Some(c) => drop_chunk(&c, &health, &stats, &mut dropping),
-                                None => return Ok(()),
+                                Some(c) => s.drop_chunk(&c),
+                                None => {
+                                    s.give_up();
+                                    return Ok(());
+                                }
                             },
                         }
                     }
@@ -218,137 +363,103 @@ pub(crate) async fn replay_sender(
         };
         if connected_once {
             ActorStats::add(&stats.reconnects, 1);
-            tracing::info!(addr = %addr, "reconnected to the replay server");
+            tracing::info!(addr = %addr, resending = s.unacked.len(), "reconnected to the replay server");
         } else {
             tracing::info!(addr = %addr, "connected to the replay server");
         }
         connected_once = true;
         attempt = 0;
         stats.items_acked_connection.store(0, Ordering::Relaxed);
-        let mut unacked: VecDeque<Sent> = VecDeque::new();
+        // What had no ack on the last connection goes first, in order, before new chunks.
+        let mut resend = std::mem::take(&mut s.unacked);
+        // Acks due for resent chunks: the connection is trusted once they have all come.
+        let mut resend_due = resend.len();
         let broke: ClientError = loop {
+            if let Some(chunk) = resend.pop_front() {
+                ActorStats::add(&stats.resent_chunks, 1);
+                s.unacked.push_back(chunk.clone());
+                let r = tokio::select! {
+                    r = stream.send(chunk) => r,
+                    _ = stopped(&mut hard_stop) => {
+                        s.unacked.extend(resend.drain(..));
+                        s.give_up();
+                        return Ok(());
+                    }
+                };
+                if let Err(e) = r {
+                    s.unacked.extend(resend.drain(..));
+                    break e;
+                }
+                resend_due = resend_due.saturating_sub(s.settle(&mut stream));
+                continue;
+            }
             let next = tokio::select! {
                 c = rx.recv() => c,
                 r = stream.flush(), if stream.in_flight() > 0 => {
                     if let Err(e) = r { break e; }
-                    settle(&mut stream, &mut unacked, &mut segs, &stats);
+                    resend_due = resend_due.saturating_sub(s.settle(&mut stream));
                     continue;
                 }
-                _ = stopped(&mut hard_stop) => return Ok(()),
+                _ = stopped(&mut hard_stop) => {
+                    s.give_up();
+                    return Ok(());
+                }
             };
             let Some(chunk) = next else {
                 // Graceful end: everything queued has been sent; wait for the acks.
                 let r = tokio::select! {
                     r = stream.flush() => r,
-                    _ = stopped(&mut hard_stop) => return Ok(()),
+                    _ = stopped(&mut hard_stop) => {
+                        s.settle(&mut stream);
+                        s.give_up();
+                        return Ok(());
+                    }
                 };
+                s.settle(&mut stream);
                 match r {
                     Ok(()) => {
-                        settle(&mut stream, &mut unacked, &mut segs, &stats);
                         let _ = stream.finish().await;
                     }
                     Err(e) => {
                         tracing::warn!(error = %e, "replay stream failed while flushing at shutdown");
-                        in_doubt(&mut unacked, &stats);
                     }
                 }
+                s.give_up();
                 return Ok(());
             };
-            if dropping.contains_key(&chunk.stream_id) {
+            if s.dropping.contains(&chunk.stream_id) {
                 if chunk.first_step == 0 {
-                    dropping.remove(&chunk.stream_id);
+                    s.dropping.remove(&chunk.stream_id);
                 } else {
                     ActorStats::add(&stats.dropped_steps, chunk.len() as u64);
                     continue;
                 }
             }
-            let sent = Sent {
-                stream: chunk.stream_id,
-                segment: chunk.episode_id,
-                steps: chunk.len() as u64,
-            };
+            // Counted once, when first handed over; a resend counts in `resent_chunks`.
+            ActorStats::add(&stats.chunks_sent, 1);
+            s.unacked.push_back(chunk.clone());
             let r = tokio::select! {
                 r = stream.send(chunk) => r,
-                _ = stopped(&mut hard_stop) => return Ok(()),
+                _ = stopped(&mut hard_stop) => {
+                    s.give_up();
+                    return Ok(());
+                }
             };
             if let Err(e) = r {
-                // The chunk itself is in doubt like the others in flight.
-                unacked.push_back(sent);
+                // The chunk stays unacknowledged like the others in flight.
                 break e;
             }
-            ActorStats::add(&stats.chunks_sent, 1);
-            unacked.push_back(sent);
-            settle(&mut stream, &mut unacked, &mut segs, &stats);
+            resend_due = resend_due.saturating_sub(s.settle(&mut stream));
         };
-        settle(&mut stream, &mut unacked, &mut segs, &stats);
-        tracing::warn!(addr = %addr, error = %broke, in_doubt = unacked.len(), "replay stream broke, reconnecting");
-        in_doubt(&mut unacked, &stats);
-        // The server may have restarted or stored part of what was in flight: restart every
-        // stream's segment rather than resend (resending could store a chunk twice).
-        for (stream_id, s) in segs.drain() {
-            ActorStats::add(&stats.abandoned_steps, s.steps.saturating_sub(s.items));
-            dropping.insert(stream_id, ());
+        resend_due = resend_due.saturating_sub(s.settle(&mut stream));
+        if refused(&broke) || resend_due > 0 {
+            // The server does not continue the streams where the acks left them, or a
+            // resend failed: restarting every segment is the one state both sides agree on.
+            tracing::warn!(addr = %addr, error = %broke, unacked = s.unacked.len(), resend_unacked = resend_due, "replay server refused a chunk or the resend failed; restarting every stream's segment");
+            s.reset_all();
+        } else {
+            tracing::warn!(addr = %addr, error = %broke, unacked = s.unacked.len(), "replay stream broke; reconnecting to resend what had no ack");
         }
-        for i in 0..health.restart.len() {
-            dropping.insert(health.stream_base + i as u64, ());
-        }
-        health.flag_all();
-    }
-}
-
-fn drop_chunk(
-    c: &Chunk,
-    health: &StreamHealth,
-    stats: &ActorStats,
-    dropping: &mut HashMap<u64, ()>,
-) {
-    ActorStats::add(&stats.dropped_steps, c.len() as u64);
-    dropping.insert(c.stream_id, ());
-    health.flag(c.stream_id);
-}
-
-fn in_doubt(unacked: &mut VecDeque<Sent>, stats: &ActorStats) {
-    for s in unacked.drain(..) {
-        ActorStats::add(&stats.unconfirmed_steps, s.steps);
-    }
-}
-
-/// Matches received acks (in order) to sent chunks.
-fn settle(
-    stream: &mut InsertStream,
-    unacked: &mut VecDeque<Sent>,
-    segs: &mut HashMap<u64, SegmentAcks>,
-    stats: &ActorStats,
-) {
-    for ack in stream.take_acks() {
-        let Some(sent) = unacked.pop_front() else {
-            tracing::warn!(
-                stream = ack.stream_id,
-                "replay server acknowledged more chunks than were sent"
-            );
-            continue;
-        };
-        if sent.stream != ack.stream_id || sent.segment != ack.episode_id {
-            tracing::warn!(
-                sent = sent.stream,
-                acked = ack.stream_id,
-                "replay ack does not match the chunk sent"
-            );
-        }
-        ActorStats::add(&stats.chunks_acked, 1);
-        ActorStats::add(&stats.steps_acked, sent.steps);
-        ActorStats::add(&stats.items_acked, ack.items_created);
-        ActorStats::add(&stats.items_acked_connection, ack.items_created);
-        let e = segs.entry(sent.stream).or_default();
-        if e.segment != sent.segment {
-            *e = SegmentAcks {
-                segment: sent.segment,
-                steps: 0,
-                items: 0,
-            };
-        }
-        e.steps += sent.steps;
-        e.items += ack.items_created;
     }
 }
 

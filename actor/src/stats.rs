@@ -9,25 +9,41 @@ pub struct ActorStats {
     /// Agent steps taken, all envs together.
     pub agent_steps: AtomicU64,
     pub episodes: AtomicU64,
-    /// Chunks handed to the replay server's insert stream.
+    /// Chunks handed to the replay server's insert stream, each counted once (sending one
+    /// again after a reconnection counts in `resent_chunks`). Every one of them is either
+    /// acknowledged or counted in `unconfirmed_steps`.
     pub chunks_sent: AtomicU64,
-    /// Chunks the server acknowledged (stored).
+    /// Chunks the server acknowledged (stored, or already stored when resent).
     pub chunks_acked: AtomicU64,
     /// Steps in acknowledged chunks.
     pub steps_acked: AtomicU64,
-    /// Replay items the server reported creating from our chunks.
+    /// Replay items the server created from our acknowledged chunks: as its acks report,
+    /// and for a resend it acknowledged as a duplicate, the items its first send created.
     pub items_acked: AtomicU64,
-    /// Steps dropped without being sent: built while the server was unreachable, or the
-    /// unsent rest of a segment abandoned at a reconnection.
+    /// Steps dropped without being sent: built while the server was unreachable (their
+    /// stream then restarts its segment), the rest of such a segment until it restarts, or
+    /// the unsent rest of a segment restarted by a reset (`segment_resets`).
     pub dropped_steps: AtomicU64,
-    /// Steps sent but never acknowledged when a connection broke: the server may or may not
-    /// have stored them; they are never resent, so nothing is stored twice.
+    /// Steps sent but never acknowledged: in flight when every segment was reset or when
+    /// the actor stopped without a working connection. The server may or may not have
+    /// stored them. Chunks in flight when a connection breaks are resent instead, so they
+    /// count here only if resending them failed.
     pub unconfirmed_steps: AtomicU64,
     /// Acknowledged steps the server still held back for their n-step return when their
-    /// segment was restarted after a reconnection (they never become items).
+    /// segment was restarted (after a dropped chunk or a reset): they never become items.
     pub abandoned_steps: AtomicU64,
+    /// Chunks sent again on a new connection because the previous one broke before their
+    /// ack came, oldest first and before any new chunk.
+    pub resent_chunks: AtomicU64,
+    /// Resent chunks the server acknowledged as duplicates: it had stored them, the ack was
+    /// lost with the connection.
+    pub duplicate_acks: AtomicU64,
+    /// Times every stream's segment was restarted because the server refused a resent or
+    /// continuing chunk (it restarted from an older checkpoint or without one) or the
+    /// connection broke again before the resent chunks were acknowledged.
+    pub segment_resets: AtomicU64,
     /// Items acknowledged on the current replay connection (reset at each connection): what
-    /// a freshly restarted server holds from this actor.
+    /// a freshly restarted server holds from this actor. Duplicates add nothing.
     pub items_acked_connection: AtomicU64,
     /// Successful (re)connections to the replay server after the first.
     pub reconnects: AtomicU64,
@@ -67,6 +83,12 @@ pub struct ActorSummary {
     pub dropped_steps: u64,
     pub unconfirmed_steps: u64,
     pub abandoned_steps: u64,
+    #[serde(default)]
+    pub resent_chunks: u64,
+    #[serde(default)]
+    pub duplicate_acks: u64,
+    #[serde(default)]
+    pub segment_resets: u64,
     pub reconnects: u64,
     pub weights_version: u64,
     pub weight_updates: u64,
@@ -96,6 +118,9 @@ impl ActorSummary {
             dropped_steps: g(&s.dropped_steps),
             unconfirmed_steps: g(&s.unconfirmed_steps),
             abandoned_steps: g(&s.abandoned_steps),
+            resent_chunks: g(&s.resent_chunks),
+            duplicate_acks: g(&s.duplicate_acks),
+            segment_resets: g(&s.segment_resets),
             reconnects: g(&s.reconnects),
             weights_version: g(&s.weights_version),
             weight_updates: g(&s.weight_updates),

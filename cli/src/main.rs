@@ -116,7 +116,7 @@ fn main() -> ExitCode {
             EnvCommand::Record(a) => report(record::run(cli.rom.as_deref(), &a, true)),
         },
         Command::Bench { command } => match command {
-            BenchCommand::Replay(a) => report(services::bench_replay(&a)),
+            BenchCommand::Replay(a) => report(services::bench_replay(cli.rom.as_deref(), &a)),
             BenchCommand::Learner(a) => report(services::bench_learner(&a)),
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
         },

@@ -339,16 +339,80 @@ pub struct BenchReplayArgs {
     /// Transitions per sampled batch.
     #[arg(long, default_value_t = 256)]
     batch: usize,
+    /// What the actors send: `game` frames recorded from the emulator first (needs the ROM),
+    /// or `synthetic` Mario-like frames drawn without it.
+    #[arg(long, value_enum, default_value_t = BenchFrames::Game)]
+    frames: BenchFrames,
+    /// Also write the frames the actors send to this file (raw 84x84 uint8 frames one after
+    /// another), for `scripts/bench/reverb_peer.py --frames`: both then serve the same items.
+    #[arg(long, value_name = "FILE")]
+    frames_out: Option<PathBuf>,
     /// Print a JSON object as the last line.
     #[arg(long)]
     json: bool,
 }
 
-pub fn bench_replay(a: &BenchReplayArgs) -> Result<()> {
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BenchFrames {
+    Game,
+    Synthetic,
+}
+
+/// Game frames the replay bench's actors send: 84x84 grey observations of a mostly
+/// right-running random policy, episodes restarting as they end.
+const BENCH_FRAMES: usize = 1024;
+
+fn record_bench_frames(rom: &warpzone_emu::Rom, n: usize) -> Result<Vec<Vec<u8>>> {
+    let mut env = warpzone_env::MarioEnv::new(rom, warpzone_env::EnvConfig::default())
+        .context("starting the env to record bench frames")?;
+    env.reset().context("resetting the env")?;
+    let actions = env.actions().len() as u64;
+    let mut state = 0x5EED_u64;
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        let r = state >> 33;
+        // Mostly run right (action 1 of every set) so frames come from across the level.
+        let action = if r.is_multiple_of(3) {
+            (r >> 8) % actions
+        } else {
+            1 % actions
+        };
+        let step = env.step(action as usize).context("stepping the env")?;
+        out.push(env.latest_frame().to_vec());
+        if step.done() {
+            env.reset().context("resetting the env")?;
+        }
+    }
+    Ok(out)
+}
+
+pub fn bench_replay(rom: Option<&Path>, a: &BenchReplayArgs) -> Result<()> {
+    let pool = match a.frames {
+        BenchFrames::Game => {
+            let rom = load_rom(rom).context(
+                "the replay bench records game frames for its actors; pass --frames synthetic to run without the ROM",
+            )?;
+            eprintln!("recording {BENCH_FRAMES} game frames for the actors");
+            warpzone_replay::bench::FramePool {
+                kind: "game".into(),
+                frames: std::sync::Arc::new(record_bench_frames(&rom, BENCH_FRAMES)?),
+            }
+        }
+        BenchFrames::Synthetic => warpzone_replay::bench::FramePool::synthetic(BENCH_FRAMES),
+    };
+    if let Some(path) = &a.frames_out {
+        std::fs::write(path, pool.frames.concat())
+            .with_context(|| format!("writing the bench frames to {}", path.display()))?;
+    }
+    let frame_pool = Some(pool);
     let opts = warpzone_replay::bench::BenchOptions {
         actors: a.actors,
         duration_s: a.seconds,
         batch_size: a.batch,
+        frame_pool,
         ..Default::default()
     };
     let r = warpzone_replay::bench::run(&opts)?;

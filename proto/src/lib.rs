@@ -4,9 +4,10 @@
 
 /// Request header every client sends with [`PROTOCOL_VERSION`].
 pub const PROTOCOL_HEADER: &str = "warpzone-protocol";
-/// The protocol version this build speaks.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// The protocol version this build speaks (2: sampled frames packed in one buffer).
+pub const PROTOCOL_VERSION: u32 = 2;
 
+pub mod codec;
 pub mod net;
 
 // Generated code: not held to the workspace lints.

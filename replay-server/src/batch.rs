@@ -22,6 +22,10 @@ pub enum BatchError {
         "batch refers to frame {index} but carries only {frames} frames; the server sent a malformed batch"
     )]
     FrameIndex { index: u32, frames: usize },
+    #[error(
+        "batch frame ends are not increasing within its {len} bytes of frame data; the server sent a malformed batch"
+    )]
+    FrameEnds { len: usize },
     #[error("batch frame {index}: {source}")]
     Frame { index: usize, source: FrameError },
     #[error("a batch decoder thread panicked; this is a bug in warpzone-replay")]
@@ -34,7 +38,9 @@ pub enum BatchError {
 pub struct CompressedBatch {
     pub shape: Option<ObsShape>,
     pub keys: Vec<u64>,
-    pub frames: Vec<Bytes>,
+    /// The distinct lz4 frames, back to back; frame `i` ends at `frame_ends[i]`.
+    pub frame_data: Bytes,
+    pub frame_ends: Vec<u32>,
     pub obs_frames: Vec<u32>,
     pub next_obs_frames: Vec<u32>,
     pub actions: Vec<u32>,
@@ -53,6 +59,36 @@ impl CompressedBatch {
         self.keys.is_empty()
     }
 
+    /// Appends a frame to the packed frames; returns its index.
+    pub fn push_frame(&mut self, data: &[u8], packed: &mut Vec<u8>) -> u32 {
+        packed.extend_from_slice(data);
+        self.frame_ends.push(packed.len() as u32);
+        self.frame_ends.len() as u32 - 1
+    }
+
+    /// Frame `i` of the packed frames; the caller checked the ends (see `check_frame_ends`).
+    fn frame(&self, i: usize) -> &[u8] {
+        let start = if i == 0 {
+            0
+        } else {
+            self.frame_ends[i - 1] as usize
+        };
+        &self.frame_data[start..self.frame_ends[i] as usize]
+    }
+
+    fn check_frame_ends(&self) -> Result<(), BatchError> {
+        let mut prev = 0u32;
+        for &end in &self.frame_ends {
+            if end < prev || end as usize > self.frame_data.len() {
+                return Err(BatchError::FrameEnds {
+                    len: self.frame_data.len(),
+                });
+            }
+            prev = end;
+        }
+        Ok(())
+    }
+
     pub fn into_proto(self) -> v1::SampleResponse {
         let s = self.shape.unwrap_or(ObsShape {
             stack: 0,
@@ -64,7 +100,8 @@ impl CompressedBatch {
             height: s.height as u32,
             width: s.width as u32,
             keys: self.keys,
-            frames: self.frames,
+            frame_data: self.frame_data,
+            frame_ends: self.frame_ends,
             obs_frames: self.obs_frames,
             next_obs_frames: self.next_obs_frames,
             actions: self.actions,
@@ -83,7 +120,8 @@ impl CompressedBatch {
                 width: p.width as usize,
             }),
             keys: p.keys,
-            frames: p.frames,
+            frame_data: p.frame_data,
+            frame_ends: p.frame_ends,
             obs_frames: p.obs_frames,
             next_obs_frames: p.next_obs_frames,
             actions: p.actions,
@@ -137,11 +175,12 @@ impl CompressedBatch {
                 return Err(BatchError::Length { field, got, want });
             }
         }
+        self.check_frame_ends()?;
         for &index in self.obs_frames.iter().chain(&self.next_obs_frames) {
-            if index as usize >= self.frames.len() {
+            if index as usize >= self.frame_ends.len() {
                 return Err(BatchError::FrameIndex {
                     index,
-                    frames: self.frames.len(),
+                    frames: self.frame_ends.len(),
                 });
             }
         }
@@ -196,13 +235,13 @@ impl CompressedBatch {
         let range = lo * shape.stack..hi * shape.stack;
         // Where each distinct frame was first decompressed: (in next_obs?, offset). Indices
         // were checked against `frames` by the caller.
-        let mut first: Vec<Option<(bool, usize)>> = vec![None; self.frames.len()];
+        let mut first: Vec<Option<(bool, usize)>> = vec![None; self.frame_ends.len()];
         for (pos, &fi) in self.obs_frames[range.clone()].iter().enumerate() {
             let dst = pos * fl;
             match first[fi as usize] {
                 Some((_, src)) => obs.copy_within(src..src + fl, dst),
                 None => {
-                    frames::decompress_into(&self.frames[fi as usize], &mut obs[dst..dst + fl])
+                    frames::decompress_into(self.frame(fi as usize), &mut obs[dst..dst + fl])
                         .map_err(|source| BatchError::Frame {
                             index: fi as usize,
                             source,
@@ -217,14 +256,11 @@ impl CompressedBatch {
                 Some((false, src)) => next_obs[dst..dst + fl].copy_from_slice(&obs[src..src + fl]),
                 Some((true, src)) => next_obs.copy_within(src..src + fl, dst),
                 None => {
-                    frames::decompress_into(
-                        &self.frames[fi as usize],
-                        &mut next_obs[dst..dst + fl],
-                    )
-                    .map_err(|source| BatchError::Frame {
-                        index: fi as usize,
-                        source,
-                    })?;
+                    frames::decompress_into(self.frame(fi as usize), &mut next_obs[dst..dst + fl])
+                        .map_err(|source| BatchError::Frame {
+                            index: fi as usize,
+                            source,
+                        })?;
                     first[fi as usize] = Some((true, dst));
                 }
             }
@@ -244,11 +280,9 @@ mod tests {
             height: 1,
             width: 2,
         };
-        let frames: Vec<Bytes> = (0..3u8).map(|i| frames::compress(&[i, i + 10])).collect();
         let mut b = CompressedBatch {
             shape: Some(shape),
             keys: vec![5],
-            frames,
             obs_frames: vec![0, 1],
             next_obs_frames: vec![1, 2],
             actions: vec![1],
@@ -256,7 +290,13 @@ mod tests {
             discounts: vec![0.9],
             weights: vec![1.0],
             policy_versions: vec![3],
+            ..Default::default()
         };
+        let mut packed = Vec::new();
+        for i in 0..3u8 {
+            b.push_frame(&frames::compress(&[i, i + 10]), &mut packed);
+        }
+        b.frame_data = packed.into();
         let s = b.decode().unwrap();
         assert_eq!(s.obs, vec![0, 10, 1, 11]);
         assert_eq!(s.next_obs, vec![1, 11, 2, 12]);
@@ -265,6 +305,14 @@ mod tests {
             b.decode(),
             Err(BatchError::FrameIndex { index: 9, .. })
         ));
+        b.next_obs_frames[1] = 2;
+        let ends = b.frame_ends.clone();
+        b.frame_ends[1] = b.frame_data.len() as u32 + 1;
+        assert!(matches!(b.decode(), Err(BatchError::FrameEnds { .. })));
+        b.frame_ends = vec![ends[1], ends[0], ends[2]];
+        assert!(matches!(b.decode(), Err(BatchError::FrameEnds { .. })));
+        b.frame_ends = ends;
+        assert!(b.decode().is_ok());
         b.next_obs_frames.pop();
         assert!(matches!(b.decode(), Err(BatchError::Length { .. })));
     }

@@ -51,6 +51,32 @@ pub struct BenchOptions {
     /// After the measurement, under the same load, write a checkpoint (to a temporary folder)
     /// and report how long it held inserts and samples up.
     pub checkpoint_stall: bool,
+    /// Frames the actors send, shared by all of them, each actor starting at its own place
+    /// and walking forward as a game does. `None` makes [`synthetic_frame`]s per actor. The
+    /// CLI records game frames from the emulator here.
+    #[serde(skip)]
+    pub frame_pool: Option<FramePool>,
+}
+
+/// 84x84 uint8 frames for the bench's actors, and what they are ("game", "synthetic").
+#[derive(Debug, Clone, PartialEq)]
+pub struct FramePool {
+    pub kind: String,
+    pub frames: Arc<Vec<Vec<u8>>>,
+}
+
+impl FramePool {
+    /// `n` [`synthetic_frame`]s from one stretch of the made-up level.
+    pub fn synthetic(n: usize) -> Self {
+        FramePool {
+            kind: "synthetic".into(),
+            frames: Arc::new(
+                (0..n as u64)
+                    .map(|i| synthetic_frame(84, 84, i * 3, 30 + (i as usize * 7) % 40))
+                    .collect(),
+            ),
+        }
+    }
 }
 
 impl Default for BenchOptions {
@@ -69,6 +95,7 @@ impl Default for BenchOptions {
             samples_per_insert: None,
             recycle: true,
             checkpoint_stall: true,
+            frame_pool: None,
         }
     }
 }
@@ -93,6 +120,8 @@ pub struct BenchReport {
     pub sample_blocked_s: f64,
     pub samples_per_insert: Option<f64>,
     pub recycle: bool,
+    /// What the actors sent: "game" (frames recorded from the emulator) or "synthetic".
+    pub frames: String,
     /// With `checkpoint_stall`: see [`StallReport`].
     pub checkpoint: Option<StallReport>,
 }
@@ -267,17 +296,39 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         let stop = deadline.clone();
         let probe = probe.clone();
         let chunk_steps = opts.chunk_steps.max(1);
+        // Each actor starts its walk through a shared recorded pool at its own place; a
+        // synthetic pool is made per actor, from its own stretch of the level.
+        let (pool, base) = match &opts.frame_pool {
+            Some(p) if !p.frames.is_empty() => {
+                (p.frames.clone(), a * p.frames.len() / opts.actors.max(1))
+            }
+            _ => (
+                Arc::new(
+                    (0..512u64)
+                        .map(|i| {
+                            synthetic_frame(
+                                84,
+                                84,
+                                i * 3 + a as u64 * 5000,
+                                30 + (i as usize * 7) % 40,
+                            )
+                        })
+                        .collect::<Vec<_>>(),
+                ),
+                0,
+            ),
+        };
+        anyhow::ensure!(
+            pool.iter().all(|f| f.len() == shape.frame_len()),
+            "bench frames must be {}x{} bytes each",
+            shape.height,
+            shape.width
+        );
         actors.push(tokio::spawn(async move {
             let client = ReplayClient::connect(&addr).await?;
             let mut ins = client.insert_stream(8).await?;
             let mut rng = Rng::new(a as u64 + 1);
-            // A pool of distinct frames, as the Reverb peer uses; each step still compresses
-            // its frame, which is an actor's real per-step cost.
-            let pool: Vec<Vec<u8>> = (0..512u64)
-                .map(|i| {
-                    synthetic_frame(84, 84, i * 3 + a as u64 * 5000, 30 + (i as usize * 7) % 40)
-                })
-                .collect();
+            let frame = |x: u64| pool[(base + x as usize) % pool.len()].as_slice();
             let (mut raw, mut packed) = (0u64, 0u64);
             let mut episode = 0u64;
             let mut last_send = Instant::now();
@@ -287,23 +338,13 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
                 let mut step = 0u64;
                 while step < len {
                     let mut chunk = Chunk::new(a as u64, episode, step, 84, 84, episode);
-                    let frames: Vec<Vec<u8>> = {
-                        let n = chunk_steps.min((len - step) as usize);
-                        let mut v = Vec::with_capacity(n + 1);
-                        if step == 0 {
-                            v.push(pool[x as usize % pool.len()].clone());
-                        }
-                        for i in 0..n {
-                            x += 1 + rng.below(2) as u64;
-                            v.push(pool[(x as usize + i) % pool.len()].clone());
-                        }
-                        v
-                    };
-                    let mut it = frames.iter();
                     if step == 0 {
-                        chunk.set_reset_frame(it.next().map(Vec::as_slice).unwrap_or(&[]))?;
+                        chunk.set_reset_frame(frame(x))?;
                     }
-                    for f in it {
+                    // Each step compresses its frame, which is an actor's real per-step cost.
+                    for _ in 0..chunk_steps.min((len - step) as usize) {
+                        x += 1 + rng.below(2) as u64;
+                        let f = frame(x);
                         let last = step + 1 == len;
                         chunk.push_step(Step {
                             action: rng.below(7) as u32,
@@ -405,6 +446,10 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         sample_blocked_s: end_info.sample_blocked_seconds - start_info.sample_blocked_seconds,
         samples_per_insert: opts.samples_per_insert,
         recycle: opts.recycle,
+        frames: opts
+            .frame_pool
+            .as_ref()
+            .map_or_else(|| "synthetic".into(), |p| p.kind.clone()),
         checkpoint,
     })
 }

@@ -6,7 +6,16 @@
 //! next_key u64, inserts/deletes/samples u64, max_priority f64, frame count u64 then per frame
 //! (id u64, len u32, bytes), item count u64 then per item (key u64, action u32, return f32,
 //! discount f32, policy_version u64, priority f64, times_sampled u32, frame count u16, ids
-//! u64...), then the CRC-32 u32 of everything before it.
+//! u64...), then (format 2) the open streams: count u64 then per stream (stream_id u64,
+//! episode_id u64, next_step u64, window_base u64, window length u32, frame ids u64...,
+//! pending count u32, then per pending step t u64, action u32, reward f32, end u8 (0 goes on,
+//! 1 terminated, 2 truncated), policy_version u64, has-priority u8, priority f32), then the
+//! recent chunk records: stream count u64 then per stream (stream_id u64, record count u32,
+//! then per record episode_id u64, first_step u64, steps u64, fingerprint u32); then the
+//! CRC-32 u32 of everything before it.
+//!
+//! Format 1 files (no stream sections) are still read: they restore with no open streams.
+//! Every stream must pass [`SnapshotStream::check`] and reference only frames of the file.
 
 use std::fs::{self, File};
 use std::io::{self, BufReader, BufWriter, Read, Write};
@@ -15,11 +24,18 @@ use std::path::{Path, PathBuf};
 use bytes::Bytes;
 use warpzone_common::batch::ObsShape;
 
+use crate::ids::IdSet;
 use crate::rate_limiter::RateLimiterCounts;
-use crate::table::{Snapshot, SnapshotItem};
+use crate::table::{
+    ChunkRecord, Snapshot, SnapshotItem, SnapshotPending, SnapshotRecent, SnapshotStream,
+};
+use warpzone_common::nstep::StepEnd;
 
 const MAGIC: &[u8; 8] = b"WZRPCKPT";
-const FORMAT_VERSION: u32 = 1;
+/// The format this build writes.
+const FORMAT_VERSION: u32 = 2;
+/// The oldest format this build reads.
+const OLDEST_FORMAT: u32 = 1;
 /// The file name inside the checkpoint folder.
 pub const FILE_NAME: &str = "replay.ckpt";
 /// A frame larger than this in a checkpoint means corruption, whatever the checksum says.
@@ -34,7 +50,7 @@ pub enum CheckpointError {
     )]
     Magic { path: PathBuf },
     #[error(
-        "{path} has checkpoint format {got}, this build reads {FORMAT_VERSION}; restore with the build that wrote it or delete it"
+        "{path} has checkpoint format {got}, this build reads formats {OLDEST_FORMAT} to {FORMAT_VERSION}; restore with the build that wrote it or delete it"
     )]
     Version { path: PathBuf, got: u32 },
     #[error("{path} is corrupt: {what}; delete it to start empty")]
@@ -80,6 +96,8 @@ pub struct Written {
     pub path: PathBuf,
     pub items: u64,
     pub frames: u64,
+    /// Open streams the checkpoint holds.
+    pub streams: u64,
     pub bytes: u64,
 }
 
@@ -121,6 +139,7 @@ pub fn write(dir: &Path, snap: &Snapshot) -> Result<Written, CheckpointError> {
         path,
         items: snap.items.len() as u64,
         frames: snap.frames.len() as u64,
+        streams: snap.streams.len() as u64,
         bytes,
     })
 }
@@ -165,7 +184,52 @@ fn write_body<W: Write>(w: &mut W, snap: &Snapshot) -> io::Result<()> {
             w.write_all(&id.to_le_bytes())?;
         }
     }
+    w.write_all(&(snap.streams.len() as u64).to_le_bytes())?;
+    for st in &snap.streams {
+        for v in [st.stream_id, st.episode_id, st.next_step, st.window_base] {
+            w.write_all(&v.to_le_bytes())?;
+        }
+        w.write_all(&len32(st.window.len())?.to_le_bytes())?;
+        for id in &st.window {
+            w.write_all(&id.to_le_bytes())?;
+        }
+        w.write_all(&len32(st.pending.len())?.to_le_bytes())?;
+        for p in &st.pending {
+            w.write_all(&p.t.to_le_bytes())?;
+            w.write_all(&p.action.to_le_bytes())?;
+            w.write_all(&p.reward.to_le_bytes())?;
+            let end: u8 = match p.end {
+                StepEnd::Continue => 0,
+                StepEnd::Terminated => 1,
+                StepEnd::Truncated => 2,
+            };
+            w.write_all(&[end])?;
+            w.write_all(&p.policy_version.to_le_bytes())?;
+            w.write_all(&[u8::from(p.priority.is_some())])?;
+            w.write_all(&p.priority.unwrap_or(0.0).to_le_bytes())?;
+        }
+    }
+    w.write_all(&(snap.recent.len() as u64).to_le_bytes())?;
+    for r in &snap.recent {
+        w.write_all(&r.stream_id.to_le_bytes())?;
+        w.write_all(&len32(r.chunks.len())?.to_le_bytes())?;
+        for c in &r.chunks {
+            for v in [c.episode_id, c.first_step, c.steps] {
+                w.write_all(&v.to_le_bytes())?;
+            }
+            w.write_all(&c.fingerprint.to_le_bytes())?;
+        }
+    }
     Ok(())
+}
+
+fn len32(n: usize) -> io::Result<u32> {
+    u32::try_from(n).map_err(|_| {
+        io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("a list of {n} entries is too long for a checkpoint"),
+        )
+    })
 }
 
 /// Reads `dir/replay.ckpt`; `Ok(None)` when there is none.
@@ -193,7 +257,7 @@ pub fn read(dir: &Path) -> Result<Option<Snapshot>, CheckpointError> {
     };
     let snap = read_body(&mut r)?;
     if r.remaining != 0 {
-        return Err(r.corrupt(format!("{} bytes follow the last item", r.remaining)));
+        return Err(r.corrupt(format!("{} bytes follow the last section", r.remaining)));
     }
     let computed = r.inner.hasher.clone().finalize();
     let mut tail = [0u8; 4];
@@ -250,6 +314,9 @@ impl<R: Read> Reader<'_, R> {
         a.copy_from_slice(&v);
         Ok(a)
     }
+    fn u8(&mut self) -> Result<u8, CheckpointError> {
+        Ok(self.array::<1>()?[0])
+    }
     fn u16(&mut self) -> Result<u16, CheckpointError> {
         Ok(u16::from_le_bytes(self.array()?))
     }
@@ -268,6 +335,14 @@ impl<R: Read> Reader<'_, R> {
     /// A count of records of at least `min_record` bytes each, checked against the file size.
     fn count(&mut self, what: &str, min_record: u64) -> Result<u64, CheckpointError> {
         let n = self.u64()?;
+        self.fits(n, what, min_record)
+    }
+    /// [`Reader::count`] of a u32 count.
+    fn count32(&mut self, what: &str, min_record: u64) -> Result<u64, CheckpointError> {
+        let n = u64::from(self.u32()?);
+        self.fits(n, what, min_record)
+    }
+    fn fits(&self, n: u64, what: &str, min_record: u64) -> Result<u64, CheckpointError> {
         if n.saturating_mul(min_record) > self.remaining {
             return Err(self.corrupt(format!("{n} {what} cannot fit in the rest of the file")));
         }
@@ -283,7 +358,7 @@ fn read_body<R: Read>(r: &mut Reader<'_, R>) -> Result<Snapshot, CheckpointError
         });
     }
     let version = r.u32()?;
-    if version != FORMAT_VERSION {
+    if !(OLDEST_FORMAT..=FORMAT_VERSION).contains(&version) {
         return Err(CheckpointError::Version {
             path: r.path.to_path_buf(),
             got: version,
@@ -337,6 +412,12 @@ fn read_body<R: Read>(r: &mut Reader<'_, R>) -> Result<Snapshot, CheckpointError
             times_sampled,
         });
     }
+    let (streams, recent) = if version >= 2 {
+        let streams = read_streams(r, shape.stack, &frames)?;
+        (streams, read_recent(r)?)
+    } else {
+        (Vec::new(), Vec::new())
+    };
     Ok(Snapshot {
         shape: Some(shape),
         next_key,
@@ -344,12 +425,148 @@ fn read_body<R: Read>(r: &mut Reader<'_, R>) -> Result<Snapshot, CheckpointError
         max_priority,
         frames,
         items,
+        streams,
+        recent,
     })
+}
+
+/// The open-stream section: each stream consistent, unique and referring only to `frames`.
+fn read_streams<R: Read>(
+    r: &mut Reader<'_, R>,
+    stack: usize,
+    frames: &[(u64, Bytes)],
+) -> Result<Vec<SnapshotStream>, CheckpointError> {
+    let n = r.count("streams", 40)?;
+    let mut streams = Vec::with_capacity(n as usize);
+    let mut ids = std::collections::HashSet::with_capacity(n as usize);
+    let mut needed = IdSet::default();
+    for _ in 0..n {
+        let stream_id = r.u64()?;
+        let episode_id = r.u64()?;
+        let next_step = r.u64()?;
+        let window_base = r.u64()?;
+        let nw = r.count32("window frames", 8)?;
+        let mut window = Vec::with_capacity(nw as usize);
+        for _ in 0..nw {
+            window.push(r.u64()?);
+        }
+        let np = r.count32("pending steps", 30)?;
+        let mut pending = Vec::with_capacity(np as usize);
+        for _ in 0..np {
+            let t = r.u64()?;
+            let action = r.u32()?;
+            let reward = r.f32()?;
+            let end = match r.u8()? {
+                0 => StepEnd::Continue,
+                1 => StepEnd::Terminated,
+                2 => StepEnd::Truncated,
+                b => {
+                    return Err(r.corrupt(format!(
+                        "stream {stream_id}'s pending step {t} has end flag {b}"
+                    )));
+                }
+            };
+            let policy_version = r.u64()?;
+            let has_priority = r.u8()?;
+            let value = r.f32()?;
+            let priority = match has_priority {
+                0 => None,
+                1 => Some(value),
+                b => {
+                    return Err(r.corrupt(format!(
+                        "stream {stream_id}'s pending step {t} has priority flag {b}"
+                    )));
+                }
+            };
+            pending.push(SnapshotPending {
+                t,
+                action,
+                reward,
+                end,
+                policy_version,
+                priority,
+            });
+        }
+        let st = SnapshotStream {
+            stream_id,
+            episode_id,
+            next_step,
+            window_base,
+            window,
+            pending,
+        };
+        st.check(stack).map_err(|what| r.corrupt(what))?;
+        if !ids.insert(stream_id) {
+            return Err(r.corrupt(format!("stream {stream_id} is listed twice")));
+        }
+        needed.extend(st.window.iter().copied());
+        streams.push(st);
+    }
+    if !needed.is_empty() {
+        for (id, _) in frames {
+            needed.remove(id);
+        }
+        if let Some(id) = needed.iter().min() {
+            let stream = streams
+                .iter()
+                .find(|s| s.window.contains(id))
+                .map_or(0, |s| s.stream_id);
+            return Err(r.corrupt(format!(
+                "stream {stream}'s window refers to frame {id}, which the file lacks"
+            )));
+        }
+    }
+    Ok(streams)
+}
+
+/// The recent chunk records section: unique streams, non-empty chunks.
+fn read_recent<R: Read>(r: &mut Reader<'_, R>) -> Result<Vec<SnapshotRecent>, CheckpointError> {
+    let n = r.count("chunk record lists", 12)?;
+    let mut out = Vec::with_capacity(n as usize);
+    let mut ids = std::collections::HashSet::with_capacity(n as usize);
+    for _ in 0..n {
+        let stream_id = r.u64()?;
+        if !ids.insert(stream_id) {
+            return Err(r.corrupt(format!(
+                "the chunk records of stream {stream_id} are listed twice"
+            )));
+        }
+        let nc = r.count32("chunk records", 28)?;
+        let mut chunks = Vec::with_capacity(nc as usize);
+        for _ in 0..nc {
+            let c = ChunkRecord {
+                episode_id: r.u64()?,
+                first_step: r.u64()?,
+                steps: r.u64()?,
+                fingerprint: r.u32()?,
+            };
+            if c.steps == 0 || c.first_step.checked_add(c.steps).is_none() {
+                return Err(r.corrupt(format!(
+                    "stream {stream_id} records a chunk of {} steps from step {}",
+                    c.steps, c.first_step
+                )));
+            }
+            chunks.push(c);
+        }
+        out.push(SnapshotRecent { stream_id, chunks });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn pending(t: u64, priority: Option<f32>) -> SnapshotPending {
+        SnapshotPending {
+            t,
+            action: 3,
+            reward: 0.25,
+            end: StepEnd::Continue,
+            policy_version: 7,
+            priority,
+        }
+    }
 
     fn snap() -> Snapshot {
         Snapshot {
@@ -368,6 +585,8 @@ mod tests {
             frames: vec![
                 (4, Bytes::from_static(b"abc")),
                 (5, Bytes::from_static(b"de")),
+                (6, Bytes::from_static(b"f")),
+                (7, Bytes::from_static(b"gh")),
             ],
             items: vec![SnapshotItem {
                 key: 8,
@@ -379,6 +598,62 @@ mod tests {
                 priority: 2.5,
                 times_sampled: 1,
             }],
+            // Steps 0..=2 sent, step 0 an item, 1 and 2 pending: the window covers positions
+            // 0..=3 (step 1's stack needs positions 0 and 1).
+            streams: vec![SnapshotStream {
+                stream_id: 11,
+                episode_id: 12,
+                next_step: 3,
+                window_base: 0,
+                window: vec![4, 5, 6, 7],
+                pending: vec![pending(1, None), pending(2, Some(0.75))],
+            }],
+            recent: vec![
+                SnapshotRecent {
+                    stream_id: 11,
+                    chunks: vec![ChunkRecord {
+                        episode_id: 12,
+                        first_step: 0,
+                        steps: 3,
+                        fingerprint: 0xdead_beef,
+                    }],
+                },
+                SnapshotRecent {
+                    stream_id: 13,
+                    chunks: vec![ChunkRecord {
+                        episode_id: 1,
+                        first_step: 4,
+                        steps: 2,
+                        fingerprint: 5,
+                    }],
+                },
+            ],
+        }
+    }
+
+    /// Rewrites the trailing checksum so that a test's edit reaches the structural checks.
+    fn reseal(bytes: &mut [u8]) {
+        let n = bytes.len() - 4;
+        let crc = crc32fast::hash(&bytes[..n]);
+        bytes[n..].copy_from_slice(&crc.to_le_bytes());
+    }
+
+    fn encode(snap: &Snapshot) -> Vec<u8> {
+        let dir = tempfile::tempdir().unwrap();
+        let w = write(dir.path(), snap).unwrap();
+        fs::read(w.path).unwrap()
+    }
+
+    fn decode(bytes: &[u8]) -> Result<Option<Snapshot>, CheckpointError> {
+        let dir = tempfile::tempdir().unwrap();
+        fs::write(dir.path().join(FILE_NAME), bytes).unwrap();
+        read(dir.path())
+    }
+
+    fn corrupt_what(r: Result<Option<Snapshot>, CheckpointError>) -> String {
+        match r {
+            Err(CheckpointError::Corrupt { what, .. }) => what,
+            other => panic!("expected a corrupt-file error, got {other:?}"),
         }
     }
 
@@ -386,7 +661,7 @@ mod tests {
     fn round_trips_and_detects_corruption() {
         let dir = tempfile::tempdir().unwrap();
         let w = write(dir.path(), &snap()).unwrap();
-        assert_eq!(w.items, 1);
+        assert_eq!((w.items, w.frames, w.streams), (1, 4, 1));
         assert_eq!(read(dir.path()).unwrap(), Some(snap()));
         assert!(!dir.path().join("replay.ckpt.tmp").exists());
 
@@ -406,6 +681,147 @@ mod tests {
             read(dir.path()),
             Err(CheckpointError::Magic { .. })
         ));
+    }
+
+    #[test]
+    fn format_1_files_still_load_without_streams() {
+        // A format 1 file is a format 2 file without the two stream sections.
+        let old = Snapshot {
+            streams: Vec::new(),
+            recent: Vec::new(),
+            ..snap()
+        };
+        let mut bytes = encode(&old);
+        bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
+        let crc_at = bytes.len() - 4;
+        bytes.drain(crc_at - 16..crc_at);
+        reseal(&mut bytes);
+        assert_eq!(decode(&bytes).unwrap(), Some(old.clone()));
+
+        // Format 1 ends after the items: anything more is refused.
+        let mut longer = bytes.clone();
+        let at = longer.len() - 4;
+        longer.splice(at..at, [0u8; 16]);
+        reseal(&mut longer);
+        assert!(corrupt_what(decode(&longer)).contains("follow the last section"));
+
+        let mut future = encode(&snap());
+        future[8..12].copy_from_slice(&3u32.to_le_bytes());
+        reseal(&mut future);
+        let err = decode(&future).unwrap_err();
+        assert!(
+            matches!(err, CheckpointError::Version { got: 3, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("reads formats 1 to 2"), "{err}");
+    }
+
+    #[test]
+    fn inconsistent_streams_are_refused_as_corrupt() {
+        type Edit = fn(&mut Snapshot);
+        let cases: Vec<(&str, Edit)> = vec![
+            ("which the file lacks", |s| s.streams[0].window[3] = 99),
+            ("window has 3 frames", |s| s.streams[0].window.truncate(3)),
+            ("past its next step", |s| {
+                s.streams[0].window_base = 4;
+                s.streams[0].window.clear();
+            }),
+            ("should be step 1", |s| s.streams[0].pending[0].t = 0),
+            ("ends the episode", |s| {
+                s.streams[0].pending[1].end = StepEnd::Terminated
+            }),
+            ("not finite", |s| s.streams[0].pending[0].reward = f32::NAN),
+            ("not finite", |s| {
+                s.streams[0].pending[1].priority = Some(-1.0)
+            }),
+            ("needs position 0", |s| {
+                s.streams[0].window_base = 1;
+                s.streams[0].window.remove(0);
+            }),
+            ("4 pending steps but only 3", |s| {
+                let p = s.streams[0].pending.clone();
+                s.streams[0].pending = [p.clone(), p].concat();
+            }),
+            ("stream 11 is listed twice", |s| {
+                let st = s.streams[0].clone();
+                s.streams.push(st);
+            }),
+            ("records of stream 13 are listed twice", |s| {
+                let r = s.recent[1].clone();
+                s.recent.push(r);
+            }),
+            ("a chunk of 0 steps", |s| s.recent[0].chunks[0].steps = 0),
+        ];
+        for (want, edit) in cases {
+            let mut bad = snap();
+            edit(&mut bad);
+            let what = corrupt_what(decode(&encode(&bad)));
+            assert!(what.contains(want), "expected {want:?}, got {what:?}");
+        }
+    }
+
+    #[test]
+    fn flipped_or_cut_stream_sections_never_load_wrongly_or_panic() {
+        let good = encode(&snap());
+        let plain = encode(&Snapshot {
+            streams: Vec::new(),
+            recent: Vec::new(),
+            ..snap()
+        });
+        // The stream sections start where the file without them has its two zero counts.
+        let start = plain.len() - 4 - 16;
+        assert_eq!(good[..start], plain[..start]);
+        let end = good.len() - 4;
+        // Specific fields: the end flag, the priority flag and the window length.
+        let window_len_at = start + 8 + 32;
+        let first_pending_at = window_len_at + 4 + 4 * 8 + 4;
+        for (at, value, want) in [
+            (first_pending_at + 16, 7u8, "end flag 7"),
+            (first_pending_at + 25, 2, "priority flag 2"),
+            (window_len_at, 200, "cannot fit"),
+        ] {
+            let mut bad = good.clone();
+            bad[at] = value;
+            reseal(&mut bad);
+            let what = corrupt_what(decode(&bad));
+            assert!(
+                what.contains(want),
+                "byte {at}: expected {want:?}, got {what:?}"
+            );
+        }
+        let mut refused = 0;
+        for at in start..end {
+            for x in [0x01u8, 0x80, 0xff] {
+                let mut bad = good.clone();
+                bad[at] ^= x;
+                // Unsealed, the checksum catches what the structure does not.
+                assert!(decode(&bad).is_err(), "flip {x:#x} at {at} loaded");
+                reseal(&mut bad);
+                match decode(&bad) {
+                    Err(CheckpointError::Corrupt { .. }) => refused += 1,
+                    Err(e) => panic!("flip {x:#x} at {at}: unexpected {e}"),
+                    // A flip in an id, a reward or a fingerprint keeps the file consistent;
+                    // it must then still read back as what it says.
+                    Ok(Some(s)) => {
+                        for st in &s.streams {
+                            st.check(2).unwrap();
+                        }
+                    }
+                    Ok(None) => unreachable!(),
+                }
+            }
+        }
+        assert!(refused > 50, "only {refused} flips refused");
+        for cut in start..good.len() {
+            let mut short = good[..cut].to_vec();
+            if short.len() >= 4 {
+                reseal(&mut short);
+            }
+            assert!(
+                matches!(decode(&short), Err(CheckpointError::Corrupt { .. })),
+                "a file cut at {cut} was not refused as corrupt"
+            );
+        }
     }
 
     #[test]

@@ -154,6 +154,12 @@ pub fn render(info: &TableInfo, rates: Rates, selector: &str) -> String {
         info.restored_items as f64,
     );
     metric(
+        "restored_streams",
+        "gauge",
+        "Open streams restored from the checkpoint at start.",
+        info.restored_streams as f64,
+    );
+    metric(
         "checkpoints_total",
         "counter",
         "Checkpoints written.",

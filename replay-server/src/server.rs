@@ -103,6 +103,8 @@ pub enum ServerError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServeSummary {
     pub restored_items: u64,
+    /// Open streams restored from the checkpoint at start.
+    pub restored_streams: u64,
     pub final_checkpoint: Option<Written>,
 }
 
@@ -110,8 +112,10 @@ struct Shared {
     table: Arc<Table>,
     limits: ChunkLimits,
     checkpoint_dir: Option<PathBuf>,
-    /// One checkpoint at a time.
-    checkpointing: tokio::sync::Mutex<()>,
+    /// One checkpoint at a time; the writing thread holds it until it is done, so a
+    /// checkpoint whose caller went away (the periodic task aborted at shutdown) still
+    /// finishes before the next one starts writing the same file.
+    checkpointing: Arc<tokio::sync::Mutex<()>>,
     shutdown: watch::Receiver<bool>,
 }
 
@@ -133,19 +137,23 @@ impl Shared {
             .checkpoint_dir
             .clone()
             .ok_or(ServiceError::NoCheckpointDir)?;
-        let _one = self.checkpointing.lock().await;
+        let one = self.checkpointing.clone().lock_owned().await;
         let table = self.table.clone();
         let start = Instant::now();
-        // Its own thread at a lower CPU priority: copying and writing hundreds of MB must not
-        // take cores from inserts and samples (measured on 2 cores: 160 ms gaps in both at
-        // normal priority, against ~25 ms without a checkpoint).
+        // Its own thread, writing at a lower CPU priority: checksumming and writing hundreds
+        // of MB must not take cores from inserts and samples (measured on 2 cores: 160 ms gaps
+        // in both at normal priority, against ~25 ms without a checkpoint).
         let (tx, rx) = tokio::sync::oneshot::channel();
         std::thread::Builder::new()
             .name("replay-checkpoint".into())
             .spawn(move || {
-                lower_thread_priority();
+                let _one = one;
                 let r = (|| {
+                    // Collecting takes the table lock in short slices, so it runs at normal
+                    // priority: a deprioritised thread preempted while holding the lock
+                    // stalls every insert and sample (seen: 296 ms holds on a busy machine).
                     let (snap, locked) = table.snapshot_timed(SNAPSHOT_SLICE);
+                    lower_thread_priority();
                     let w = checkpoint::write(&dir, &snap)?;
                     table.note_checkpoint();
                     Ok::<_, CheckpointError>((w, locked))
@@ -159,7 +167,7 @@ impl Shared {
             .await
             .map_err(|_| ServiceError::Worker("the checkpoint thread died".into()))??;
         let took = start.elapsed();
-        tracing::info!(items = written.items, bytes = written.bytes, secs = took.as_secs_f64(), max_lock_ms = locked.as_secs_f64() * 1e3, path = %written.path.display(), "replay checkpoint written");
+        tracing::info!(items = written.items, streams = written.streams, bytes = written.bytes, secs = took.as_secs_f64(), max_lock_ms = locked.as_secs_f64() * 1e3, path = %written.path.display(), "replay checkpoint written");
         Ok((written, took, locked))
     }
 }
@@ -352,6 +360,8 @@ impl Replay for ReplayService {
             insert_blocked_seconds: i.insert_blocked.as_secs_f64(),
             sample_blocked_seconds: i.sample_blocked.as_secs_f64(),
             restored_items: i.restored_items,
+            restored_streams: i.restored_streams,
+            abandoned_steps: i.abandoned_steps,
             priority_max: i.priority_max,
             priority_mean: i.priority_mean,
             selector: t.selector_kind().name().to_string(),
@@ -412,6 +422,7 @@ pub async fn serve_with(
     config.validate()?;
     let table = Arc::new(Table::new(&config));
     let mut restored_items = 0;
+    let mut restored_streams = 0;
     if let (Some(dir), true) = (config.checkpoint.dir.clone(), config.checkpoint.restore) {
         let t = table.clone();
         let report = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
@@ -424,10 +435,13 @@ pub async fn serve_with(
         .map_err(|e| ServerError::Worker(e.to_string()))??;
         if let Some(r) = report {
             restored_items = r.items;
+            restored_streams = r.streams;
             tracing::info!(
                 items = r.items,
                 frames = r.frames,
                 skipped = r.skipped,
+                streams = r.streams,
+                skipped_streams = r.skipped_streams,
                 "restored replay checkpoint"
             );
         }
@@ -442,7 +456,7 @@ pub async fn serve_with(
             max_steps: config.max_chunk_steps,
         },
         checkpoint_dir: config.checkpoint.dir.clone(),
-        checkpointing: tokio::sync::Mutex::new(()),
+        checkpointing: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: shutdown_rx.clone(),
     });
 
@@ -512,6 +526,11 @@ pub async fn serve_with(
     }
     result?;
 
+    // Nothing can be acknowledged after this snapshot: `close` ran before the server stopped,
+    // and an insert that takes the table lock after it finds the table closed (`wait` checks
+    // under the lock), so no chunk is stored any more; one stored before it is in the
+    // snapshot, whether or not its ack got out. Only exact resends of stored chunks are still
+    // acknowledged, as duplicates, and they store nothing.
     let final_checkpoint = if config.checkpoint.dir.is_some() {
         match shared.checkpoint().await {
             Ok((w, _, _)) => Some(w),
@@ -525,6 +544,7 @@ pub async fn serve_with(
     };
     Ok(ServeSummary {
         restored_items,
+        restored_streams,
         final_checkpoint,
     })
 }

@@ -10,9 +10,16 @@
 //! A transition never spans two episodes, and stacks of an episode's first steps are padded
 //! with its reset frame. Steps still pending when a stream starts a new episode without
 //! ending the old one are dropped (counted as `abandoned_steps`).
+//!
+//! Open streams are part of a [`Snapshot`]: each stream's episode id, next step, frame
+//! window and pending steps, and every stream's last [`RECENT_CHUNKS`] chunk records (what
+//! recognises a resend). A server restored from a checkpoint therefore continues an actor's
+//! open episodes where the acknowledged chunks left them, and acknowledges a resend of a
+//! chunk it had stored before the restart as a duplicate: nothing acknowledged is lost, and
+//! nothing is stored twice, across a graceful restart.
 
 use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -36,9 +43,10 @@ pub const MAX_BATCH: usize = 16_384;
 /// the item map, FIFO order and selector (map entry, slot, sum-tree leaf and parent).
 const ITEM_OVERHEAD_BYTES: usize = std::mem::size_of::<Item>() + 112;
 
-/// Chunks remembered per stream to recognise resends: well above the chunks an actor keeps
-/// unacknowledged, which are the ones it may send again after a broken connection.
-const RECENT_CHUNKS: usize = 64;
+/// Chunks remembered per stream to recognise resends: above the chunks an actor keeps
+/// unacknowledged, which are the ones it may send again after a broken connection. Kept in
+/// checkpoints, so a restored server recognises resends too.
+pub const RECENT_CHUNKS: usize = 64;
 
 /// How long a snapshot holds the table's lock at once before letting inserts and samples in.
 const SNAPSHOT_HOLD: Duration = Duration::from_millis(2);
@@ -138,11 +146,12 @@ struct Stream {
 
 /// A chunk a stream had stored, kept to recognise an exact resend of it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct ChunkRecord {
-    episode_id: u64,
-    first_step: u64,
-    steps: u64,
-    fingerprint: u32,
+pub struct ChunkRecord {
+    pub episode_id: u64,
+    pub first_step: u64,
+    pub steps: u64,
+    /// [`Chunk::fingerprint`] of the chunk.
+    pub fingerprint: u32,
 }
 
 /// What the table accepted from one chunk.
@@ -182,6 +191,8 @@ pub struct TableInfo {
     pub insert_blocked: Duration,
     pub sample_blocked: Duration,
     pub restored_items: u64,
+    /// Open streams restored from the checkpoint at start.
+    pub restored_streams: u64,
     pub priority_max: f64,
     pub priority_mean: f64,
     pub checkpoints_total: u64,
@@ -208,8 +219,109 @@ pub struct Snapshot {
     pub next_key: u64,
     pub counts: RateLimiterCounts,
     pub max_priority: f64,
+    /// Every frame an item or an open stream's window refers to.
     pub frames: Vec<(u64, Bytes)>,
     pub items: Vec<SnapshotItem>,
+    /// Open episodes, by stream id.
+    pub streams: Vec<SnapshotStream>,
+    /// The chunks each stream stored last (open episode or not), to recognise resends.
+    pub recent: Vec<SnapshotRecent>,
+}
+
+/// An open episode of one stream, as a snapshot holds it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SnapshotStream {
+    pub stream_id: u64,
+    pub episode_id: u64,
+    /// The step the stream's next chunk must start at.
+    pub next_step: u64,
+    /// Position of `window[0]`; position 0 is the reset frame, position p+1 the frame after
+    /// step p.
+    pub window_base: u64,
+    /// Frame ids of positions `window_base..=next_step`; each holds one frame reference.
+    pub window: Vec<u64>,
+    /// Steps whose n-step return is not determined yet, oldest first, ending at
+    /// `next_step - 1`.
+    pub pending: Vec<SnapshotPending>,
+}
+
+/// A step an open stream holds back for its n-step return.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SnapshotPending {
+    pub t: u64,
+    pub action: u32,
+    pub reward: f32,
+    pub end: StepEnd,
+    pub policy_version: u64,
+    pub priority: Option<f32>,
+}
+
+/// The last chunks one stream stored, oldest first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SnapshotRecent {
+    pub stream_id: u64,
+    pub chunks: Vec<ChunkRecord>,
+}
+
+impl SnapshotStream {
+    /// Checks what an open stream of a table with stacks of `stack` frames always satisfies
+    /// (frame references aside): a window covering positions `window_base..=next_step` and
+    /// every position a pending step's stacks need, and pending steps that are consecutive,
+    /// end at `next_step - 1`, do not end the episode and carry finite values. Says what is
+    /// wrong otherwise.
+    pub fn check(&self, stack: usize) -> Result<(), String> {
+        let id = self.stream_id;
+        if self.window_base > self.next_step {
+            return Err(format!(
+                "stream {id}'s window starts at position {} past its next step {}",
+                self.window_base, self.next_step
+            ));
+        }
+        let want = self.next_step - self.window_base + 1;
+        if self.window.len() as u64 != want {
+            return Err(format!(
+                "stream {id}'s window has {} frames but positions {}..={} need {want}",
+                self.window.len(),
+                self.window_base,
+                self.next_step
+            ));
+        }
+        let n = self.pending.len() as u64;
+        if n > self.next_step {
+            return Err(format!(
+                "stream {id} holds {n} pending steps but only {} steps were sent",
+                self.next_step
+            ));
+        }
+        for (i, p) in self.pending.iter().enumerate() {
+            let t = self.next_step - n + i as u64;
+            if p.t != t {
+                return Err(format!(
+                    "stream {id}'s pending step {i} is step {} but should be step {t}",
+                    p.t
+                ));
+            }
+            if p.end.ends_episode() {
+                return Err(format!(
+                    "stream {id}'s pending step {t} ends the episode of an open stream"
+                ));
+            }
+            if !p.reward.is_finite() || p.priority.is_some_and(|v| !v.is_finite() || v < 0.0) {
+                return Err(format!(
+                    "stream {id}'s pending step {t} has a reward or priority that is not finite"
+                ));
+            }
+        }
+        let first = self.pending.first().map_or(self.next_step, |p| p.t);
+        let need = (first + 1).saturating_sub(stack as u64);
+        if self.window_base > need {
+            return Err(format!(
+                "stream {id}'s window starts at position {} but step {first} needs position {need}",
+                self.window_base
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -230,6 +342,11 @@ pub struct RestoreReport {
     pub frames: u64,
     /// Items dropped because they referenced frames the snapshot lacks or did not fit.
     pub skipped: u64,
+    /// Open streams restored: their next chunks continue them.
+    pub streams: u64,
+    /// Streams dropped because they were inconsistent or referenced frames the snapshot
+    /// lacks (their continuations are then refused as unknown, so actors restart them).
+    pub skipped_streams: u64,
 }
 
 #[derive(Debug, Default)]
@@ -242,6 +359,7 @@ struct Stats {
     insert_blocked: Duration,
     sample_blocked: Duration,
     restored_items: u64,
+    restored_streams: u64,
     checkpoints_total: u64,
     inserts_waiting: u64,
     samples_waiting: u64,
@@ -284,6 +402,9 @@ pub struct Table {
     insert_cv: Condvar,
     sample_cv: Condvar,
     closed: AtomicBool,
+    /// Packed frame bytes per transition of the last sampled batch: sizes the next batch's
+    /// buffer so it is allocated once.
+    packed_per_transition: AtomicUsize,
 }
 
 enum Waiter {
@@ -323,7 +444,15 @@ impl Table {
             insert_cv: Condvar::new(),
             sample_cv: Condvar::new(),
             closed: AtomicBool::new(false),
+            packed_per_transition: AtomicUsize::new(0),
         }
+    }
+
+    /// Capacity for a batch's packed frames: the last batch's size per transition, a little
+    /// over (a buffer that must grow copies everything so far).
+    fn packed_hint(&self, batch_size: usize) -> usize {
+        let per = self.packed_per_transition.load(Ordering::Relaxed);
+        (batch_size * per).saturating_add(batch_size * per / 8)
     }
 
     pub fn shape(&self) -> ObsShape {
@@ -540,6 +669,12 @@ impl Table {
         out.next_obs_frames.reserve(batch_size * stack);
         let mut dedup: IdMap<u32> =
             crate::ids::map_with_capacity(batch_size * (stack + self.settings.n_step));
+        // Distinct frames are copied out under the lock into one buffer, which then goes out
+        // as a single bytes field: cheaper than a reference-counted handle per frame, whose
+        // counts sit in a different cache line for every chunk the frames came from.
+        let mut packed: Vec<u8> = Vec::with_capacity(self.packed_hint(batch_size));
+        out.frame_ends
+            .reserve(batch_size * (stack + self.settings.n_step));
         let mut raw_weights = Vec::with_capacity(batch_size);
         let prioritized = self.settings.selector == SelectorKind::Prioritized;
 
@@ -561,8 +696,7 @@ impl Table {
                         let data = s.frames.get(id).ok_or_else(|| {
                             TableError::Internal(format!("item {} lost frame {id}", pick.key))
                         })?;
-                        let i = out.frames.len() as u32;
-                        out.frames.push(data.clone());
+                        let i = out.push_frame(data, &mut packed);
                         dedup.insert(id, i);
                         i
                     }
@@ -594,6 +728,9 @@ impl Table {
         }
         drop(g);
         self.insert_cv.notify_all();
+        self.packed_per_transition
+            .store(packed.len() / batch_size + 1, Ordering::Relaxed);
+        out.frame_data = packed.into();
         let max = raw_weights.iter().copied().fold(0.0f64, f64::max);
         out.weights = raw_weights
             .iter()
@@ -674,6 +811,7 @@ impl Table {
             insert_blocked: g.stats.insert_blocked,
             sample_blocked: g.stats.sample_blocked,
             restored_items: g.stats.restored_items,
+            restored_streams: g.stats.restored_streams,
             priority_max: g.max_priority,
             priority_mean: if size == 0 {
                 0.0
@@ -694,6 +832,13 @@ impl Table {
     /// items or about [`SNAPSHOT_HOLD`] at a time so inserts and samples go on in between.
     /// Items are those with keys below the next key at the start; ones removed meanwhile are
     /// left out.
+    ///
+    /// Open streams, their window frames and the recent chunk records are copied at that same
+    /// start, under the one lock hold that reads the next key (per stream a few ids, `Bytes`
+    /// handles and up to [`RECENT_CHUNKS`] records). That makes the snapshot consistent: a step pending in a
+    /// stream at the start became, if at all, an item with a key at or above the snapshot's
+    /// next key, which is left out, so after a restore every acknowledged step is either an
+    /// item or pending again, never both and never neither.
     pub fn snapshot(&self, slice: usize) -> Snapshot {
         self.snapshot_timed(slice).0
     }
@@ -702,28 +847,44 @@ impl Table {
     /// checkpoint delays an insert or a sample by.
     pub fn snapshot_timed(&self, slice: usize) -> (Snapshot, Duration) {
         let slice = slice.max(1) as u64;
-        let mut longest = Duration::ZERO;
-        let (end_key, counts, max_priority, n_items, n_frames) = {
+        let (end_key, counts, max_priority, n_items, n_frames, open, first) = {
             let g = self.lock();
-            (
+            let held = Instant::now();
+            let out = (
                 g.next_key,
                 g.limiter.counts(),
                 g.max_priority,
                 g.items.len(),
                 g.frames.len(),
-            )
+                g.open_streams(),
+                held.elapsed(),
+            );
+            drop(g);
+            out
         };
+        let mut longest = first;
         let mut snap = Snapshot {
             shape: Some(self.settings.shape),
             next_key: end_key,
             counts,
             max_priority,
+            streams: open.streams,
+            recent: open.recent,
             ..Default::default()
         };
+        snap.streams.sort_unstable_by_key(|s| s.stream_id);
+        snap.recent.sort_unstable_by_key(|r| r.stream_id);
         // Grown here rather than while holding the lock: rehashing a set of a million ids or
         // moving a vector of them takes milliseconds.
         let mut seen = crate::ids::set_with_capacity(n_frames + n_frames / 4);
         snap.frames.reserve(n_frames + n_frames / 4);
+        // Window frames as they were at the start: a window may have moved on since, and the
+        // frames it let go of may be gone from the store.
+        for (id, data) in open.window_frames {
+            if seen.insert(id) {
+                snap.frames.push((id, data));
+            }
+        }
         snap.items.reserve(n_items + n_items / 4);
         let mut cursor = 0u64;
         // The most frames one hold can add.
@@ -774,7 +935,12 @@ impl Table {
     }
 
     /// Loads a snapshot into this (empty) table. Items whose frames are missing are skipped;
-    /// beyond capacity or budget the oldest are evicted as usual.
+    /// beyond capacity or budget the oldest are evicted as usual. Open streams are restored
+    /// with their windows (each window id holds one frame reference, as in a live stream) and
+    /// pending steps, so their next chunks continue them. A stream that fails
+    /// [`SnapshotStream::check`] or lacks a frame is skipped: its continuation is refused as
+    /// unknown (so the actor restarts it), while its chunk records are kept, so a resend of a
+    /// chunk whose items were restored is still acknowledged rather than stored twice.
     pub fn restore(&self, snap: Snapshot) -> Result<RestoreReport, TableError> {
         if let Some(shape) = snap.shape
             && shape != self.settings.shape
@@ -787,7 +953,7 @@ impl Table {
             });
         }
         let mut g = self.lock();
-        if !g.items.is_empty() || !g.streams.is_empty() {
+        if !g.items.is_empty() || !g.streams.is_empty() || !g.recent.is_empty() {
             return Err(TableError::Internal("restore needs an empty table".into()));
         }
         let s = &mut *g;
@@ -835,6 +1001,58 @@ impl Table {
             );
             restored += 1;
         }
+        let mut streams = 0u64;
+        let mut skipped_streams = 0u64;
+        for st in snap.streams {
+            let ok = st.check(stack).is_ok()
+                && !s.streams.contains_key(&st.stream_id)
+                && st.window.iter().all(|&id| s.frames.contains(id));
+            if !ok {
+                tracing::warn!(
+                    stream = st.stream_id,
+                    "checkpoint stream is inconsistent; not restored"
+                );
+                skipped_streams += 1;
+                continue;
+            }
+            for &id in &st.window {
+                s.frames.retain(id);
+            }
+            s.streams.insert(
+                st.stream_id,
+                Stream {
+                    episode_id: st.episode_id,
+                    next_step: st.next_step,
+                    window: st.window.into(),
+                    window_base: st.window_base,
+                    pending: st
+                        .pending
+                        .into_iter()
+                        .map(|p| Pending {
+                            t: p.t,
+                            action: p.action,
+                            reward: p.reward,
+                            end: p.end,
+                            policy_version: p.policy_version,
+                            priority: p.priority,
+                        })
+                        .collect(),
+                },
+            );
+            streams += 1;
+        }
+        for r in snap.recent {
+            let keep = r.chunks.len().saturating_sub(RECENT_CHUNKS);
+            let records: VecDeque<ChunkRecord> = r
+                .chunks
+                .into_iter()
+                .skip(keep)
+                .filter(|c| c.steps > 0)
+                .collect();
+            if !records.is_empty() {
+                s.recent.insert(r.stream_id, records);
+            }
+        }
         s.frames.drop_unreferenced();
         s.next_key = snap.next_key.max(max_key.map_or(0, |k| k + 1));
         if snap.max_priority.is_finite() && snap.max_priority > 0.0 {
@@ -848,17 +1066,77 @@ impl Table {
         s.evict(&self.settings);
         let evicted = (before - s.items.len()) as u64;
         s.stats.restored_items = restored - evicted;
+        s.stats.restored_streams = streams;
         Ok(RestoreReport {
             items: restored - evicted,
             frames: n_frames,
             skipped: skipped + evicted,
+            streams,
+            skipped_streams,
         })
     }
+}
+
+/// The stream part of a snapshot, copied in one lock hold.
+struct OpenStreams {
+    streams: Vec<SnapshotStream>,
+    recent: Vec<SnapshotRecent>,
+    /// The frames of the streams' windows.
+    window_frames: Vec<(u64, Bytes)>,
 }
 
 impl State {
     fn bytes(&self) -> usize {
         self.frames.bytes() + self.item_bytes
+    }
+
+    /// Copies the open streams, their window frames and every stream's chunk records.
+    fn open_streams(&self) -> OpenStreams {
+        let mut window_frames = Vec::new();
+        let streams = self
+            .streams
+            .iter()
+            .map(|(&stream_id, st)| {
+                for &id in &st.window {
+                    if let Some(data) = self.frames.get(id) {
+                        window_frames.push((id, data.clone()));
+                    }
+                }
+                SnapshotStream {
+                    stream_id,
+                    episode_id: st.episode_id,
+                    next_step: st.next_step,
+                    window_base: st.window_base,
+                    window: st.window.iter().copied().collect(),
+                    pending: st
+                        .pending
+                        .iter()
+                        .map(|p| SnapshotPending {
+                            t: p.t,
+                            action: p.action,
+                            reward: p.reward,
+                            end: p.end,
+                            policy_version: p.policy_version,
+                            priority: p.priority,
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let recent = self
+            .recent
+            .iter()
+            .filter(|(_, r)| !r.is_empty())
+            .map(|(&stream_id, r)| SnapshotRecent {
+                stream_id,
+                chunks: r.iter().copied().collect(),
+            })
+            .collect();
+        OpenStreams {
+            streams,
+            recent,
+            window_frames,
+        }
     }
 
     /// The ack of an exact resend of a recently stored chunk, counted; `None` for any other

@@ -16,9 +16,11 @@ Install (own venv, git-ignored; Python 3.11, Linux x86_64 wheels from PyPI):
     python3 -m venv .peer-venv-reverb
     .peer-venv-reverb/bin/pip install "dm-reverb==0.14.0" "tensorflow-cpu==2.15.0" "numpy<2"
 
-Run:
+Run (the frames file holds the game frames the Rust bench's actors send, so both serve the
+same items):
 
-    .peer-venv-reverb/bin/python scripts/bench/reverb_peer.py [--seconds 10] [--inserters 2]
+    target/release/warpzone bench replay --frames-out /tmp/frames.u8 --json
+    .peer-venv-reverb/bin/python scripts/bench/reverb_peer.py --frames /tmp/frames.u8 [--seconds 10] [--inserters 2]
 """
 
 import argparse
@@ -64,11 +66,22 @@ def frames(seed: int, n: int = 256):
     return out
 
 
-def inserter(address: str, seed: int, stop, count):
+def load_frames(path: str, seed: int, inserters: int, n: int = 256):
+    """A stretch of n consecutive frames of the file `warpzone bench replay --frames-out`
+    wrote (the same game frames its actors send), each inserter starting at its own place."""
+    data = np.fromfile(path, dtype=np.uint8)
+    if data.size == 0 or data.size % (H * W) != 0:
+        raise SystemExit(f"{path}: expected raw {H}x{W} uint8 frames, got {data.size} bytes")
+    pool = data.reshape(-1, H, W)
+    base = (seed - 1) * len(pool) // max(inserters, 1)
+    return [pool[(base + i) % len(pool)] for i in range(n)]
+
+
+def inserter(address: str, seed: int, stop, count, frames_path, inserters):
     import reverb
 
     client = reverb.Client(address)
-    fs = frames(seed)
+    fs = load_frames(frames_path, seed, inserters) if frames_path else frames(seed)
     rng = np.random.default_rng(seed)
     n = 0
     with client.trajectory_writer(num_keep_alive_refs=1) as w:
@@ -105,7 +118,11 @@ def main():
     ap.add_argument("--inserters", type=int, default=2)
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--capacity", type=int, default=200_000)
+    ap.add_argument("--frames", help="raw 84x84 uint8 frames to insert, as written by "
+                    "`warpzone bench replay --frames-out FILE` (default: synthetic frames)")
     args = ap.parse_args()
+    if args.frames:
+        load_frames(args.frames, 1, args.inserters)  # fail early on a bad file
 
     import reverb
     import tensorflow as tf
@@ -131,7 +148,7 @@ def main():
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
     count = ctx.Value("q", 0)
-    procs = [ctx.Process(target=inserter, args=(address, 1 + i, stop, count)) for i in range(args.inserters)]
+    procs = [ctx.Process(target=inserter, args=(address, 1 + i, stop, count, args.frames, args.inserters)) for i in range(args.inserters)]
     for p in procs:
         p.start()
 
@@ -162,6 +179,7 @@ def main():
         "actors": args.inserters,
         "batch_size": args.batch,
         "size": size,
+        "frames": args.frames or "synthetic (own generator)",
     }))
 
 
