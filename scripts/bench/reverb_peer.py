@@ -9,7 +9,8 @@ and prints the same JSON keys as the Rust bench:
     {"inserts_per_s": .., "samples_per_s": .., "bytes_per_transition": .., ...}
 
 Counting: an insert is one item (one transition); a sample is one transition delivered, so a
-batch of 256 counts 256.
+batch of 256 counts 256. After each batch the learner sends new priorities for its keys, as
+the Rust bench's learner does (`--no-priority-updates` leaves that out).
 
 Install (own venv, git-ignored; Python 3.11, Linux x86_64 wheels from PyPI):
 
@@ -120,6 +121,8 @@ def main():
     ap.add_argument("--capacity", type=int, default=200_000)
     ap.add_argument("--frames", help="raw 84x84 uint8 frames to insert, as written by "
                     "`warpzone bench replay --frames-out FILE` (default: synthetic frames)")
+    ap.add_argument("--no-priority-updates", action="store_true",
+                    help="sample only, without sending priorities back after each batch")
     args = ap.parse_args()
     if args.frames:
         load_frames(args.frames, 1, args.inserters)  # fail early on a bad file
@@ -157,12 +160,20 @@ def main():
     ).batch(args.batch).prefetch(4)
     it = iter(ds)
     next(it)  # warm-up: waits for MinSize
+    learner = reverb.Client(address)
+    prio_rng = np.random.default_rng(99)
     c0 = count.value
     t0 = time.perf_counter()
     sampled = 0
     while time.perf_counter() - t0 < args.seconds:
         b = next(it)
         sampled += int(b.data["action"].shape[0])
+        if not args.no_priority_updates:
+            # A prioritised learner sends new priorities for every batch, as the Rust
+            # bench's learner does.
+            keys = b.info.key.numpy()
+            learner.mutate_priorities("replay", updates=dict(zip(
+                (int(k) for k in keys), (0.1 + prio_rng.random(len(keys))).tolist())))
     dt = time.perf_counter() - t0
     c1 = count.value
     size = reverb.Client(address).server_info()["replay"].current_size
