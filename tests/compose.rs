@@ -331,6 +331,12 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
         restored_items >= held.min(20_000),
         "restored {restored_items} items, but the server held {held} before the restart"
     );
+    // The actors' episodes in progress came back too, so they go on without restarting.
+    let restored_streams = num(&restored, &["replay", "restored_streams"]).unwrap_or(0);
+    assert!(
+        restored_streams > 0,
+        "the restarted server restored no open streams: {restored}"
+    );
     eprintln!("compose: replay server restarted: {restored}");
     // Actors reconnect and stream again.
     let inserts = num(&restored, &["replay", "inserts_total"]);

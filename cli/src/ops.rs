@@ -107,6 +107,8 @@ pub fn status(a: &StatusArgs) -> Result<()> {
                         "samples_total": i.samples_total,
                         "open_streams": i.open_streams,
                         "restored_items": i.restored_items,
+                        "restored_streams": i.restored_streams,
+                        "abandoned_steps": i.abandoned_steps,
                         "checkpoints_total": i.checkpoints_total,
                     }),
                 );
@@ -128,14 +130,15 @@ pub fn status(a: &StatusArgs) -> Result<()> {
         } else {
             match &replay {
                 Ok(i) => println!(
-                    "replay  {}: {} / {} transitions, {} inserted, {} sampled, {} open streams, {} restored",
+                    "replay  {}: {} / {} transitions, {} inserted, {} sampled, {} open streams, {} transitions and {} streams restored",
                     a.replay_addr,
                     i.size,
                     i.capacity,
                     i.inserts_total,
                     i.samples_total,
                     i.open_streams,
-                    i.restored_items
+                    i.restored_items,
+                    i.restored_streams
                 ),
                 Err(e) => println!("replay  {}: {e:#}", a.replay_addr),
             }
