@@ -574,6 +574,15 @@ fn samples_per_insert_holds_inserts_back_until_samples_come() {
     assert!(sampled >= 30);
 }
 
+/// A fresh table that stored `chunks`.
+fn table_fed(config: &ReplayConfig, chunks: &[Chunk]) -> Table {
+    let t = Table::new(config);
+    for c in chunks {
+        t.insert(c.clone(), &AtomicBool::new(false)).unwrap();
+    }
+    t
+}
+
 /// Chunks of three streams, split at a checkpoint: two episodes mid-way (one with initial
 /// priorities), one that ended before it.
 fn split_streams() -> (Vec<Chunk>, Vec<Chunk>) {
@@ -668,10 +677,7 @@ fn without_its_streams_a_restored_table_refuses_their_continuations() {
     let config = cfg(3, 3);
     let never = AtomicBool::new(false);
     let (before, after) = split_streams();
-    let first = Table::new(&config);
-    for c in &before {
-        first.insert(c.clone(), &never).unwrap();
-    }
+    let first = table_fed(&config, &before);
     let mut snap = first.snapshot(1000);
     snap.streams.clear();
     snap.recent.clear();
@@ -698,10 +704,7 @@ fn a_restored_stream_missing_a_frame_is_skipped_but_its_records_kept() {
     let config = cfg(3, 3);
     let never = AtomicBool::new(false);
     let (before, after) = split_streams();
-    let first = Table::new(&config);
-    for c in &before {
-        first.insert(c.clone(), &never).unwrap();
-    }
+    let first = table_fed(&config, &before);
     let mut snap = first.snapshot(1000);
     let victim = snap.streams[0].stream_id;
     let last = *snap.streams[0].window.last().unwrap();

@@ -52,8 +52,8 @@ pub struct BenchOptions {
     /// and report how long it held inserts and samples up.
     pub checkpoint_stall: bool,
     /// Frames the actors send, shared by all of them, each actor starting at its own place
-    /// and walking forward as a game does. `None` makes [`synthetic_frame`]s per actor. The
-    /// CLI records game frames from the emulator here.
+    /// and walking forward as a game does. `None` (or an empty pool) sends 1,024
+    /// [`synthetic_frame`]s. The CLI records game frames from the emulator here.
     #[serde(skip)]
     pub frame_pool: Option<FramePool>,
 }
@@ -290,45 +290,31 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
 
     let deadline = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let probe = Arc::new(GapProbe::default());
+    let pool = opts
+        .frame_pool
+        .clone()
+        .filter(|p| !p.frames.is_empty())
+        .unwrap_or_else(|| FramePool::synthetic(1024));
+    anyhow::ensure!(
+        pool.frames.iter().all(|f| f.len() == shape.frame_len()),
+        "bench frames must be {}x{} bytes each",
+        shape.height,
+        shape.width
+    );
     let mut actors = Vec::new();
     for a in 0..opts.actors {
         let addr = addr.clone();
         let stop = deadline.clone();
         let probe = probe.clone();
         let chunk_steps = opts.chunk_steps.max(1);
-        // Each actor starts its walk through a shared recorded pool at its own place; a
-        // synthetic pool is made per actor, from its own stretch of the level.
-        let (pool, base) = match &opts.frame_pool {
-            Some(p) if !p.frames.is_empty() => {
-                (p.frames.clone(), a * p.frames.len() / opts.actors.max(1))
-            }
-            _ => (
-                Arc::new(
-                    (0..512u64)
-                        .map(|i| {
-                            synthetic_frame(
-                                84,
-                                84,
-                                i * 3 + a as u64 * 5000,
-                                30 + (i as usize * 7) % 40,
-                            )
-                        })
-                        .collect::<Vec<_>>(),
-                ),
-                0,
-            ),
-        };
-        anyhow::ensure!(
-            pool.iter().all(|f| f.len() == shape.frame_len()),
-            "bench frames must be {}x{} bytes each",
-            shape.height,
-            shape.width
-        );
+        // Each actor starts its walk through the shared pool at its own place.
+        let frames = pool.frames.clone();
+        let base = a * frames.len() / opts.actors.max(1);
         actors.push(tokio::spawn(async move {
             let client = ReplayClient::connect(&addr).await?;
             let mut ins = client.insert_stream(8).await?;
             let mut rng = Rng::new(a as u64 + 1);
-            let frame = |x: u64| pool[(base + x as usize) % pool.len()].as_slice();
+            let frame = |x: u64| frames[(base + x as usize) % frames.len()].as_slice();
             let (mut raw, mut packed) = (0u64, 0u64);
             let mut episode = 0u64;
             let mut last_send = Instant::now();
@@ -446,10 +432,7 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         sample_blocked_s: end_info.sample_blocked_seconds - start_info.sample_blocked_seconds,
         samples_per_insert: opts.samples_per_insert,
         recycle: opts.recycle,
-        frames: opts
-            .frame_pool
-            .as_ref()
-            .map_or_else(|| "synthetic".into(), |p| p.kind.clone()),
+        frames: pool.kind.clone(),
         checkpoint,
     })
 }

@@ -122,16 +122,6 @@ struct Item {
     times_sampled: u32,
 }
 
-#[derive(Debug)]
-struct Pending {
-    t: u64,
-    action: u32,
-    reward: f32,
-    end: StepEnd,
-    policy_version: u64,
-    priority: Option<f32>,
-}
-
 /// An open episode of one env stream.
 #[derive(Debug)]
 struct Stream {
@@ -141,7 +131,7 @@ struct Stream {
     /// the frame after step p. Each id here holds one reference.
     window: VecDeque<u64>,
     window_base: u64,
-    pending: VecDeque<Pending>,
+    pending: VecDeque<SnapshotPending>,
 }
 
 /// A chunk a stream had stored, kept to recognise an exact resend of it.
@@ -245,7 +235,7 @@ pub struct SnapshotStream {
     pub pending: Vec<SnapshotPending>,
 }
 
-/// A step an open stream holds back for its n-step return.
+/// A step an open stream holds back for its n-step return (in the table and in snapshots).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SnapshotPending {
     pub t: u64,
@@ -1025,18 +1015,7 @@ impl Table {
                     next_step: st.next_step,
                     window: st.window.into(),
                     window_base: st.window_base,
-                    pending: st
-                        .pending
-                        .into_iter()
-                        .map(|p| Pending {
-                            t: p.t,
-                            action: p.action,
-                            reward: p.reward,
-                            end: p.end,
-                            policy_version: p.policy_version,
-                            priority: p.priority,
-                        })
-                        .collect(),
+                    pending: st.pending.into(),
                 },
             );
             streams += 1;
@@ -1108,18 +1087,7 @@ impl State {
                     next_step: st.next_step,
                     window_base: st.window_base,
                     window: st.window.iter().copied().collect(),
-                    pending: st
-                        .pending
-                        .iter()
-                        .map(|p| SnapshotPending {
-                            t: p.t,
-                            action: p.action,
-                            reward: p.reward,
-                            end: p.end,
-                            policy_version: p.policy_version,
-                            priority: p.priority,
-                        })
-                        .collect(),
+                    pending: st.pending.iter().copied().collect(),
                 }
             })
             .collect();
@@ -1223,7 +1191,7 @@ impl State {
         for i in 0..chunk.len() {
             let id = self.frames.push(chunk.frames[i].clone());
             stream.window.push_back(id);
-            stream.pending.push_back(Pending {
+            stream.pending.push_back(SnapshotPending {
                 t: stream.next_step,
                 action: chunk.actions[i],
                 reward: chunk.rewards[i],
