@@ -221,8 +221,12 @@ impl CompressedBatch {
 
 impl CompressedBatch {
     /// Fills the stacks of transitions `lo..hi` into `obs` / `next_obs` (their rows only).
-    /// Each distinct frame is decompressed once, into the first place it appears; its other
-    /// appearances copy that place.
+    ///
+    /// Transition by transition, each distinct frame is decompressed once into a small scratch
+    /// ring that stays in L1, then streamed to every stack slot that shows it. Decompressing
+    /// straight into a 14 MB batch made every output cache line a read-for-ownership miss
+    /// (1.8x the time of decompressing into hot memory); the stacks are written once and only
+    /// read by the learner later, so on x86_64 they are written with non-temporal stores.
     fn decode_rows(
         &self,
         lo: usize,
@@ -232,46 +236,162 @@ impl CompressedBatch {
         next_obs: &mut [u8],
     ) -> Result<(), BatchError> {
         let fl = shape.frame_len();
-        let range = lo * shape.stack..hi * shape.stack;
-        // Where each distinct frame was first decompressed: (in next_obs?, offset). Indices
-        // were checked against `frames` by the caller.
+        let st = shape.stack;
+        // Recently decompressed frames: a frame's stacks are next to each other, so a ring of
+        // two stacks' worth catches every repeat within a transition and between neighbours.
+        let ring_len = 2 * st;
+        let stride = fl;
+        let mut ring = vec![0u8; ring_len * stride];
+        let mut ring_ids = vec![u32::MAX; ring_len];
+        let mut next_slot = 0usize;
+        // Where each distinct frame was first written: (in next_obs?, offset), for repeats
+        // that have left the ring.
         let mut first: Vec<Option<(bool, usize)>> = vec![None; self.frame_ends.len()];
-        for (pos, &fi) in self.obs_frames[range.clone()].iter().enumerate() {
-            let dst = pos * fl;
-            match first[fi as usize] {
-                Some((_, src)) => obs.copy_within(src..src + fl, dst),
-                None => {
-                    frames::decompress_into(self.frame(fi as usize), &mut obs[dst..dst + fl])
-                        .map_err(|source| BatchError::Frame {
-                            index: fi as usize,
-                            source,
-                        })?;
-                    first[fi as usize] = Some((false, dst));
+        for t in lo..hi {
+            for (is_next, frames) in [(false, &self.obs_frames), (true, &self.next_obs_frames)] {
+                for k in 0..st {
+                    let fi = frames[t * st + k];
+                    let dst = ((t - lo) * st + k) * fl;
+                    if let Some(r) = ring_ids.iter().position(|&id| id == fi) {
+                        let src = &ring[r * stride..r * stride + fl];
+                        let out = if is_next { &mut *next_obs } else { &mut *obs };
+                        stream_copy(&mut out[dst..dst + fl], src);
+                        continue;
+                    }
+                    if let Some((from_next, src)) = first[fi as usize] {
+                        // Rare (a frame shared by transitions far apart in the batch).
+                        let r = next_slot;
+                        next_slot = (next_slot + 1) % ring_len;
+                        let from = if from_next { &*next_obs } else { &*obs };
+                        ring[r * stride..r * stride + fl].copy_from_slice(&from[src..src + fl]);
+                        ring_ids[r] = fi;
+                        let out = if is_next { &mut *next_obs } else { &mut *obs };
+                        stream_copy(&mut out[dst..dst + fl], &ring[r * stride..r * stride + fl]);
+                        continue;
+                    }
+                    let r = next_slot;
+                    next_slot = (next_slot + 1) % ring_len;
+                    ring_ids[r] = u32::MAX;
+                    frames::decompress_into(
+                        self.frame(fi as usize),
+                        &mut ring[r * stride..r * stride + fl],
+                    )
+                    .map_err(|source| BatchError::Frame {
+                        index: fi as usize,
+                        source,
+                    })?;
+                    ring_ids[r] = fi;
+                    let out = if is_next { &mut *next_obs } else { &mut *obs };
+                    stream_copy(&mut out[dst..dst + fl], &ring[r * stride..r * stride + fl]);
+                    first[fi as usize] = Some((is_next, dst));
                 }
             }
         }
-        for (pos, &fi) in self.next_obs_frames[range].iter().enumerate() {
-            let dst = pos * fl;
-            match first[fi as usize] {
-                Some((false, src)) => next_obs[dst..dst + fl].copy_from_slice(&obs[src..src + fl]),
-                Some((true, src)) => next_obs.copy_within(src..src + fl, dst),
-                None => {
-                    frames::decompress_into(self.frame(fi as usize), &mut next_obs[dst..dst + fl])
-                        .map_err(|source| BatchError::Frame {
-                            index: fi as usize,
-                            source,
-                        })?;
-                    first[fi as usize] = Some((true, dst));
-                }
-            }
-        }
+        stream_fence();
         Ok(())
     }
+}
+
+/// Copies `src` into `dst` (same length), bypassing the cache where the CPU can.
+#[inline]
+fn stream_copy(dst: &mut [u8], src: &[u8]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_stream_si128};
+        let n = dst.len().min(src.len());
+        let head = dst.as_ptr().align_offset(16).min(n);
+        dst[..head].copy_from_slice(&src[..head]);
+        let body = (n - head) / 16;
+        // SAFETY: every 16-byte access is within `dst[head..head + body * 16]` (aligned to 16
+        // by `head`) and `src[head..head + body * 16]`; SSE2 is part of x86_64.
+        unsafe {
+            let d = dst.as_mut_ptr().add(head) as *mut __m128i;
+            let s = src.as_ptr().add(head) as *const __m128i;
+            for i in 0..body {
+                _mm_stream_si128(d.add(i), _mm_loadu_si128(s.add(i)));
+            }
+        }
+        let tail = head + body * 16;
+        dst[tail..n].copy_from_slice(&src[tail..n]);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    dst.copy_from_slice(src);
+}
+
+/// Orders the non-temporal stores of [`stream_copy`] before the batch is handed on.
+#[inline]
+fn stream_fence() {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: sfence has no preconditions; SSE is part of x86_64.
+    unsafe {
+        std::arch::x86_64::_mm_sfence()
+    };
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decode_matches_a_naive_rebuild_whatever_frames_repeat() {
+        // Frames reused within a transition, by neighbours, and far apart (out of the
+        // decoder's ring), in batches above and below the two-thread split.
+        let shape = ObsShape {
+            stack: 4,
+            height: 6,
+            width: 7,
+        };
+        let fl = shape.frame_len();
+        let mut rng = crate::rng::Rng::new(3);
+        let raw: Vec<Vec<u8>> = (0..40)
+            .map(|_| (0..fl).map(|_| rng.below(4) as u8 * 60).collect())
+            .collect();
+        for n in [1usize, 5, 63, 64, 150] {
+            let mut b = CompressedBatch {
+                shape: Some(shape),
+                ..Default::default()
+            };
+            let mut packed = Vec::new();
+            for f in &raw {
+                b.push_frame(&frames::compress_image(f, shape.width), &mut packed);
+            }
+            b.frame_data = packed.into();
+            for t in 0..n {
+                let base = rng.below(raw.len() - 8) as u32;
+                for k in 0..4u32 {
+                    // Sometimes a padded stack (a frame repeated), sometimes any frame.
+                    let pick = |rng: &mut crate::rng::Rng, j: u32| match rng.below(5) {
+                        0 => rng.below(raw.len()) as u32,
+                        1 => base,
+                        _ => base + j,
+                    };
+                    let o = pick(&mut rng, k);
+                    let x = pick(&mut rng, k + 3);
+                    b.obs_frames.push(o);
+                    b.next_obs_frames.push(x);
+                }
+                b.keys.push(t as u64);
+                b.actions.push(0);
+                b.returns.push(0.0);
+                b.discounts.push(1.0);
+                b.weights.push(1.0);
+                b.policy_versions.push(0);
+            }
+            // Reused buffers holding something else must be overwritten everywhere.
+            let s = b
+                .decode_reusing(vec![0xEE; 3 * n * 4 * fl], vec![0x11; n])
+                .unwrap();
+            let naive = |idx: &[u32]| -> Vec<u8> {
+                idx.iter().flat_map(|&i| raw[i as usize].clone()).collect()
+            };
+            assert_eq!(s.obs, naive(&b.obs_frames), "obs, batch of {n}");
+            assert_eq!(
+                s.next_obs,
+                naive(&b.next_obs_frames),
+                "next_obs, batch of {n}"
+            );
+        }
+    }
 
     #[test]
     fn decode_rebuilds_stacks_and_rejects_bad_indices() {

@@ -169,13 +169,26 @@ impl Drop for TempDir {
     }
 }
 
-/// Runs the benchmark on its own multi-threaded runtime.
+/// Runs the benchmark with its parts apart, as they are deployed: the server on a runtime of
+/// its own, each actor on a thread of its own (as its own process would be; Reverb's
+/// inserters are processes), and the learner on another runtime.
+///
+/// Why not one runtime for all: the actors' per-step work (compressing 32 frames a chunk)
+/// then ran on the server's worker threads, between the polls of its sockets, which no
+/// server shares with its actors.
 pub fn run(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
-    let rt = tokio::runtime::Builder::new_multi_thread()
+    let server_rt = tokio::runtime::Builder::new_multi_thread()
+        .thread_name("bench-replay-server")
         .enable_all()
         .build()
-        .context("starting the tokio runtime")?;
-    rt.block_on(run_async(opts))
+        .context("starting the server's tokio runtime")?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("bench-learner")
+        .enable_all()
+        .build()
+        .context("starting the learner's tokio runtime")?;
+    rt.block_on(run_async(opts, server_rt.handle().clone()))
 }
 
 /// A synthetic Mario-like frame: flat sky, clouds, hills, brick ground, pipes and blocks
@@ -243,7 +256,10 @@ pub fn synthetic_frame(h: usize, w: usize, x: u64, sprite_y: usize) -> Vec<u8> {
     f
 }
 
-pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
+async fn run_async(
+    opts: &BenchOptions,
+    server_rt: tokio::runtime::Handle,
+) -> anyhow::Result<BenchReport> {
     let shape = ObsShape {
         stack: opts.stack,
         height: 84,
@@ -279,14 +295,22 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         config.checkpoint.restore = false;
         config.checkpoint.period_s = 0;
     }
-    let listener = TcpListener::bind("127.0.0.1:0")
-        .await
+    // Bound here, polled by the server's runtime (the one it is registered with).
+    let listener =
+        std::net::TcpListener::bind("127.0.0.1:0").context("binding the bench server")?;
+    listener
+        .set_nonblocking(true)
         .context("binding the bench server")?;
     let addr = listener.local_addr()?.to_string();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(crate::server::serve(config, listener, async move {
-        let _ = stop_rx.await;
-    }));
+    let server = server_rt.spawn(async move {
+        let listener = TcpListener::from_std(listener).context("binding the bench server")?;
+        crate::server::serve(config, listener, async move {
+            let _ = stop_rx.await;
+        })
+        .await?;
+        Ok::<_, anyhow::Error>(())
+    });
 
     let deadline = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let probe = Arc::new(GapProbe::default());
@@ -310,7 +334,7 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         // Each actor starts its walk through the shared pool at its own place.
         let frames = pool.frames.clone();
         let base = a * frames.len() / opts.actors.max(1);
-        actors.push(tokio::spawn(async move {
+        let actor = async move {
             let client = ReplayClient::connect(&addr).await?;
             let mut ins = client.insert_stream(8).await?;
             let mut rng = Rng::new(a as u64 + 1);
@@ -363,7 +387,18 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
             }
             let _ = ins.flush().await;
             Ok::<_, anyhow::Error>((raw, packed))
-        }));
+        };
+        let thread = std::thread::Builder::new()
+            .name(format!("bench-actor-{a}"))
+            .spawn(move || {
+                tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .context("starting an actor's tokio runtime")?
+                    .block_on(actor)
+            })
+            .context("starting an actor thread")?;
+        actors.push(thread);
     }
 
     // Learner: wait for the table to reach min_size (the stream waits on the rate limiter),
@@ -405,7 +440,10 @@ pub async fn run_async(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let _ = stop_tx.send(());
     let (mut raw, mut packed) = (0u64, 0u64);
     for a in actors {
-        let (r, p) = a.await.context("actor task panicked")??;
+        let (r, p) = tokio::task::spawn_blocking(move || a.join())
+            .await
+            .context("joining an actor thread")?
+            .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
         raw += r;
         packed += p;
     }

@@ -158,7 +158,7 @@ impl Chunk {
                 w: self.width,
             });
         }
-        self.reset_frame = Some(frames::compress(frame));
+        self.reset_frame = Some(frames::compress_image(frame, self.width as usize));
         Ok(())
     }
 
@@ -178,7 +178,8 @@ impl Chunk {
             (None, Some(v)) if empty => self.priorities = Some(vec![v]),
             _ => return Err(ChunkError::MixedPriorities),
         }
-        self.frames.push(frames::compress(step.next_frame));
+        self.frames
+            .push(frames::compress_image(step.next_frame, self.width as usize));
         self.actions.push(step.action);
         self.rewards.push(step.reward);
         self.terminated.push(step.terminated);
