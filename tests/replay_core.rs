@@ -574,6 +574,62 @@ fn samples_per_insert_holds_inserts_back_until_samples_come() {
     assert!(sampled >= 30);
 }
 
+#[test]
+fn try_insert_stores_without_waiting_and_hands_back_what_would_wait() {
+    let config = ReplayConfig {
+        selector: SelectorKind::Uniform,
+        max_times_sampled: 0,
+        rate_limiter: RateLimiterConfig {
+            min_size: 2,
+            samples_per_insert: Some(1.0),
+            error_buffer: 2.0,
+        },
+        ..cfg(2, 1)
+    };
+    let t = Table::new(&config);
+    let chunks = episode_chunks(0, 0, 40, 1, StepEnd::Terminated, 4, 4);
+    let mut stored = 0;
+    let held = loop {
+        let c = chunks[stored].clone();
+        match t.try_insert(c).unwrap() {
+            Ok(ack) => {
+                assert!(!ack.duplicate);
+                stored += 1;
+            }
+            Err(back) => break back,
+        }
+        assert!(stored < 20, "the rate limiter never held an insert back");
+    };
+    // Handed back whole, and nothing of it stored.
+    assert_eq!(held, chunks[stored]);
+    let before = t.info();
+    assert!(t.try_insert(held.clone()).unwrap().is_err());
+    assert_eq!(t.info().inserts_total, before.inserts_total);
+    // A resend of a stored chunk is acknowledged even while inserts are held back.
+    let dup = t.try_insert(chunks[stored - 1].clone()).unwrap().unwrap();
+    assert!(dup.duplicate);
+    // A sample lets the held chunk in, as it would a waiting insert.
+    t.sample(
+        1,
+        0.0,
+        Some(Duration::from_secs(5)),
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    let ack = t.try_insert(held).unwrap().unwrap();
+    assert!(!ack.duplicate);
+    assert!(t.info().inserts_total > before.inserts_total);
+    // Bad chunks are refused as by insert.
+    let mut bad = chunks[stored + 1].clone();
+    bad.width = 5;
+    assert!(matches!(t.try_insert(bad), Err(TableError::Shape { .. })));
+    t.close();
+    assert!(matches!(
+        t.try_insert(chunks[stored + 1].clone()),
+        Err(TableError::Closed)
+    ));
+}
+
 /// A fresh table that stored `chunks`.
 fn table_fed(config: &ReplayConfig, chunks: &[Chunk]) -> Table {
     let t = Table::new(config);

@@ -35,14 +35,15 @@ const LAST_LITERALS: usize = 5;
 const HASH_BITS: u32 = 11;
 
 /// Compresses one raw `width`-wide uint8 image as a standard lz4 block (any lz4 decoder reads
-/// it), choosing matches the way images repeat: the row above, a run of one value, then a
-/// hash of the next 4 bytes as lz4 does.
+/// it), trying the row above before a hash of the next 4 bytes as lz4 does (the hash also
+/// finds runs: the byte before was hashed).
 ///
 /// Why not lz4_flex's encoder: on game frames it finds the row above for a fifth of its
 /// matches and covers the rest with short-offset matches that overlap their own output, so
-/// decoding copies in small pieces. Trying the row above first gives as small a block (1,324
-/// vs 1,382 bytes on recorded 1-1 frames) that decodes in 0.9 µs instead of 1.4 µs, and
-/// sampling decodes every frame 7 times per transition, where it is compressed once.
+/// decoding copies in small pieces. On recorded 1-1 frames this gives a block as small (1,328
+/// vs 1,382 bytes) that decodes in 0.9 µs instead of 1.4 µs and encodes in 4.7 µs instead of
+/// 3.2 µs; sampling decodes each frame about 7 times per transition, where it is compressed
+/// once, and `warpzone bench replay` samples more with it.
 pub fn compress_image(frame: &[u8], width: usize) -> Bytes {
     let n = frame.len();
     let mut out = Vec::with_capacity(n / 4 + 16);
@@ -61,12 +62,6 @@ pub fn compress_image(frame: &[u8], width: usize) -> Bytes {
             if width > 0 && p >= width && read4(frame, p - width) == v {
                 len = common_prefix(frame, p - width, p, match_end);
                 off = width;
-            }
-            if len < 8 && p >= 1 && read4(frame, p - 1) == v {
-                let l = common_prefix(frame, p - 1, p, match_end);
-                if l > len {
-                    (len, off) = (l, 1);
-                }
             }
             let h = (v.wrapping_mul(2_654_435_761) >> (32 - HASH_BITS)) as usize;
             let c = table[h] as usize;
@@ -91,12 +86,14 @@ pub fn compress_image(frame: &[u8], width: usize) -> Bytes {
     Bytes::from(out)
 }
 
+#[inline(always)]
 fn read4(f: &[u8], i: usize) -> u32 {
     let mut b = [0u8; 4];
     b.copy_from_slice(&f[i..i + 4]);
     u32::from_le_bytes(b)
 }
 
+#[inline(always)]
 fn read8(f: &[u8], i: usize) -> u64 {
     let mut b = [0u8; 8];
     b.copy_from_slice(&f[i..i + 8]);
@@ -104,6 +101,7 @@ fn read8(f: &[u8], i: usize) -> u64 {
 }
 
 /// How far `f[a..]` repeats at `f[b..]` (`a < b`), stopping at `end`.
+#[inline(always)]
 fn common_prefix(f: &[u8], a: usize, b: usize, end: usize) -> usize {
     let mut l = 0;
     while b + l + 8 <= end {

@@ -229,17 +229,26 @@ impl Replay for ReplayService {
                         break;
                     }
                 };
+                // Decoding and checking a chunk takes microseconds: here, on the async
+                // thread, and so does storing it unless it has to wait for the lock or the
+                // rate limiter, which a blocking thread does.
                 let table = shared.table.clone();
-                let limits = shared.limits;
-                let cancel = never.clone();
-                let result = tokio::task::spawn_blocking(move || {
-                    let proto = req.chunk.ok_or(ServiceError::MissingChunk)?;
-                    let chunk = Chunk::from_proto(proto, &limits)?;
-                    Ok::<_, ServiceError>(table.insert(chunk, &cancel)?)
-                })
-                .await
-                .map_err(|e| ServiceError::Worker(e.to_string()))
-                .and_then(|r| r);
+                let fast = req
+                    .chunk
+                    .ok_or(ServiceError::MissingChunk)
+                    .and_then(|proto| Ok(Chunk::from_proto(proto, &shared.limits)?))
+                    .and_then(|chunk| Ok(table.try_insert(chunk)?));
+                let result = match fast {
+                    Ok(Ok(ack)) => Ok(ack),
+                    Err(e) => Err(e),
+                    Ok(Err(chunk)) => {
+                        let cancel = never.clone();
+                        tokio::task::spawn_blocking(move || table.insert(chunk, &cancel))
+                            .await
+                            .map_err(|e| ServiceError::Worker(e.to_string()))
+                            .and_then(|r| Ok(r?))
+                    }
+                };
                 match result {
                     Ok(ack) => {
                         let resp = v1::InsertResponse {

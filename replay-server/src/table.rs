@@ -588,6 +588,37 @@ impl Table {
         Ok(ack)
     }
 
+    /// [`Table::insert`] if it needs no waiting: with the lock free and the rate limiter
+    /// letting inserts through, stores the chunk; otherwise hands it back untouched
+    /// (`Ok(Err(chunk))`) for a blocking [`Table::insert`].
+    ///
+    /// The server calls this on its async threads first: most inserts then skip the handoff
+    /// to a blocking thread and back, two context switches per chunk.
+    pub fn try_insert(&self, chunk: Chunk) -> Result<Result<InsertAck, Chunk>, TableError> {
+        self.check_chunk(&chunk)?;
+        if self.is_closed() {
+            return Err(TableError::Closed);
+        }
+        let mut g = match self.state.try_lock() {
+            Ok(g) => g,
+            Err(std::sync::TryLockError::Poisoned(e)) => e.into_inner(),
+            Err(std::sync::TryLockError::WouldBlock) => return Ok(Err(chunk)),
+        };
+        let fingerprint = chunk.fingerprint();
+        if let Some(ack) = g.duplicate(&chunk, fingerprint) {
+            return Ok(Ok(ack));
+        }
+        if !g.limiter.can_insert(1) {
+            return Ok(Err(chunk));
+        }
+        let ack = g.apply_chunk(chunk, fingerprint, &self.settings)?;
+        drop(g);
+        if ack.items_created > 0 {
+            self.sample_cv.notify_all();
+        }
+        Ok(Ok(ack))
+    }
+
     fn check_chunk(&self, c: &Chunk) -> Result<(), TableError> {
         let s = self.settings.shape;
         if c.height as usize != s.height || c.width as usize != s.width {
