@@ -133,6 +133,32 @@ proptest! {
     }
 
     #[test]
+    fn image_encoder_round_trips_any_image(
+        width in 1usize..100,
+        rows in 0usize..40,
+        levels in 1u8..=255,
+        repeat in 0u32..4,
+        seed in any::<u64>(),
+    ) {
+        // From noise to rows copied from the row above, as real frames mix them.
+        let mut rng = Rng::new(seed);
+        let mut img = vec![0u8; width * rows];
+        for i in 0..img.len() {
+            img[i] = if i >= width && rng.below(4) < repeat as usize {
+                img[i - width]
+            } else {
+                (rng.below(levels as usize + 1) as u8).wrapping_mul(37)
+            };
+        }
+        let c = warpzone_replay::frames::compress_image(&img, width);
+        let mut ours = vec![0u8; img.len()];
+        prop_assert!(warpzone_replay::frames::decompress_into(&c, &mut ours).is_ok());
+        prop_assert_eq!(&ours, &img);
+        prop_assert_eq!(lz4_flex::block::decompress(&c, img.len()).ok(), Some(img.clone()));
+        prop_assert!(warpzone_replay::frames::validate(&c, img.len()).is_ok());
+    }
+
+    #[test]
     fn batch_decoder_survives_mutations(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..16)) {
         let table = table_with(ReplayConfig { selector: SelectorKind::Uniform, ..cfg(2, 1) }, 1, 12);
         let b = table.sample(4, 0.0, None, &AtomicBool::new(false)).unwrap();

@@ -599,12 +599,12 @@ impl Table {
         if self.is_closed() {
             return Err(TableError::Closed);
         }
+        let fingerprint = chunk.fingerprint();
         let mut g = match self.state.try_lock() {
             Ok(g) => g,
             Err(std::sync::TryLockError::Poisoned(e)) => e.into_inner(),
             Err(std::sync::TryLockError::WouldBlock) => return Ok(Err(chunk)),
         };
-        let fingerprint = chunk.fingerprint();
         if let Some(ack) = g.duplicate(&chunk, fingerprint) {
             return Ok(Ok(ack));
         }
