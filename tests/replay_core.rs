@@ -549,9 +549,9 @@ fn rate_limiter_waits_time_out_and_close_cancels() {
     );
 }
 
-#[test]
-fn samples_per_insert_holds_inserts_back_until_samples_come() {
-    let config = ReplayConfig {
+/// A table config whose rate limiter lets about one insert in per sample, after 2 items.
+fn one_sample_per_insert() -> ReplayConfig {
+    ReplayConfig {
         selector: SelectorKind::Uniform,
         max_times_sampled: 0,
         rate_limiter: RateLimiterConfig {
@@ -560,7 +560,12 @@ fn samples_per_insert_holds_inserts_back_until_samples_come() {
             error_buffer: 2.0,
         },
         ..cfg(2, 1)
-    };
+    }
+}
+
+#[test]
+fn samples_per_insert_holds_inserts_back_until_samples_come() {
+    let config = one_sample_per_insert();
     let t = Arc::new(Table::new(&config));
     let chunks = episode_chunks(0, 0, 40, 1, StepEnd::Terminated, 4, 4);
     let inserter = {
@@ -602,16 +607,7 @@ fn samples_per_insert_holds_inserts_back_until_samples_come() {
 
 #[test]
 fn try_insert_stores_without_waiting_and_hands_back_what_would_wait() {
-    let config = ReplayConfig {
-        selector: SelectorKind::Uniform,
-        max_times_sampled: 0,
-        rate_limiter: RateLimiterConfig {
-            min_size: 2,
-            samples_per_insert: Some(1.0),
-            error_buffer: 2.0,
-        },
-        ..cfg(2, 1)
-    };
+    let config = one_sample_per_insert();
     let t = Table::new(&config);
     let chunks = episode_chunks(0, 0, 40, 1, StepEnd::Terminated, 4, 4);
     let mut stored = 0;

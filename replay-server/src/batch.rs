@@ -225,7 +225,7 @@ impl CompressedBatch {
     /// Transition by transition, each distinct frame is decompressed once into a small scratch
     /// ring that stays in L1, then streamed to every stack slot that shows it. Decompressing
     /// straight into a 14 MB batch made every output cache line a read-for-ownership miss
-    /// (1.8x the time of decompressing into hot memory); the stacks are written once and only
+    /// (1.7x the time of decompressing into hot memory); the stacks are written once and only
     /// read by the learner later, so on x86_64 they are written with non-temporal stores.
     fn decode_rows(
         &self,
@@ -240,8 +240,7 @@ impl CompressedBatch {
         // Recently decompressed frames: a frame's stacks are next to each other, so a ring of
         // two stacks' worth catches every repeat within a transition and between neighbours.
         let ring_len = 2 * st;
-        let stride = fl;
-        let mut ring = vec![0u8; ring_len * stride];
+        let mut ring = vec![0u8; ring_len * fl];
         let mut ring_ids = vec![u32::MAX; ring_len];
         let mut next_slot = 0usize;
         // Where each distinct frame was first written: (in next_obs?, offset), for repeats
@@ -253,7 +252,7 @@ impl CompressedBatch {
                     let fi = frames[t * st + k];
                     let dst = ((t - lo) * st + k) * fl;
                     if let Some(r) = ring_ids.iter().position(|&id| id == fi) {
-                        let src = &ring[r * stride..r * stride + fl];
+                        let src = &ring[r * fl..(r + 1) * fl];
                         let out = if is_next { &mut *next_obs } else { &mut *obs };
                         stream_copy(&mut out[dst..dst + fl], src);
                         continue;
@@ -263,10 +262,10 @@ impl CompressedBatch {
                         let r = next_slot;
                         next_slot = (next_slot + 1) % ring_len;
                         let from = if from_next { &*next_obs } else { &*obs };
-                        ring[r * stride..r * stride + fl].copy_from_slice(&from[src..src + fl]);
+                        ring[r * fl..(r + 1) * fl].copy_from_slice(&from[src..src + fl]);
                         ring_ids[r] = fi;
                         let out = if is_next { &mut *next_obs } else { &mut *obs };
-                        stream_copy(&mut out[dst..dst + fl], &ring[r * stride..r * stride + fl]);
+                        stream_copy(&mut out[dst..dst + fl], &ring[r * fl..(r + 1) * fl]);
                         continue;
                     }
                     let r = next_slot;
@@ -274,7 +273,7 @@ impl CompressedBatch {
                     ring_ids[r] = u32::MAX;
                     frames::decompress_into(
                         self.frame(fi as usize),
-                        &mut ring[r * stride..r * stride + fl],
+                        &mut ring[r * fl..(r + 1) * fl],
                     )
                     .map_err(|source| BatchError::Frame {
                         index: fi as usize,
@@ -282,7 +281,7 @@ impl CompressedBatch {
                     })?;
                     ring_ids[r] = fi;
                     let out = if is_next { &mut *next_obs } else { &mut *obs };
-                    stream_copy(&mut out[dst..dst + fl], &ring[r * stride..r * stride + fl]);
+                    stream_copy(&mut out[dst..dst + fl], &ring[r * fl..(r + 1) * fl]);
                     first[fi as usize] = Some((is_next, dst));
                 }
             }
