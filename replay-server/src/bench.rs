@@ -1,6 +1,7 @@
 //! End-to-end throughput benchmark: a real server on 127.0.0.1:0, `actors` concurrent
-//! clients inserting synthetic Mario-like frames, and one learner client sampling batches of
-//! `batch_size` with stacked observations (and sending priorities back), for a fixed time.
+//! clients inserting frames (recorded game frames from the CLI, else synthetic Mario-like
+//! ones), and one learner client sampling batches of `batch_size` with stacked observations
+//! (and sending priorities back), for a fixed time; see [`run`] for which threads run what.
 //!
 //! Counting matches Reverb's figures in the architecture notes: an insert is one transition
 //! stored, a sample one transition delivered (a batch of 256 counts 256), fully decoded into
