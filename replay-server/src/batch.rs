@@ -247,42 +247,37 @@ impl CompressedBatch {
         // that have left the ring.
         let mut first: Vec<Option<(bool, usize)>> = vec![None; self.frame_ends.len()];
         for t in lo..hi {
-            for (is_next, frames) in [(false, &self.obs_frames), (true, &self.next_obs_frames)] {
+            for (is_next, idx) in [(false, &self.obs_frames), (true, &self.next_obs_frames)] {
                 for k in 0..st {
-                    let fi = frames[t * st + k];
+                    let fi = idx[t * st + k];
                     let dst = ((t - lo) * st + k) * fl;
-                    if let Some(r) = ring_ids.iter().position(|&id| id == fi) {
-                        let src = &ring[r * fl..(r + 1) * fl];
-                        let out = if is_next { &mut *next_obs } else { &mut *obs };
-                        stream_copy(&mut out[dst..dst + fl], src);
-                        continue;
-                    }
-                    if let Some((from_next, src)) = first[fi as usize] {
-                        // Rare (a frame shared by transitions far apart in the batch).
-                        let r = next_slot;
-                        next_slot = (next_slot + 1) % ring_len;
-                        let from = if from_next { &*next_obs } else { &*obs };
-                        ring[r * fl..(r + 1) * fl].copy_from_slice(&from[src..src + fl]);
-                        ring_ids[r] = fi;
-                        let out = if is_next { &mut *next_obs } else { &mut *obs };
-                        stream_copy(&mut out[dst..dst + fl], &ring[r * fl..(r + 1) * fl]);
-                        continue;
-                    }
-                    let r = next_slot;
-                    next_slot = (next_slot + 1) % ring_len;
-                    ring_ids[r] = u32::MAX;
-                    frames::decompress_into(
-                        self.frame(fi as usize),
-                        &mut ring[r * fl..(r + 1) * fl],
-                    )
-                    .map_err(|source| BatchError::Frame {
-                        index: fi as usize,
-                        source,
-                    })?;
-                    ring_ids[r] = fi;
+                    let r = match ring_ids.iter().position(|&id| id == fi) {
+                        Some(r) => r,
+                        None => {
+                            let r = next_slot;
+                            next_slot = (next_slot + 1) % ring_len;
+                            let slot = &mut ring[r * fl..(r + 1) * fl];
+                            match first[fi as usize] {
+                                // Rare: a frame shared by transitions far apart in the batch.
+                                Some((from_next, src)) => {
+                                    let from = if from_next { &*next_obs } else { &*obs };
+                                    slot.copy_from_slice(&from[src..src + fl]);
+                                }
+                                None => {
+                                    frames::decompress_into(self.frame(fi as usize), slot)
+                                        .map_err(|source| BatchError::Frame {
+                                            index: fi as usize,
+                                            source,
+                                        })?;
+                                    first[fi as usize] = Some((is_next, dst));
+                                }
+                            }
+                            ring_ids[r] = fi;
+                            r
+                        }
+                    };
                     let out = if is_next { &mut *next_obs } else { &mut *obs };
                     stream_copy(&mut out[dst..dst + fl], &ring[r * fl..(r + 1) * fl]);
-                    first[fi as usize] = Some((is_next, dst));
                 }
             }
         }

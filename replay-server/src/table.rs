@@ -580,12 +580,7 @@ impl Table {
         if let Some(ack) = g.duplicate(&chunk, fingerprint) {
             return Ok(ack);
         }
-        let ack = g.apply_chunk(chunk, fingerprint, &self.settings)?;
-        drop(g);
-        if ack.items_created > 0 {
-            self.sample_cv.notify_all();
-        }
-        Ok(ack)
+        self.store(g, chunk, fingerprint)
     }
 
     /// [`Table::insert`] if it needs no waiting: with the lock free and the rate limiter
@@ -611,12 +606,22 @@ impl Table {
         if !g.limiter.can_insert(1) {
             return Ok(Err(chunk));
         }
+        self.store(g, chunk, fingerprint).map(Ok)
+    }
+
+    /// Stores an admitted chunk, then wakes samplers if it made items.
+    fn store(
+        &self,
+        mut g: MutexGuard<'_, State>,
+        chunk: Chunk,
+        fingerprint: u32,
+    ) -> Result<InsertAck, TableError> {
         let ack = g.apply_chunk(chunk, fingerprint, &self.settings)?;
         drop(g);
         if ack.items_created > 0 {
             self.sample_cv.notify_all();
         }
-        Ok(Ok(ack))
+        Ok(ack)
     }
 
     fn check_chunk(&self, c: &Chunk) -> Result<(), TableError> {
