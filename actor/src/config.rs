@@ -105,8 +105,8 @@ pub struct ActorConfig {
     pub weight_sync: WeightSync,
     /// Exploration schedule (the learner presets' settings).
     pub exploration: Exploration,
-    /// Ape-X only: spread epsilons over all envs of all actors (env j of actor i is virtual
-    /// actor `i * num_envs + j` of `actors * num_envs`) instead of one epsilon per actor.
+    /// Spread Ape-X epsilons over all envs of all actors (env j of actor i is slot
+    /// `i * num_envs + j` of `actors * num_envs`); off gives one epsilon per actor.
     pub epsilon_per_env: bool,
     /// Agent steps (all envs together) of uniformly random actions before the policy acts.
     pub warmup_steps: u64,
@@ -158,7 +158,7 @@ impl Default for ActorConfig {
                 base: 0.4,
                 alpha: 7.0,
             },
-            epsilon_per_env: false,
+            epsilon_per_env: true,
             warmup_steps: 0,
             n_step: 3,
             gamma: 0.99,
@@ -299,16 +299,18 @@ impl ActorConfig {
         if step < self.warmup_steps {
             return 1.0;
         }
-        match self.exploration {
-            Exploration::ApeX { .. } if self.epsilon_per_env => self.exploration.epsilon(
-                step,
+        // Schedules count the fleet's agent steps; this actor's steps times the actor
+        // count estimates them without asking anyone.
+        let fleet_step = step.saturating_mul(self.actors as u64);
+        let (slot, slots) = if self.epsilon_per_env {
+            (
                 self.actor_index * self.num_envs + env,
                 self.actors * self.num_envs,
-            ),
-            _ => self
-                .exploration
-                .epsilon(step, self.actor_index, self.actors),
-        }
+            )
+        } else {
+            (self.actor_index, self.actors)
+        };
+        self.exploration.epsilon(fleet_step, slot, slots)
     }
 
     /// Identifier used in logs and stats reports.
@@ -365,6 +367,12 @@ pub(crate) fn check_exploration(e: &Exploration) -> Result<(), ConfigError> {
                 ))
             }
         }
+        Exploration::AnnealedApeX {
+            start, base, alpha, ..
+        } => {
+            unit("exploration.start", start)?;
+            check_exploration(&Exploration::ApeX { base, alpha })
+        }
         Exploration::Noisy => Ok(()),
     }
 }
@@ -410,6 +418,7 @@ mod tests {
     fn apex_epsilons_follow_the_paper() {
         let mut c = ActorConfig {
             actors: 8,
+            epsilon_per_env: false,
             ..Default::default()
         };
         c.actor_index = 0;
@@ -430,6 +439,43 @@ mod tests {
             ..c
         };
         assert!((last.epsilon(0, 3) - 0.4f64.powf(8.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn every_env_of_a_fleet_gets_its_own_epsilon_on_the_fleet_clock() {
+        let c = ActorConfig {
+            actors: 2,
+            num_envs: 8,
+            exploration: Exploration::AnnealedApeX {
+                start: 1.0,
+                steps: 1_000,
+                base: 0.4,
+                alpha: 7.0,
+            },
+            ..Default::default()
+        };
+        assert_eq!(c.epsilon(0, 0), 1.0);
+        // 250 steps of each of 2 actors: half way on the fleet's clock.
+        let half = c.epsilon(250, 0);
+        assert!((half - 0.7).abs() < 1e-12, "{half}");
+        let ends: Vec<f64> = (0..8).map(|e| c.epsilon(10_000, e)).collect();
+        assert!((ends[0] - 0.4).abs() < 1e-12);
+        assert!(ends.windows(2).all(|w| w[1] < w[0]), "{ends:?}");
+        let other = ActorConfig {
+            actor_index: 1,
+            ..c.clone()
+        };
+        assert!(other.epsilon(10_000, 0) < ends[7]);
+        let linear = ActorConfig {
+            exploration: Exploration::Linear {
+                start: 1.0,
+                end: 0.0,
+                steps: 1_000,
+                warmup: 0,
+            },
+            ..c
+        };
+        assert!((linear.epsilon(250, 3) - 0.5).abs() < 1e-12);
     }
 
     #[test]

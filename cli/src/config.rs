@@ -26,7 +26,24 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
     ("tiles-1-1", include_str!("../../configs/tiles-1-1.toml")),
     ("ddqn-blog", include_str!("../../configs/ddqn-blog.toml")),
+    (
+        "ddqn-tutorial",
+        include_str!("../../configs/ddqn-tutorial.toml"),
+    ),
     ("dqn-neat", include_str!("../../configs/dqn-neat.toml")),
+    ("dqn-001", include_str!("../../configs/dqn-001.toml")),
+    (
+        "dqn-001-custom",
+        include_str!("../../configs/dqn-001-custom.toml"),
+    ),
+    (
+        "rainbow-001",
+        include_str!("../../configs/rainbow-001.toml"),
+    ),
+    (
+        "rainbow-001-custom",
+        include_str!("../../configs/rainbow-001-custom.toml"),
+    ),
 ];
 
 /// Settings of the run as a whole.
@@ -45,8 +62,15 @@ pub struct RunSection {
     pub device: String,
     /// Seconds between progress lines.
     pub progress_every_s: f64,
-    /// Start an evaluator that evaluates new weight versions as they appear.
+    /// Start an evaluator that evaluates new weight versions as they appear (it also picks
+    /// `checkpoints/best.safetensors`).
     pub evaluator: bool,
+    /// Seed of the whole run: when set, every component's seed derives from it (learner
+    /// init and draws, actors' exploration, env seeds, replay sampling, evaluation).
+    pub seed: Option<u64>,
+    /// Stop once the actors have taken this many agent steps in all (`None`: no limit).
+    /// Each actor stops after its share; with `minutes`, whichever comes first.
+    pub max_agent_steps: Option<u64>,
 }
 
 impl Default for RunSection {
@@ -59,7 +83,66 @@ impl Default for RunSection {
             device: "auto".into(),
             progress_every_s: 5.0,
             evaluator: true,
+            seed: None,
+            max_agent_steps: None,
         }
+    }
+}
+
+/// How replay is sampled: the one authority for the settings that the replay server, the
+/// learner and the actors must agree on. Resolving copies it into the replay server's
+/// selector and rate limiter, the learner's `replay.prioritized` and the actors'
+/// `priorities`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplingSection {
+    /// Transitions sampled per transition inserted (the replay ratio). DQN's classic 8 is
+    /// a batch of 32 every 4 agent steps. The replay server enforces it: actors wait when
+    /// the learner falls behind, the learner waits when the actors do, so what an agent
+    /// learns from a given amount of experience does not depend on the hardware.
+    pub samples_per_insert: f64,
+    /// Burn-in: transitions in replay before the first sample.
+    pub min_size: u64,
+    /// Prioritised replay (the learner sends |TD| back, actors send initial priorities,
+    /// batches carry importance weights). Off: uniform sampling without weights.
+    pub prioritized: bool,
+    /// How many samples the learner may run ahead of (or behind) the ratio, in sampled
+    /// transitions. `None` derives it: enough for the learner's prefetched batches and an
+    /// actor chunk, a few seconds of slack, never loose enough to let the ratio drift.
+    pub error_buffer: Option<f64>,
+}
+
+impl Default for SamplingSection {
+    fn default() -> Self {
+        Self {
+            samples_per_insert: 8.0,
+            min_size: 5_000,
+            prioritized: false,
+            error_buffer: None,
+        }
+    }
+}
+
+impl SamplingSection {
+    /// The error buffer in force: the configured one or the derived one.
+    pub fn error_buffer_for(
+        &self,
+        batch_size: usize,
+        prefetch: usize,
+        samplers: usize,
+        chunk_len: usize,
+    ) -> f64 {
+        self.error_buffer.unwrap_or_else(|| {
+            let spi = self.samples_per_insert;
+            // A whole prefetch queue of batches, one actor chunk's worth of inserts, or
+            // 1,000 inserts' worth of samples, whichever is largest.
+            let queued = (batch_size * (prefetch + 1) * samplers) as f64;
+            let chunk = 2.0 * chunk_len as f64 * spi;
+            queued
+                .max(chunk)
+                .max(1_000.0 * spi.min(1.0))
+                .max(spi.max(1.0))
+        })
     }
 }
 
@@ -72,6 +155,7 @@ impl Default for RunSection {
 #[derive(Default)]
 pub struct RunConfig {
     pub run: RunSection,
+    pub sampling: SamplingSection,
     pub env: EnvConfig,
     pub replay: ReplayConfig,
     pub learner: LearnerConfig,
@@ -82,7 +166,8 @@ pub struct RunConfig {
 /// How a command names its configuration.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ConfigArgs {
-    /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ddqn-blog, dqn-neat).
+    /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ddqn-blog,
+    /// ddqn-tutorial, dqn-neat, dqn-001, dqn-001-custom, rainbow-001, rainbow-001-custom).
     #[arg(long, env = "WARPZONE_PRESET")]
     pub preset: Option<String>,
     /// A TOML file with [run], [env], [replay], [learner], [actor], [eval] sections
@@ -109,6 +194,59 @@ fn merge(base: &mut toml::Table, top: toml::Table) {
             }
         }
     }
+}
+
+/// Keys that resolving derives from another section; setting them by hand would fork the
+/// authority, so they are refused with the key to set instead.
+const DERIVED: &[(&[&str], &str)] = &[
+    (&["replay", "selector"], "sampling.prioritized"),
+    (
+        &["replay", "rate_limiter"],
+        "sampling.samples_per_insert, sampling.min_size and sampling.error_buffer",
+    ),
+    (
+        &["learner", "replay", "prioritized"],
+        "sampling.prioritized",
+    ),
+    (&["actor", "priorities"], "sampling.prioritized"),
+    (&["actor", "max_steps"], "run.max_agent_steps"),
+];
+
+fn lookup<'a>(t: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
+    let (last, dirs) = path.split_last()?;
+    let mut t = t;
+    for k in dirs {
+        t = t.get(*k)?.as_table()?;
+    }
+    t.get(*last)
+}
+
+/// The derived keys a document sets by hand, with their values.
+fn derived_values(doc: &toml::Table) -> Vec<(usize, toml::Value)> {
+    DERIVED
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (path, _))| lookup(doc, path).map(|v| (i, v.clone())))
+        .collect()
+}
+
+/// A derived key set by hand must agree with what resolving derived (as in a resolved
+/// file, which holds every key); a different value is refused with the key to set instead.
+fn check_derived(cfg: &RunConfig, explicit: &[(usize, toml::Value)]) -> Result<()> {
+    if explicit.is_empty() {
+        return Ok(());
+    }
+    let resolved = toml::Table::try_from(cfg).context("cannot serialise the configuration")?;
+    for (i, given) in explicit {
+        let (path, instead) = DERIVED[*i];
+        if lookup(&resolved, path) != Some(given) {
+            bail!(
+                "{} is derived when the run configuration is resolved: set {instead} instead",
+                path.join(".")
+            );
+        }
+    }
+    Ok(())
 }
 
 pub fn preset_text(name: &str) -> Result<&'static str> {
@@ -146,6 +284,7 @@ impl RunConfig {
             let (path, value) = overrides::parse(s)?;
             overrides::apply(&mut doc, &path, value)?;
         }
+        let explicit = derived_values(&doc);
         // `[learner] preset = "rainbow"` starts the learner section from that preset.
         if let Some(toml::Value::Table(learner)) = doc.get_mut("learner")
             && let Some(name) = learner.remove("preset")
@@ -173,6 +312,7 @@ impl RunConfig {
         }
         cfg.apply_env()?;
         cfg.resolve()?;
+        check_derived(&cfg, &explicit)?;
         Ok(cfg)
     }
 
@@ -215,6 +355,16 @@ impl RunConfig {
         self.replay.obs = obs;
         self.learner.model.obs = obs;
         self.learner.model.num_actions = actions;
+        self.resolve_sampling()?;
+        self.resolve_seeds();
+        if let Some(n) = self.run.max_agent_steps {
+            if n == 0 {
+                bail!(
+                    "run.max_agent_steps is 0: give a positive number of agent steps or remove it"
+                );
+            }
+            self.actor.max_steps = Some(n.div_ceil(self.actor.actors.max(1) as u64));
+        }
         self.learner.algo.n_step = self.replay.n_step as usize;
         self.learner.algo.gamma = self.replay.gamma as f32;
         if self.run.device != "auto" || self.learner.device.is_empty() {
@@ -225,6 +375,9 @@ impl RunConfig {
         self.actor.gamma = self.replay.gamma;
         self.actor.model = Some(self.learner.model.clone());
         self.eval.env = self.env.clone();
+        // One protocol for every algorithm: evaluations score the peer's own reward,
+        // whatever reward (clipped, shaped) the agent was trained on.
+        self.eval.env.reward = warpzone_env::config::RewardKind::Peer;
         self.eval.model = Some(self.learner.model.clone());
         self.replay.validate().context("invalid [replay] section")?;
         self.learner
@@ -235,6 +388,58 @@ impl RunConfig {
             bail!("run.progress_every_s must be positive");
         }
         Ok(())
+    }
+
+    /// Copies `[sampling]` to the replay server, the learner and the actors.
+    fn resolve_sampling(&mut self) -> Result<()> {
+        let s = &self.sampling;
+        if !(s.samples_per_insert.is_finite() && s.samples_per_insert > 0.0) {
+            bail!(
+                "sampling.samples_per_insert is {}: give a positive ratio such as 8 (a batch of 32 every 4 agent steps)",
+                s.samples_per_insert
+            );
+        }
+        if s.min_size == 0 {
+            bail!("sampling.min_size is 0: give the burn-in in transitions, at least 1");
+        }
+        let lr = &self.learner.replay;
+        if (s.min_size as usize) < lr.batch_size {
+            bail!(
+                "sampling.min_size {} is below learner.replay.batch_size {}: raise min_size",
+                s.min_size,
+                lr.batch_size
+            );
+        }
+        let error_buffer = s.error_buffer_for(
+            lr.batch_size,
+            lr.prefetch,
+            lr.samplers,
+            self.actor.chunk_len,
+        );
+        self.replay.rate_limiter = warpzone_replay::rate_limiter::RateLimiterConfig {
+            min_size: s.min_size,
+            samples_per_insert: Some(s.samples_per_insert),
+            error_buffer,
+        };
+        self.replay.selector = if s.prioritized {
+            warpzone_replay::selector::SelectorKind::Prioritized
+        } else {
+            warpzone_replay::selector::SelectorKind::Uniform
+        };
+        self.learner.replay.prioritized = s.prioritized;
+        self.actor.priorities = s.prioritized;
+        Ok(())
+    }
+
+    /// With `run.seed`, every component's seed derives from it.
+    fn resolve_seeds(&mut self) {
+        let Some(seed) = self.run.seed else { return };
+        let mix = |k: u64| seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        self.learner.seed = seed;
+        self.actor.seed = mix(1);
+        self.env.seed = mix(2);
+        self.replay.seed = mix(3);
+        self.eval.seed = mix(4);
     }
 
     pub fn to_toml(&self) -> Result<String> {

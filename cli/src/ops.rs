@@ -110,6 +110,12 @@ pub fn status(a: &StatusArgs) -> Result<()> {
                         "restored_streams": i.restored_streams,
                         "abandoned_steps": i.abandoned_steps,
                         "checkpoints_total": i.checkpoints_total,
+                        "samples_per_insert": {
+                            "target": i.target_samples_per_insert,
+                            "realised": realised(i),
+                            "error_buffer": i.error_buffer,
+                            "min_size": i.min_size,
+                        },
                     }),
                 );
             }
@@ -142,6 +148,9 @@ pub fn status(a: &StatusArgs) -> Result<()> {
                 ),
                 Err(e) => println!("replay  {}: {e:#}", a.replay_addr),
             }
+            if let Ok(i) = &replay {
+                println!("replay  {}", ratio_line(i));
+            }
             match &learner {
                 Ok(v) => println!("learner {}: weights version {v}", a.learner_addr),
                 Err(e) => println!("learner {}: {e:#}", a.learner_addr),
@@ -152,4 +161,25 @@ pub fn status(a: &StatusArgs) -> Result<()> {
             _ => bail!("some services did not answer"),
         }
     })
+}
+
+/// The realised replay ratio (samples per insert past the burn-in), if sampling started.
+fn realised(i: &warpzone_proto::v1::InfoResponse) -> Option<f64> {
+    warpzone_replay::table::realised_ratio(i.samples_total, i.inserts_total, i.min_size)
+}
+
+/// `samples per insert 7.98 (target 8, error buffer 4096 samples, burn-in 5000)`.
+pub fn ratio_line(i: &warpzone_proto::v1::InfoResponse) -> String {
+    let got = realised(i).map_or_else(|| "- (burn-in)".to_owned(), |r| format!("{r:.2}"));
+    if i.target_samples_per_insert > 0.0 {
+        format!(
+            "samples per insert {got} (target {}, error buffer {:.0} samples, burn-in {})",
+            i.target_samples_per_insert, i.error_buffer, i.min_size
+        )
+    } else {
+        format!(
+            "samples per insert {got} (no ratio limit, burn-in {})",
+            i.min_size
+        )
+    }
 }

@@ -71,6 +71,18 @@ fn spawn(
     wait_addr: bool,
     rom: &Path,
 ) -> Result<(Proc, Option<String>)> {
+    spawn_nice(name, args, log, wait_addr, rom, 0)
+}
+
+/// [`spawn`] at a lower scheduling priority (`nice` added to this process's).
+fn spawn_nice(
+    name: &str,
+    args: &[String],
+    log: &Path,
+    wait_addr: bool,
+    rom: &Path,
+    nice: i32,
+) -> Result<(Proc, Option<String>)> {
     let exe = std::env::current_exe().context("cannot find the warpzone binary")?;
     let log_file =
         std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
@@ -87,6 +99,16 @@ fn spawn(
         // Own process group: a terminal's Ctrl-C reaches only `train`, which then stops
         // the children in order.
         .process_group(0);
+    if nice != 0 {
+        // SAFETY: the closure runs between fork and exec and only calls nice(2), which is
+        // async-signal-safe; its failure (errno) is ignored: the child then runs unniced.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::nice(nice);
+                Ok(())
+            });
+        }
+    }
     let mut child = cmd
         .spawn()
         .with_context(|| format!("cannot start {name}"))?;
@@ -181,6 +203,26 @@ impl EpisodeTail {
     }
 }
 
+/// Actor processes and learner threads for `cores` cores. The learner and the actors share
+/// the machine: with a CPU learner, half the cores each (libtorch on every core would
+/// starve the actors, and the replay ratio makes each wait for the other); with a GPU
+/// learner, two cores for it and the replay server, the rest act.
+fn split_cores(cores: usize, actors: usize, gpu: bool) -> (usize, i32) {
+    let cores = cores.max(1);
+    let auto = if gpu {
+        cores.saturating_sub(2).max(1)
+    } else {
+        (cores / 2).max(1)
+    };
+    let actors = if actors == 0 { auto } else { actors };
+    let learner = if gpu {
+        2
+    } else {
+        cores.saturating_sub(actors).max(1)
+    };
+    (actors, learner as i32)
+}
+
 fn run_name(args: &ConfigArgs) -> String {
     let base = args
         .preset
@@ -230,11 +272,12 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     let rom_path = std::fs::canonicalize(&verified.path)?;
 
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let actors = if cfg.run.actors == 0 {
-        cores.max(1)
-    } else {
-        cfg.run.actors
-    };
+    let gpu = cfg.learner.device.starts_with("cuda")
+        || (cfg.learner.device == "auto" && warpzone_learner::torch_info().cuda_available);
+    let (actors, learner_threads) = split_cores(cores, cfg.run.actors, gpu);
+    if cfg.learner.threads.is_none() {
+        cfg.learner.threads = Some(learner_threads);
+    }
     for d in ["logs", "checkpoints", "tensorboard", "replay", "eval"] {
         std::fs::create_dir_all(run_dir.join(d))
             .with_context(|| format!("cannot create {}", run_dir.join(d).display()))?;
@@ -329,7 +372,9 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
             procs.push(p);
         }
         if cfg.run.evaluator {
-            let (p, _) = spawn(
+            // Niced: on a small machine the evaluator takes what the actors and the learner
+            // leave, instead of slowing training by a third.
+            let (p, _) = spawn_nice(
                 "evaluator",
                 &[
                     "eval".to_owned(),
@@ -345,6 +390,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
                 &logs.join("evaluator.log"),
                 false,
                 &rom_path,
+                10,
             )?;
             procs.push(p);
         }
@@ -383,21 +429,27 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     let mut last_inserts = 0u64;
     let mut last_t = Instant::now();
     let mut failed = None;
+    let mut tb = warpzone_learner::metrics::EventWriter::create(&run_dir.join("tensorboard"))
+        .map_err(|e| tracing::warn!(error = %e, "no tensorboard scalars from train"))
+        .ok();
+    let budget_steps = cfg.run.max_agent_steps;
     while !stop.load(std::sync::atomic::Ordering::SeqCst) {
         if limit.is_some_and(|l| t0.elapsed() >= l) {
             break;
         }
-        for p in procs.iter_mut() {
-            if let Ok(Some(status)) = p.child.try_wait() {
-                failed = Some(format!(
-                    "{} exited ({status}); see {}",
-                    p.name,
-                    logs.join(format!("{}.log", p.name)).display()
-                ));
+        match check_children(&mut procs, &logs, budget_steps.is_some()) {
+            Children::Running => {}
+            Children::BudgetDone => {
+                eprintln!(
+                    "\nthe actors took their {} agent steps",
+                    budget_steps.unwrap_or(0)
+                );
+                break;
             }
-        }
-        if failed.is_some() {
-            break;
+            Children::Failed(f) => {
+                failed = Some(f);
+                break;
+            }
         }
         std::thread::sleep(Duration::from_millis(200));
         if last_print.elapsed() < every {
@@ -407,13 +459,29 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         tail.poll(&episode_logs);
         let info = client.as_ref().and_then(|c| rt.block_on(c.info()).ok());
         let m = http_get(&metrics, "/metrics").unwrap_or_default();
-        let (size, inserts) = info.map_or((0, 0), |i| (i.size, i.inserts_total));
+        let (size, inserts) = info.as_ref().map_or((0, 0), |i| (i.size, i.inserts_total));
         let dt = last_t.elapsed().as_secs_f64().max(1e-9);
         let steps_per_s = inserts.saturating_sub(last_inserts) as f64 / dt;
         last_inserts = inserts;
         last_t = Instant::now();
+        let ratio = info.as_ref().and_then(|i| {
+            warpzone_replay::table::realised_ratio(i.samples_total, i.inserts_total, i.min_size)
+        });
+        if let (Some(w), Some(r)) = (tb.as_mut(), ratio) {
+            // Step: transitions inserted, the run's agent steps (the x axis that compares
+            // runs on different hardware).
+            let _ = w.scalars(
+                inserts,
+                &[
+                    ("replay/samples_per_insert", r),
+                    ("replay/size", size as f64),
+                    ("perf/agent_steps_per_s", steps_per_s),
+                ],
+            );
+            let _ = w.flush();
+        }
         let line = format!(
-            "[{}] {:>7.0} agent steps/s {:>8.0} frames/s | episodes {} best x {} flags {} | updates {:.0} loss {:.4} | replay {} | policy v{:.0}",
+            "[{}] {:>6.0} steps/s {:>6.0} frames/s | ep {} best x {} flags {} | upd {:.0} loss {:.4} | replay {} spi {} | v{:.0}",
             clock(t0.elapsed(), limit),
             steps_per_s,
             steps_per_s * cfg.env.frame_skip as f64,
@@ -423,6 +491,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
             metric(&m, "warpzone_learner_updates_total").unwrap_or(0.0),
             metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
             size,
+            ratio.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}")),
             metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0),
         );
         if tty {
@@ -444,6 +513,40 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     match failed {
         Some(f) => bail!("a component stopped unexpectedly: {f}"),
         None => Ok(()),
+    }
+}
+
+enum Children {
+    Running,
+    /// Every actor stopped on its own after its share of `run.max_agent_steps`.
+    BudgetDone,
+    Failed(String),
+}
+
+/// Looks at the children without blocking. Actors that exit cleanly under an agent-step
+/// budget are done; any other exit fails the run.
+fn check_children(procs: &mut [Proc], logs: &Path, budget: bool) -> Children {
+    let mut actors = 0;
+    let mut actors_done = 0;
+    for p in procs.iter_mut() {
+        let is_actor = p.name.starts_with("actor-");
+        actors += usize::from(is_actor);
+        match p.child.try_wait() {
+            Ok(Some(status)) if is_actor && budget && status.success() => actors_done += 1,
+            Ok(Some(status)) => {
+                return Children::Failed(format!(
+                    "{} exited ({status}); see {}",
+                    p.name,
+                    logs.join(format!("{}.log", p.name)).display()
+                ));
+            }
+            _ => {}
+        }
+    }
+    if actors > 0 && actors_done == actors {
+        Children::BudgetDone
+    } else {
+        Children::Running
     }
 }
 

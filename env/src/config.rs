@@ -137,6 +137,9 @@ pub struct EnvConfig {
     pub width: usize,
     /// Observation height after resizing (pixels only).
     pub height: usize,
+    /// Source rows dropped at the top and at the bottom of the 240-row screen before
+    /// resizing (pixels only); `[8, 8]` keeps the 224 rows a television shows.
+    pub crop_rows: [usize; 2],
     /// Frames stacked into one observation.
     pub stack: usize,
     /// End the episode at the first life lost (only changes full-game mode; stage episodes
@@ -167,6 +170,7 @@ impl Default for EnvConfig {
             grayscale: true,
             width: 84,
             height: 84,
+            crop_rows: [0, 0],
             stack: 4,
             one_life: true,
             max_episode_steps: 0,
@@ -194,6 +198,12 @@ impl EnvConfig {
             return bad(format!(
                 "width x height must be within 1..=256 x 1..=240 (a shrinking resize), got {}x{}",
                 self.width, self.height
+            ));
+        }
+        if self.crop_rows[0] + self.crop_rows[1] > 200 {
+            return bad(format!(
+                "crop_rows {:?} leave fewer than 40 of the 240 rows: crop less",
+                self.crop_rows
             ));
         }
         if self.mode == GameMode::RandomStages && self.stages.is_empty() {

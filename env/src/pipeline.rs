@@ -134,7 +134,12 @@ impl MarioEnv {
         let mut env = Self {
             game,
             parked: stages.iter().map(|_| None).collect(),
-            pre: Preprocessor::new(cfg.width.max(1), cfg.height.max(1)),
+            pre: Preprocessor::cropped(
+                cfg.width.max(1),
+                cfg.height.max(1),
+                cfg.crop_rows[0],
+                cfg.crop_rows[1],
+            ),
             rom: rom.clone(),
             actions,
             stages,

@@ -95,11 +95,22 @@ pub struct Preprocessor {
 
 impl Preprocessor {
     pub fn new(width: usize, height: usize) -> Self {
+        Self::cropped(width, height, 0, 0)
+    }
+
+    /// Like [`Preprocessor::new`] but drops `top` and `bottom` source rows before resizing
+    /// (e.g. 8 and 8 for the 224 visible rows of an NTSC television).
+    pub fn cropped(width: usize, height: usize, top: usize, bottom: usize) -> Self {
+        let rows = SRC_H.saturating_sub(top + bottom).max(1);
+        let mut y = Axis::new(rows, height);
+        for i in &mut y.index {
+            *i += top.min(SRC_H - 1) as u16;
+        }
         Self {
             width,
             height,
             x: Axis::new(SRC_W, width),
-            y: Axis::new(SRC_H, height),
+            y,
             gray: warpzone_emu::palette::gray_lut(),
             gray_max: {
                 let g = warpzone_emu::palette::gray_lut();
@@ -243,6 +254,28 @@ mod tests {
         p.gray(&a, Some(&b), &mut out);
         let hi = lut[0x22].max(lut[0x30]);
         assert!(out.iter().all(|&v| v == hi));
+    }
+
+    #[test]
+    fn a_crop_drops_the_rows_it_names() {
+        // Rows 0..8 and 232..240 are white, the rest black: cropped, only black is left.
+        let lut = warpzone_emu::palette::gray_lut();
+        let (black, white) = (0x0Fu8, 0x30u8);
+        let a: Vec<u8> = (0..SRC_W * SRC_H)
+            .map(|i| {
+                let y = i / SRC_W;
+                if !(8..232).contains(&y) { white } else { black }
+            })
+            .collect();
+        let mut out = vec![0u8; 96 * 84];
+        Preprocessor::cropped(96, 84, 8, 8).gray(&a, None, &mut out);
+        assert!(
+            out.iter().all(|&v| v == lut[black as usize]),
+            "{:?}",
+            &out[..8]
+        );
+        Preprocessor::new(96, 84).gray(&a, None, &mut out);
+        assert!(out[..96].iter().all(|&v| v > lut[black as usize]));
     }
 
     #[test]

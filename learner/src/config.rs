@@ -32,7 +32,14 @@ fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
 }
 
 /// Names accepted by [`LearnerConfig::preset`].
-pub const PRESETS: &[&str] = &["dqn", "ddqn", "rainbow", "ddqn-blog", "dqn-neat"];
+pub const PRESETS: &[&str] = &[
+    "dqn",
+    "ddqn",
+    "rainbow",
+    "ddqn-blog",
+    "ddqn-tutorial",
+    "dqn-neat",
+];
 
 /// Everything the learner needs to train and serve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -90,6 +97,9 @@ pub struct AlgoConfig {
     pub gamma: f32,
     /// n of the n-step returns the replay server should build.
     pub n_step: usize,
+    /// Factor on the n-step returns before they enter a target. Replay keeps raw rewards;
+    /// a distributional head needs returns inside its `[v_min, v_max]` support.
+    pub reward_scale: f32,
 }
 
 impl Default for AlgoConfig {
@@ -99,6 +109,7 @@ impl Default for AlgoConfig {
             loss: LossKind::Huber,
             gamma: 0.99,
             n_step: 1,
+            reward_scale: 1.0,
         }
     }
 }
@@ -152,21 +163,15 @@ pub struct ReplayConfig {
     pub prefetch: usize,
     /// Sampler threads (each holds one replay stream).
     pub samplers: usize,
-    /// Prioritised replay: the learner sends |TD| (or the C51 KL) back as priorities.
+    /// Prioritised replay: the learner sends |TD| (or the C51 KL) back as priorities and
+    /// weights its loss by the importance weights. In a run configuration this is derived
+    /// from `sampling.prioritized`, which also picks the replay server's selector.
     pub prioritized: bool,
-    /// Priority exponent alpha (replay server setting, recorded here).
-    pub priority_exponent: f64,
     /// Importance-sampling exponent beta at the start, annealed to `beta_end`.
     pub beta_start: f64,
     pub beta_end: f64,
     /// Updates over which beta anneals linearly.
     pub beta_anneal_updates: u64,
-    /// Replay capacity in transitions (replay server setting, recorded here).
-    pub capacity: u64,
-    /// Burn-in: transitions in replay before the first sample.
-    pub min_size: u64,
-    /// Samples drawn per inserted transition (batch / learn-every-k-steps).
-    pub samples_per_insert: f64,
 }
 
 impl Default for ReplayConfig {
@@ -176,13 +181,9 @@ impl Default for ReplayConfig {
             prefetch: 8,
             samplers: 2,
             prioritized: false,
-            priority_exponent: 0.6,
             beta_start: 0.4,
             beta_end: 1.0,
             beta_anneal_updates: 1_000_000,
-            capacity: 1_000_000,
-            min_size: 50_000,
-            samples_per_insert: 8.0,
         }
     }
 }
@@ -198,7 +199,11 @@ impl ReplayConfig {
     }
 }
 
-/// Exploration schedule, in agent steps, for the actors using these weights.
+/// Exploration schedule for the actors using these weights. Steps count agent steps of
+/// the whole fleet (every env of every actor), so a schedule means the same amount of
+/// experience however many actors and envs produce it. Epsilons that spread over envs give
+/// env `j` of actor `i` the slot `i * num_envs + j` of `actors * num_envs`: the envs of a
+/// deterministic emulator must not all play one trajectory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Exploration {
@@ -211,48 +216,65 @@ pub enum Exploration {
     },
     /// Epsilon multiplies by `decay` every step, floored at `min`.
     Exponential { start: f64, decay: f64, min: f64 },
-    /// Ape-X: actor i of N uses base^(1 + alpha i / (N - 1)).
+    /// Ape-X: slot k of K uses base^(1 + alpha k / (K - 1)) from the first step.
     ApeX { base: f64, alpha: f64 },
-    /// Noisy nets explore; actors act greedily on a fresh noise sample.
+    /// Linear from `start` over `steps` to each slot's Ape-X epsilon: every env explores
+    /// fully at first and the fleet keeps Ape-X's spread (some envs near greedy, some at
+    /// `base`) afterwards.
+    AnnealedApeX {
+        start: f64,
+        steps: u64,
+        base: f64,
+        alpha: f64,
+    },
+    /// Noisy nets explore: actors act greedily under noise drawn afresh for each env at
+    /// each step.
     Noisy,
 }
 
 impl Default for Exploration {
     fn default() -> Self {
-        Exploration::Linear {
+        Exploration::AnnealedApeX {
             start: 1.0,
-            end: 0.01,
             steps: 250_000,
-            warmup: 0,
+            base: 0.4,
+            alpha: 7.0,
         }
     }
 }
 
 impl Exploration {
-    /// Epsilon at agent step `step` for actor `actor` of `actors`.
-    pub fn epsilon(&self, step: u64, actor: usize, actors: usize) -> f64 {
+    /// Epsilon at fleet agent step `step` for slot `slot` of `slots`.
+    pub fn epsilon(&self, step: u64, slot: usize, slots: usize) -> f64 {
+        let apex = |base: f64, alpha: f64| {
+            let k = slot as f64;
+            let n = slots.max(2) as f64;
+            base.powf(1.0 + alpha * k / (n - 1.0))
+        };
+        let linear = |start: f64, end: f64, t: u64, steps: u64| {
+            if steps == 0 || t >= steps {
+                end
+            } else {
+                start + (end - start) * (t as f64 / steps as f64)
+            }
+        };
         match *self {
             Exploration::Linear {
                 start,
                 end,
                 steps,
                 warmup,
-            } => {
-                let t = step.saturating_sub(warmup);
-                if steps == 0 || t >= steps {
-                    end
-                } else {
-                    start + (end - start) * (t as f64 / steps as f64)
-                }
-            }
+            } => linear(start, end, step.saturating_sub(warmup), steps),
             Exploration::Exponential { start, decay, min } => {
                 (start * decay.powf(step as f64)).max(min)
             }
-            Exploration::ApeX { base, alpha } => {
-                let i = actor as f64;
-                let n = actors.max(2) as f64;
-                base.powf(1.0 + alpha * i / (n - 1.0))
-            }
+            Exploration::ApeX { base, alpha } => apex(base, alpha),
+            Exploration::AnnealedApeX {
+                start,
+                steps,
+                base,
+                alpha,
+            } => linear(start, apex(base, alpha), step, steps),
             Exploration::Noisy => 0.0,
         }
     }
@@ -359,10 +381,14 @@ fn rainbow() -> LearnerConfig {
         hidden: 512,
         dueling: true,
         noisy: Some(NoisyConfig { sigma0: 0.5 }),
+        // Mario's per-step rewards reach +-60 (+-15 a frame over 4 frames, -25 on death)
+        // and a run to the flag earns ~10 a step for ~400 steps. Scaled by 0.02, a run's
+        // discounted return is ~20 and one step at most +-1.2, so [-5, 25] holds the
+        // returns (Rainbow's +-10 was set for clipped Atari rewards).
         distributional: Some(C51Config {
             atoms: 51,
-            v_min: -10.0,
-            v_max: 10.0,
+            v_min: -5.0,
+            v_max: 25.0,
         }),
     };
     let mut c = base("rainbow", model);
@@ -371,28 +397,38 @@ fn rainbow() -> LearnerConfig {
         loss: LossKind::Huber,
         gamma: 0.99,
         n_step: 3,
+        reward_scale: 0.02,
     };
     c.optimizer.lr = 6.25e-5;
     c.optimizer.eps = 1.5e-4;
     // 32k frames at 4 frames a step and one update every 4 steps.
     c.target = TargetSync::Hard { every: 2_000 };
     c.replay.prioritized = true;
-    c.replay.priority_exponent = 0.5;
-    c.replay.min_size = 80_000;
     c.exploration = Exploration::Noisy;
     c
 }
 
-/// The DDQN blog seed (PyTorch Mario tutorial settings): gamma 0.9, Adam 2.5e-4,
-/// batch 32, target sync every 1e4 agent steps, burn-in 1e4, learn every 3 steps,
-/// the 2-action (right, right+jump) model of its first run.
+/// The DDQN blog seed (seed 000), its first ("aggressive") run: gamma 0.9, Adam 2.5e-4,
+/// batch 32, the 2-action (right, right+jump) model, epsilon decay 0.99999975 a step to
+/// 0.1, target sync every 5,000 agent steps with one update every 2 steps (2,500 updates).
+/// Burn-in (5,000) and the learn-every ratio are replay settings: see configs/ddqn-blog.toml.
 fn ddqn_blog() -> LearnerConfig {
-    let mut c = base("ddqn-blog", ModelConfig::nature(nature_obs(), 2));
+    let mut c = ddqn_tutorial();
+    c.name = "ddqn-blog".into();
+    c.target = TargetSync::Hard { every: 2_500 };
+    c
+}
+
+/// The PyTorch Mario tutorial the blog seed starts from: the same network and optimiser,
+/// target sync every 1e4 agent steps with one update every 3 steps (3,333 updates).
+fn ddqn_tutorial() -> LearnerConfig {
+    let mut c = base("ddqn-tutorial", ModelConfig::nature(nature_obs(), 2));
     c.algo = AlgoConfig {
         double: true,
         loss: LossKind::Huber,
         gamma: 0.9,
         n_step: 1,
+        reward_scale: 1.0,
     };
     c.optimizer = OptimizerConfig {
         lr: 2.5e-4,
@@ -404,9 +440,6 @@ fn ddqn_blog() -> LearnerConfig {
     // The blog counts agent steps and learns every 3rd: 1e4 steps = 3333 updates.
     c.target = TargetSync::Hard { every: 3_333 };
     c.replay.batch_size = 32;
-    c.replay.capacity = 100_000;
-    c.replay.min_size = 10_000;
-    c.replay.samples_per_insert = 32.0 / 3.0;
     c.exploration = Exploration::Exponential {
         start: 1.0,
         decay: 0.999_999_75,
@@ -429,6 +462,7 @@ fn dqn_neat() -> LearnerConfig {
         loss: LossKind::Huber,
         gamma: 0.99,
         n_step: 1,
+        reward_scale: 1.0,
     };
     c.optimizer = OptimizerConfig {
         lr: 1e-3,
@@ -438,7 +472,6 @@ fn dqn_neat() -> LearnerConfig {
         grad_clip: None,
     };
     c.target = TargetSync::Hard { every: 10_000 };
-    c.replay.min_size = 10_000;
     c.exploration = Exploration::Linear {
         start: 1.0,
         end: 0.15,
@@ -456,6 +489,7 @@ impl LearnerConfig {
             "ddqn" => ddqn(),
             "rainbow" => rainbow(),
             "ddqn-blog" => ddqn_blog(),
+            "ddqn-tutorial" => ddqn_tutorial(),
             "dqn-neat" => dqn_neat(),
             _ => {
                 return Err(ConfigError::UnknownPreset {
@@ -489,6 +523,12 @@ impl LearnerConfig {
         }
         if a.n_step == 0 {
             return Err(invalid("algo.n_step", "is 0, must be at least 1"));
+        }
+        if !(a.reward_scale.is_finite() && a.reward_scale > 0.0) {
+            return Err(invalid(
+                "algo.reward_scale",
+                format!("is {}, must be a positive number", a.reward_scale),
+            ));
         }
         let o = &self.optimizer;
         if !(o.lr.is_finite() && o.lr > 0.0) {

@@ -321,11 +321,24 @@ impl NoisyLinear {
     /// caller owns rather than libtorch's process-global one, so other threads drawing
     /// random numbers cannot perturb it and a (seed, update) pair reproduces it exactly.
     pub fn reset_noise(&self, rng: &mut SplitMix64) {
+        self.reset_noise_for(rng, None);
+    }
+
+    /// Draws noise for one weight sample (`None`) or for each of `batch` inputs of the next
+    /// forward pass. Actors act for many envs in one pass; with one sample, every env of a
+    /// deterministic emulator would follow the same perturbed policy.
+    pub fn reset_noise_for(&self, rng: &mut SplitMix64, batch: Option<i64>) {
         let (i, o) = (self.weight_mu.size()[1], self.weight_mu.size()[0]);
         let dev = self.weight_mu.device();
+        let rows = batch.unwrap_or(1);
         let mut draw = |n: i64| {
-            let v: Vec<f32> = (0..n).map(|_| rng.next_gaussian()).collect();
-            noise_transform(&Tensor::from_slice(&v)).to_device(dev)
+            let v: Vec<f32> = (0..rows * n).map(|_| rng.next_gaussian()).collect();
+            let t = noise_transform(&Tensor::from_slice(&v)).to_device(dev);
+            if batch.is_some() {
+                t.view([rows, n])
+            } else {
+                t
+            }
         };
         let ein = draw(i);
         let eout = draw(o);
@@ -341,7 +354,15 @@ impl NoisyLinear {
     }
 
     pub fn forward(&self, x: &Tensor, noise: bool) -> Tensor {
-        if noise {
+        let per_sample = noise && self.eps.borrow().0.dim() == 2;
+        if per_sample {
+            // W_b = mu + sigma * (eout_b ein_b^T), so W_b x_b = mu x_b + eout_b *
+            // (sigma (ein_b * x_b)): two matrix products for any batch, no per-row weights.
+            let eps = self.eps.borrow();
+            let mean = x.linear(&self.weight_mu, Some(&self.bias_mu));
+            let wn = (x * &eps.0).linear::<&Tensor>(&self.weight_sigma, None);
+            mean + (wn + &self.bias_sigma) * &eps.1
+        } else if noise {
             let (w, b) = self.noisy_params();
             x.linear(&w, Some(&b))
         } else {
@@ -369,9 +390,9 @@ impl Dense {
             Dense::Noisy(l) => l.forward(x, noise),
         }
     }
-    fn reset_noise(&self, rng: &mut SplitMix64) {
+    fn reset_noise(&self, rng: &mut SplitMix64, batch: Option<i64>) {
         if let Dense::Noisy(l) = self {
-            l.reset_noise(rng);
+            l.reset_noise_for(rng, batch);
         }
     }
 }
@@ -415,11 +436,11 @@ impl Stream {
             None => self.out.forward(x, noise),
         }
     }
-    fn reset_noise(&self, rng: &mut SplitMix64) {
+    fn reset_noise(&self, rng: &mut SplitMix64, batch: Option<i64>) {
         if let Some(h) = &self.hidden {
-            h.reset_noise(rng);
+            h.reset_noise(rng, batch);
         }
-        self.out.reset_noise(rng);
+        self.out.reset_noise(rng, batch);
     }
 }
 
@@ -544,9 +565,15 @@ impl QNetwork {
 
     /// Resamples the noise of every noisy layer from `rng`.
     pub fn reset_noise(&self, rng: &mut SplitMix64) {
-        self.adv.reset_noise(rng);
+        self.reset_noise_for(rng, None);
+    }
+
+    /// Resamples the noise for each of `batch` inputs of the next forward pass (`None`: one
+    /// draw for the whole batch, as an update uses).
+    pub fn reset_noise_for(&self, rng: &mut SplitMix64, batch: Option<i64>) {
+        self.adv.reset_noise(rng, batch);
         if let Some(v) = &self.value {
-            v.reset_noise(rng);
+            v.reset_noise(rng, batch);
         }
     }
 
@@ -911,9 +938,11 @@ impl Policy {
         self.q(obs, batch, false)
     }
 
-    /// Like [`Policy::act`] but with freshly sampled noise (noisy-net exploration).
+    /// Like [`Policy::act`] but with noisy-net exploration: fresh noise for every
+    /// observation of the batch.
     pub fn act_noisy(&self, obs: &[u8], batch: usize) -> Result<Vec<f32>, ModelError> {
-        self.net.reset_noise(&mut self.rng.borrow_mut());
+        self.net
+            .reset_noise_for(&mut self.rng.borrow_mut(), Some(batch as i64));
         self.q(obs, batch, true)
     }
 
@@ -937,4 +966,42 @@ pub fn argmax_rows(q: &[f32], n: usize) -> Vec<u32> {
             best as u32
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_sample_noise_differs_per_row_and_matches_the_explicit_weights() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let layer = NoisyLinear::new(vs.root() / "l", 5, 3, 0.5);
+        layer.reset_noise_for(&mut SplitMix64(7), Some(4));
+        let x = Tensor::ones([4, 5], (Kind::Float, Device::Cpu));
+        let y = layer.forward(&x, true);
+        let rows: Vec<Vec<f32>> = (0..4)
+            .map(|b| Vec::<f32>::try_from(&y.get(b)).unwrap())
+            .collect();
+        assert!(rows.windows(2).all(|w| w[0] != w[1]), "{rows:?}");
+        let (ein, eout) = {
+            let e = layer.eps.borrow();
+            (e.0.shallow_clone(), e.1.shallow_clone())
+        };
+        for (b, row) in rows.iter().enumerate() {
+            let (ei, eo) = (ein.get(b as i64), eout.get(b as i64));
+            let w = &layer.weight_mu + &layer.weight_sigma * (eo.unsqueeze(1) * ei.unsqueeze(0));
+            let bias = &layer.bias_mu + &layer.bias_sigma * &eo;
+            let want = Vec::<f32>::try_from(&x.get(b as i64).linear(&w, Some(&bias))).unwrap();
+            for (g, e) in row.iter().zip(&want) {
+                assert!((g - e).abs() < 1e-5, "row {b}: {row:?} vs {want:?}");
+            }
+        }
+        // One draw for the batch (an update) gives every row the same weights.
+        layer.reset_noise(&mut SplitMix64(7));
+        let y = layer.forward(&x, true);
+        assert_eq!(
+            Vec::<f32>::try_from(&y.get(0)).unwrap(),
+            Vec::<f32>::try_from(&y.get(3)).unwrap()
+        );
+    }
 }

@@ -357,6 +357,33 @@ impl Trainer {
 
     fn loss(&mut self, b: &TensorBatch) -> LossOut {
         let double = self.config.algo.double;
+        let scale = self.config.algo.reward_scale;
+        // Rewards are stored raw (evaluations report them); the learner scales the n-step
+        // returns it learns from, so a C51 support of a few units covers Mario's returns.
+        let scaled;
+        let b = if scale != 1.0 || !self.config.replay.prioritized {
+            scaled = TensorBatch {
+                obs: b.obs.shallow_clone(),
+                next_obs: b.next_obs.shallow_clone(),
+                actions: b.actions.shallow_clone(),
+                returns: if scale != 1.0 {
+                    &b.returns * f64::from(scale)
+                } else {
+                    b.returns.shallow_clone()
+                },
+                discounts: b.discounts.shallow_clone(),
+                // Importance weights correct prioritised sampling only; a uniform learner
+                // must not let a server's weights scale its loss.
+                weights: if self.config.replay.prioritized {
+                    b.weights.shallow_clone()
+                } else {
+                    b.weights.ones_like()
+                },
+            };
+            &scaled
+        } else {
+            b
+        };
         let out = self.online.forward(&b.obs, true);
         self.last_mean_q = Some(out.q.detach().to_kind(Kind::Float).mean(Kind::Float));
         match (&out.log_probs, self.config.model.head.distributional) {

@@ -19,8 +19,12 @@ pub struct ReplayConfig {
     pub byte_budget: u64,
     /// How samples pick items: `prioritized`, `uniform` or `fifo`.
     pub selector: SelectorKind,
-    /// Priority exponent: items are picked with probability proportional to `priority^alpha`.
+    /// Priority exponent: items are picked with probability proportional to
+    /// `(priority + priority_epsilon)^alpha`.
     pub alpha: f64,
+    /// Added to every priority, so an item whose |TD| reached 0 is still sampled now and
+    /// then (otherwise it would never be corrected again).
+    pub priority_epsilon: f64,
     /// Remove an item after this many samples; 0 never removes.
     pub max_times_sampled: u32,
     /// Reverb-style rate limiter between inserts and samples.
@@ -70,6 +74,7 @@ impl Default for ReplayConfig {
             byte_budget: 8_000_000_000,
             selector: SelectorKind::Prioritized,
             alpha: 0.6,
+            priority_epsilon: 1e-3,
             max_times_sampled: 0,
             rate_limiter: RateLimiterConfig::default(),
             n_step: 3,
@@ -96,6 +101,8 @@ pub enum ConfigError {
     ByteBudget,
     #[error("alpha must be a finite number >= 0, got {0}")]
     Alpha(f64),
+    #[error("priority_epsilon must be a finite number > 0 (1e-3 is usual), got {0}")]
+    PriorityEpsilon(f64),
     #[error("gamma must be in [0, 1], got {0}")]
     Gamma(f64),
     #[error("n_step must be in 1..=64, got {0}")]
@@ -126,6 +133,9 @@ impl ReplayConfig {
         }
         if !self.alpha.is_finite() || self.alpha < 0.0 {
             return Err(ConfigError::Alpha(self.alpha));
+        }
+        if !(self.priority_epsilon.is_finite() && self.priority_epsilon > 0.0) {
+            return Err(ConfigError::PriorityEpsilon(self.priority_epsilon));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return Err(ConfigError::Gamma(self.gamma));

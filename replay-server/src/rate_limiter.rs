@@ -84,6 +84,10 @@ impl RateLimiter {
         }
     }
 
+    pub fn config(&self) -> &RateLimiterConfig {
+        &self.config
+    }
+
     pub fn counts(&self) -> RateLimiterCounts {
         RateLimiterCounts {
             inserts: self.inserts,

@@ -61,6 +61,15 @@ impl Selector {
         }
     }
 
+    /// Adds `epsilon` to every priority before the exponent (PER's `|delta| + epsilon`), so
+    /// an item whose priority fell to 0 can still be sampled and corrected later.
+    pub fn with_priority_epsilon(mut self, epsilon: f64) -> Self {
+        if let Selector::Prioritized(p) = &mut self {
+            p.epsilon = epsilon;
+        }
+        self
+    }
+
     pub fn len(&self) -> usize {
         match self {
             Selector::Prioritized(s) => s.len(),
@@ -160,6 +169,7 @@ fn check_priority(p: f64) -> Result<(), SelectorError> {
 #[derive(Debug)]
 pub struct Prioritized {
     alpha: f64,
+    epsilon: f64,
     tree: SumTree,
     slot_of: IdMap<usize>,
     key_at: Vec<u64>,
@@ -169,6 +179,7 @@ impl Prioritized {
     pub fn new(alpha: f64, capacity: usize) -> Self {
         Prioritized {
             alpha,
+            epsilon: 0.0,
             tree: SumTree::new(capacity.min(1 << 20)),
             slot_of: IdMap::default(),
             key_at: Vec::new(),
@@ -189,10 +200,11 @@ impl Prioritized {
     }
 
     fn weight(&self, priority: f64) -> f64 {
+        let p = priority + self.epsilon;
         if self.alpha == 1.0 {
-            priority
+            p
         } else {
-            priority.powf(self.alpha)
+            p.powf(self.alpha)
         }
     }
 
@@ -346,5 +358,26 @@ mod tests {
             s.insert(k, 1.0).unwrap();
         }
         assert_eq!(s.len(), 101);
+    }
+
+    #[test]
+    fn a_zero_priority_item_is_still_sampled_with_an_epsilon() {
+        let mut rng = Rng::new(3);
+        let mut without = Selector::new(SelectorKind::Prioritized, 0.6, 4);
+        let mut with = Selector::new(SelectorKind::Prioritized, 0.6, 4).with_priority_epsilon(0.05);
+        for s in [&mut without, &mut with] {
+            s.insert(1, 1.0).unwrap();
+            s.insert(2, 1.0).unwrap();
+            s.update(2, 0.0).unwrap();
+        }
+        let hits = |s: &Selector, rng: &mut Rng| {
+            (0..2_000)
+                .filter(|_| s.sample(rng).unwrap().key == 2)
+                .count()
+        };
+        assert_eq!(hits(&without, &mut rng), 0);
+        // P(2) = 0.05^0.6 / (1.05^0.6 + 0.05^0.6), about 0.14.
+        let n = hits(&with, &mut rng);
+        assert!((150..450).contains(&n), "{n} of 2000");
     }
 }

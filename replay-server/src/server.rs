@@ -384,6 +384,9 @@ impl Replay for ReplayService {
             inserts_waiting: i.inserts_waiting,
             samples_waiting: i.samples_waiting,
             duplicate_chunks: i.duplicate_chunks,
+            target_samples_per_insert: i.rate_limiter.samples_per_insert.unwrap_or(0.0),
+            min_size: i.rate_limiter.min_size,
+            error_buffer: i.rate_limiter.error_buffer,
         }))
     }
 

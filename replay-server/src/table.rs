@@ -32,7 +32,7 @@ use crate::chunk::Chunk;
 use crate::config::ReplayConfig;
 use crate::frames::FrameStore;
 use crate::ids::IdMap;
-use crate::rate_limiter::{RateLimiter, RateLimiterCounts};
+use crate::rate_limiter::{RateLimiter, RateLimiterConfig, RateLimiterCounts};
 use crate::rng::Rng;
 use crate::selector::{Selector, SelectorError, SelectorKind};
 
@@ -163,6 +163,13 @@ pub struct UpdateOutcome {
     pub skipped_removed: u64,
 }
 
+/// Samples per insert counted from the end of the burn-in, when the rate limiter starts
+/// holding the ratio: the figure to compare with `samples_per_insert`.
+pub fn realised_ratio(samples: u64, inserts: u64, min_size: u64) -> Option<f64> {
+    let counted = inserts.saturating_sub(min_size);
+    (counted > 0).then(|| samples as f64 / counted as f64)
+}
+
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TableInfo {
     pub size: u64,
@@ -190,9 +197,21 @@ pub struct TableInfo {
     pub inserts_waiting: u64,
     /// Sample calls waiting on the rate limiter right now.
     pub samples_waiting: u64,
+    /// The rate limiter's settings.
+    pub rate_limiter: RateLimiterConfig,
 }
 
 impl TableInfo {
+    /// Samples per insert since sampling could start (inserts beyond the burn-in); `None`
+    /// before then.
+    pub fn realised_samples_per_insert(&self) -> Option<f64> {
+        realised_ratio(
+            self.samples_total,
+            self.inserts_total,
+            self.rate_limiter.min_size,
+        )
+    }
+
     pub fn bytes_per_transition(&self) -> f64 {
         if self.size == 0 {
             0.0
@@ -416,7 +435,8 @@ impl Table {
         let state = State {
             items: IdMap::default(),
             order: VecDeque::new(),
-            selector: Selector::new(config.selector, config.alpha, config.capacity),
+            selector: Selector::new(config.selector, config.alpha, config.capacity)
+                .with_priority_epsilon(config.priority_epsilon),
             limiter: RateLimiter::new(config.rate_limiter.clone()),
             frames: FrameStore::default(),
             streams: HashMap::new(),
@@ -847,6 +867,7 @@ impl Table {
             checkpoints_total: g.stats.checkpoints_total,
             inserts_waiting: g.stats.inserts_waiting,
             samples_waiting: g.stats.samples_waiting,
+            rate_limiter: g.limiter.config().clone(),
         }
     }
 
