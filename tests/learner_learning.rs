@@ -62,11 +62,8 @@ fn train(cfg: &LearnerConfig) -> (Vec<u32>, f32) {
     tch::manual_seed(cfg.seed as i64);
     let mut trainer = Trainer::with_device(cfg, Device::Cpu).unwrap();
     let mut env = Chain::new(CHAIN);
-    let alpha = if cfg.replay.prioritized {
-        cfg.replay.priority_exponent
-    } else {
-        0.0
-    };
+    // Rainbow's priority exponent (a replay-server setting in a run configuration).
+    let alpha = if cfg.replay.prioritized { 0.5 } else { 0.0 };
     let replay = MemoryReplay::new(env.shape(), 10_000, alpha, cfg.seed);
     let mut nstep = NStepBuilder::new(cfg.algo.n_step, cfg.algo.gamma);
     let mut rng = SplitMix64(cfg.seed);
@@ -137,6 +134,8 @@ fn rainbow_learns_the_chain() {
         v_max: 1.5,
     });
     cfg.replay.beta_anneal_updates = UPDATES;
+    // The chain's rewards are already within the support: learn them unscaled.
+    cfg.algo.reward_scale = 1.0;
     assert!(cfg.model.head.dueling && cfg.algo.n_step == 3 && cfg.replay.prioritized);
     let (policy, value_error) = train(&cfg);
     assert_eq!(

@@ -290,9 +290,11 @@ fn presets_match_their_sources() {
         (b.algo.gamma, b.optimizer.lr, b.replay.batch_size),
         (0.9, 2.5e-4, 32)
     );
-    assert_eq!(b.replay.min_size, 10_000);
-    assert!((b.replay.samples_per_insert - 32.0 / 3.0).abs() < 1e-9);
-    assert_eq!(b.target, TargetSync::Hard { every: 3_333 });
+    // Seed 000 syncs every 5,000 steps learning every 2; the tutorial every 1e4 learning
+    // every 3 (the ratio and burn-in live in the run presets' [sampling]).
+    assert_eq!(b.target, TargetSync::Hard { every: 2_500 });
+    let tut = LearnerConfig::preset("ddqn-tutorial").unwrap();
+    assert_eq!(tut.target, TargetSync::Hard { every: 3_333 });
     let n = LearnerConfig::preset("dqn-neat").unwrap();
     assert_eq!(
         (n.algo.loss, n.optimizer.lr, n.model.num_actions),
@@ -428,4 +430,73 @@ fn grad_clip_scales_to_the_max_norm() {
     assert!((norm.double_value(&[]) - 13.0).abs() < 1e-5);
     close(&vec(&grads[0]), &[3.0, 4.0]);
     close(&vec(&grads[1]), &[12.0]);
+}
+
+fn tiny_batch(returns: &[f32], weights: &[f32]) -> warpzone_learner::trainer::TensorBatch {
+    let n = returns.len() as i64;
+    let obs = Tensor::arange(n * 4, (Kind::Uint8, Device::Cpu)).view([n, 1, 2, 2]);
+    warpzone_learner::trainer::TensorBatch {
+        next_obs: obs.flip([0]),
+        obs,
+        actions: Tensor::zeros([n], (Kind::Int64, Device::Cpu)),
+        returns: t(returns),
+        discounts: Tensor::full([n], 0.5, (Kind::Float, Device::Cpu)),
+        weights: t(weights),
+    }
+}
+
+fn tiny_trainer(prioritized: bool, reward_scale: f32) -> warpzone_learner::trainer::Trainer {
+    let mut c = LearnerConfig::preset("ddqn").unwrap();
+    c.model = ModelConfig {
+        obs: ObsShape {
+            stack: 1,
+            height: 2,
+            width: 2,
+        },
+        num_actions: 2,
+        torso: warpzone_learner::model::Torso::Mlp {
+            hidden: vec![8],
+            input_scale: 1.0 / 255.0,
+        },
+        head: HeadConfig {
+            hidden: 0,
+            dueling: false,
+            noisy: None,
+            distributional: None,
+        },
+    };
+    c.replay.prioritized = prioritized;
+    c.algo.reward_scale = reward_scale;
+    c.seed = 11;
+    warpzone_learner::trainer::Trainer::with_device(&c, Device::Cpu).unwrap()
+}
+
+#[test]
+fn a_uniform_learner_ignores_importance_weights_a_prioritised_one_uses_them() {
+    let returns = [1.0, -2.0, 3.0];
+    let skewed = [1.0, 0.0, 0.25];
+    let loss = |prioritized: bool, w: &[f32]| {
+        let mut tr = tiny_trainer(prioritized, 1.0);
+        tr.step(&tiny_batch(&returns, w))
+            .unwrap()
+            .loss
+            .double_value(&[])
+    };
+    let ones = [1.0; 3];
+    assert!((loss(false, &skewed) - loss(false, &ones)).abs() < 1e-9);
+    assert!((loss(true, &skewed) - loss(true, &ones)).abs() > 1e-4);
+}
+
+#[test]
+fn reward_scale_scales_the_returns_the_learner_sees() {
+    let returns = [4.0, -8.0, 12.0];
+    let halved: Vec<f32> = returns.iter().map(|r| r * 0.5).collect();
+    let mut scaled = tiny_trainer(false, 0.5);
+    let mut plain = tiny_trainer(false, 1.0);
+    for _ in 0..3 {
+        let a = scaled.step(&tiny_batch(&returns, &[1.0; 3])).unwrap();
+        let b = plain.step(&tiny_batch(&halved, &[1.0; 3])).unwrap();
+        close(&vec(&a.loss), &vec(&b.loss));
+        close(&vec(&a.priorities), &vec(&b.priorities));
+    }
 }

@@ -434,7 +434,8 @@ impl RunConfig {
     /// With `run.seed`, every component's seed derives from it.
     fn resolve_seeds(&mut self) {
         let Some(seed) = self.run.seed else { return };
-        let mix = |k: u64| seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        // TOML integers are i64: derived seeds keep to 63 bits so the resolved file holds them.
+        let mix = |k: u64| (seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15)) & i64::MAX as u64;
         self.learner.seed = seed;
         self.actor.seed = mix(1);
         self.env.seed = mix(2);
@@ -482,6 +483,135 @@ mod tests {
             c.save(&p).unwrap();
             let back = RunConfig::read(&p).unwrap();
             assert_eq!(back.to_toml().unwrap(), c.to_toml().unwrap(), "{name}");
+        }
+    }
+
+    fn preset(name: &str, set: &[&str]) -> Result<RunConfig> {
+        RunConfig::load(
+            &ConfigArgs {
+                preset: Some(name.into()),
+                set: set.iter().map(|s| s.to_string()).collect(),
+                ..Default::default()
+            },
+            None,
+        )
+    }
+
+    #[test]
+    fn sampling_is_the_one_authority_for_ratio_selector_and_priorities() {
+        use warpzone_replay::selector::SelectorKind;
+        let d = preset("ddqn-1-1", &[]).unwrap();
+        assert_eq!(d.replay.selector, SelectorKind::Uniform);
+        assert!(!d.learner.replay.prioritized && !d.actor.priorities);
+        assert_eq!(d.replay.rate_limiter.samples_per_insert, Some(8.0));
+        assert_eq!(d.replay.rate_limiter.min_size, d.sampling.min_size);
+        // The buffer holds a prefetch queue of batches and an actor chunk, and the limiter
+        // accepts it.
+        let e = d.replay.rate_limiter.error_buffer;
+        assert!(e >= (d.learner.replay.batch_size * (d.learner.replay.prefetch + 1)) as f64);
+        assert!(e >= 2.0 * d.actor.chunk_len as f64 * 8.0, "{e}");
+        d.replay.rate_limiter.validate().unwrap();
+        let r = preset("rainbow-1-1", &[]).unwrap();
+        assert_eq!(r.replay.selector, SelectorKind::Prioritized);
+        assert!(r.learner.replay.prioritized && r.actor.priorities);
+        // Every preset states its ratio.
+        for (name, text) in PRESETS {
+            assert!(
+                text.contains("samples_per_insert"),
+                "preset {name} states no ratio"
+            );
+        }
+        let e = preset("ddqn-1-1", &["sampling.samples_per_insert=0"]).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("sampling.samples_per_insert"),
+            "{e:#}"
+        );
+    }
+
+    #[test]
+    fn derived_keys_set_by_hand_are_refused_unless_they_agree() {
+        let e = preset("ddqn-1-1", &["replay.selector=prioritized"]).unwrap_err();
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("replay.selector") && msg.contains("sampling.prioritized"),
+            "{msg}"
+        );
+        let e = preset("ddqn-1-1", &["replay.rate_limiter.min_size=7"]).unwrap_err();
+        assert!(format!("{e:#}").contains("sampling.min_size"), "{e:#}");
+        let e = preset("ddqn-1-1", &["learner.replay.prioritized=true"]).unwrap_err();
+        assert!(format!("{e:#}").contains("sampling.prioritized"), "{e:#}");
+        // The same value as resolving derives is accepted (a resolved file holds them all).
+        preset("ddqn-1-1", &["replay.selector=uniform"]).unwrap();
+    }
+
+    #[test]
+    fn run_seed_and_agent_step_budget_reach_every_component() {
+        let a = preset("smoke", &["run.seed=7", "run.max_agent_steps=1001"]).unwrap();
+        let b = preset("smoke", &["run.seed=8"]).unwrap();
+        assert_eq!(a.learner.seed, 7);
+        for (x, y) in [
+            (a.actor.seed, b.actor.seed),
+            (a.env.seed, b.env.seed),
+            (a.replay.seed, b.replay.seed),
+            (a.eval.seed, b.eval.seed),
+        ] {
+            assert_ne!(x, y);
+            assert!(x <= i64::MAX as u64);
+        }
+        // Two actors: each takes half, rounded up.
+        assert_eq!(a.actor.actors, 1);
+        let mut c = a.clone();
+        c.actor.actors = 2;
+        c.resolve().unwrap();
+        assert_eq!(c.actor.max_steps, Some(501));
+        assert!(preset("smoke", &["run.max_agent_steps=0"]).is_err());
+    }
+
+    #[test]
+    fn evaluations_score_the_peer_reward_whatever_the_training_reward() {
+        use warpzone_env::config::RewardKind;
+        let c = preset("dqn-neat", &[]).unwrap();
+        assert_eq!(c.env.reward, RewardKind::Clipped);
+        assert_eq!(c.eval.env.reward, RewardKind::Peer);
+        assert_eq!(c.env.crop_rows, [8, 8]);
+        assert_eq!(c.learner.algo.n_step, 3);
+        let c = preset("dqn-001-custom", &[]).unwrap();
+        assert_eq!(c.env.reward, RewardKind::Shaped);
+        assert!(c.env.shaped.add_to_peer);
+    }
+
+    #[test]
+    fn c51_supports_cover_the_returns_of_a_run_and_of_a_death() {
+        for name in ["rainbow-1-1", "rainbow-001", "rainbow-001-custom"] {
+            let c = preset(name, &[]).unwrap();
+            let c51 = c
+                .learner
+                .model
+                .head
+                .distributional
+                .expect("rainbow is distributional");
+            let (gamma, scale) = (
+                c.learner.algo.gamma as f64,
+                c.learner.algo.reward_scale as f64,
+            );
+            // A run to the flag: ~10 a step (2.5 px a frame over 4 frames) for ~400 steps.
+            let run: f64 = (0..400).map(|t| 10.0 * scale * gamma.powi(t)).sum();
+            // The worst single step: -15 a frame for 4 frames, then -25 for the death.
+            let death = (-60.0 - 25.0) * scale;
+            assert!(
+                run < c51.v_max as f64,
+                "{name}: a run's return {run} is beyond v_max {}",
+                c51.v_max
+            );
+            assert!(
+                run > 0.5 * c51.v_max as f64,
+                "{name}: returns use little of the support"
+            );
+            assert!(
+                death > c51.v_min as f64,
+                "{name}: a death {death} is below v_min {}",
+                c51.v_min
+            );
         }
     }
 

@@ -504,7 +504,53 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         eprintln!();
     }
     eprintln!("stopping: evaluator and actors, then learner and replay server (they checkpoint)");
-    stop_all(&mut procs);
+    stop_stage(&mut procs, 0);
+    // With the actors stopped and flushed, replay and the learner hold the run's totals.
+    tail.poll(&episode_logs);
+    let summary = RunSummary {
+        ended: match (&failed, stop.load(std::sync::atomic::Ordering::SeqCst)) {
+            (Some(_), _) => "failed",
+            (None, true) => "signal",
+            (None, false) if limit.is_some_and(|l| t0.elapsed() >= l) => "time",
+            (None, false) => "agent_steps",
+        },
+        elapsed_s: t0.elapsed().as_secs_f64(),
+        episodes: tail.episodes,
+        best_x: tail.best_x,
+        flags: tail.flags,
+        learner_updates: metric(
+            &http_get(&metrics, "/metrics").unwrap_or_default(),
+            "warpzone_learner_updates_total",
+        ),
+        replay: client
+            .as_ref()
+            .and_then(|c| rt.block_on(c.info()).ok())
+            .map(|i| ReplaySummary {
+                inserts_total: i.inserts_total,
+                samples_total: i.samples_total,
+                samples_per_insert: warpzone_replay::table::realised_ratio(
+                    i.samples_total,
+                    i.inserts_total,
+                    i.min_size,
+                ),
+                target_samples_per_insert: i.target_samples_per_insert,
+                error_buffer: i.error_buffer,
+                min_size: i.min_size,
+            }),
+    };
+    if let Some(r) = &summary.replay {
+        eprintln!(
+            "replay: {} transitions inserted, {} sampled, samples per insert {} (target {})",
+            r.inserts_total,
+            r.samples_total,
+            r.samples_per_insert
+                .map_or_else(|| "-".to_owned(), |x| format!("{x:.3}")),
+            r.target_samples_per_insert
+        );
+    }
+    stop_stage(&mut procs, 1);
+    stop_stage(&mut procs, 2);
+    write_summary(&run_dir, &summary);
     eprintln!(
         "run directory {}: config.toml, logs/, checkpoints/, tensorboard/, eval/; continue with `warpzone train --resume {}`",
         run_dir.display(),
@@ -568,20 +614,58 @@ fn clock(elapsed: Duration, limit: Option<Duration>) -> String {
     }
 }
 
+/// What a run did, written to `summary.json` in its directory when `train` ends (read by
+/// `warpzone experiment` and the tests).
+#[derive(serde::Serialize)]
+struct RunSummary {
+    /// Why it ended: `agent_steps` (its budget), `time`, `signal` or `failed`.
+    ended: &'static str,
+    elapsed_s: f64,
+    episodes: u64,
+    best_x: u64,
+    flags: u64,
+    learner_updates: Option<f64>,
+    replay: Option<ReplaySummary>,
+}
+
+#[derive(serde::Serialize)]
+struct ReplaySummary {
+    inserts_total: u64,
+    samples_total: u64,
+    /// Realised samples per insert past the burn-in.
+    samples_per_insert: Option<f64>,
+    target_samples_per_insert: f64,
+    error_buffer: f64,
+    min_size: u64,
+}
+
+fn write_summary(run_dir: &Path, s: &RunSummary) {
+    let path = run_dir.join("summary.json");
+    let text = serde_json::to_string_pretty(s).unwrap_or_default();
+    if let Err(e) = std::fs::write(&path, text + "\n") {
+        tracing::warn!(path = %path.display(), error = %e, "cannot write the run summary");
+    }
+}
+
 /// Stops children in dependency order: consumers first, then the learner, then replay.
 fn stop_all(procs: &mut [Proc]) {
+    for stage in 0..3 {
+        stop_stage(procs, stage);
+    }
+}
+
+/// Stops one stage: 0 the actors and the evaluator, 1 the learner, 2 the replay server.
+fn stop_stage(procs: &mut [Proc], stage: u8) {
     let order = |n: &str| match n {
         "replay-server" => 2,
         "learner" => 1,
         _ => 0,
     };
-    for stage in 0..3 {
-        for p in procs.iter().filter(|p| order(&p.name) == stage) {
-            p.signal(libc::SIGTERM);
-        }
-        for p in procs.iter_mut().filter(|p| order(&p.name) == stage) {
-            p.stop(Duration::from_secs(30));
-        }
+    for p in procs.iter().filter(|p| order(&p.name) == stage) {
+        p.signal(libc::SIGTERM);
+    }
+    for p in procs.iter_mut().filter(|p| order(&p.name) == stage) {
+        p.stop(Duration::from_secs(30));
     }
 }
 

@@ -1,0 +1,173 @@
+//! `warpzone train` end to end: the real binary starts the replay server, the learner, the
+//! actors and the evaluator over loopback, stops after an agent-step budget, leaves no
+//! process behind, writes checkpoints, evaluation reports and its summary, holds the replay
+//! ratio with a learner slower than its actors, and `--resume` continues the same run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn warpzone() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_warpzone"));
+    if std::env::var_os("WARPZONE_ROM").is_none() {
+        c.env(
+            "WARPZONE_ROM",
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes"),
+        );
+    }
+    c
+}
+
+fn summary(run: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Processes whose command line names `needle` (the run's config path), other than us.
+fn survivors(needle: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if pid == std::process::id() {
+            continue;
+        }
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) {
+                out.push(format!("{pid}: {cmd}"));
+            }
+        }
+    }
+    out
+}
+
+fn train(args: &[&str]) -> std::process::Output {
+    let out = warpzone().arg("train").args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "train failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn checkpoints(run: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("ckpt-"))
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn train_runs_a_budget_holds_the_ratio_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().display().to_string();
+    // 16 samples per insert in batches of 32: one update per two agent steps, more than
+    // one learner thread keeps up with, so the actors are held back by the limiter.
+    let common = [
+        "--preset",
+        "smoke",
+        "--set",
+        &format!("run.dir={runs}"),
+        "--set",
+        "run.name=e2e",
+        "--set",
+        "sampling.samples_per_insert=16",
+        "--set",
+        "learner.threads=1",
+        "--set",
+        "learner.checkpoint.every_updates=500",
+        "--minutes",
+        "5",
+    ];
+    let mut first: Vec<&str> = common.to_vec();
+    first.extend(["--set", "run.max_agent_steps=6000"]);
+    train(&first);
+    let run = dir.path().join("e2e");
+    let config = run.join("config.toml").display().to_string();
+    assert_eq!(
+        survivors(&config),
+        Vec::<String>::new(),
+        "processes left behind"
+    );
+
+    let s = summary(&run);
+    assert_eq!(s["ended"], "agent_steps", "{s}");
+    let r = &s["replay"];
+    let inserts = r["inserts_total"].as_f64().unwrap();
+    assert!(inserts >= 6000.0, "{s}");
+    // The limiter keeps inserts * 16 - samples within the error buffer of its target, so
+    // the realised ratio is off by at most buffer / (inserts - burn-in).
+    let realised = r["samples_per_insert"].as_f64().unwrap();
+    let slack = r["error_buffer"].as_f64().unwrap() / (inserts - r["min_size"].as_f64().unwrap());
+    assert!(
+        (realised - 16.0).abs() <= slack + 1e-9,
+        "realised ratio {realised}, allowed 16 +- {slack}: {s}"
+    );
+    let ckpts = checkpoints(&run);
+    assert!(!ckpts.is_empty(), "no learner checkpoint");
+    let reports: Vec<_> = std::fs::read_dir(run.join("eval"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().join("report.json").exists())
+        .collect();
+    assert!(!reports.is_empty(), "the evaluator wrote no report");
+    let episodes_before = std::fs::read_to_string(run.join("logs/episodes-actor-0.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+
+    // Resume: the same run directory, the learner continues from its newest checkpoint
+    // and replay from its checkpoint.
+    let out = warpzone()
+        .args([
+            "train",
+            "--resume",
+            &run.display().to_string(),
+            "--minutes",
+            "5",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        survivors(&config),
+        Vec::<String>::new(),
+        "processes left behind"
+    );
+    let learner_log = std::fs::read_to_string(run.join("logs/learner.log")).unwrap();
+    let newest = ckpts.last().unwrap();
+    let resumed_at: u64 = newest
+        .trim_start_matches("ckpt-")
+        .trim_end_matches(".safetensors")
+        .parse()
+        .unwrap();
+    assert!(learner_log.contains("resumed"), "{learner_log}");
+    assert!(
+        checkpoints(&run).last().unwrap() > newest,
+        "no newer checkpoint after resume"
+    );
+    let s2 = summary(&run);
+    assert!(
+        s2["learner_updates"].as_f64().unwrap() > resumed_at as f64,
+        "updates restarted: {s2}"
+    );
+    assert!(
+        s2["replay"]["inserts_total"].as_f64().unwrap() > inserts,
+        "replay started empty: {s2}"
+    );
+    let episodes_after = std::fs::read_to_string(run.join("logs/episodes-actor-0.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(episodes_after > episodes_before);
+}
