@@ -67,8 +67,9 @@ fn checkpoints(run: &Path) -> Vec<String> {
 fn train_runs_a_budget_holds_the_ratio_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().display().to_string();
-    // 16 samples per insert in batches of 32: one update per two agent steps, more than
-    // one learner thread keeps up with, so the actors are held back by the limiter.
+    // 64 samples per insert in batches of 32: two updates per agent step, more than one
+    // learner thread keeps up with (even with the batches its sample streams buffer), so
+    // the limiter holds the actors back.
     let common = [
         "--preset",
         "smoke",
@@ -77,7 +78,7 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         "--set",
         "run.name=e2e",
         "--set",
-        "sampling.samples_per_insert=16",
+        "sampling.samples_per_insert=64",
         "--set",
         "learner.threads=1",
         "--set",
@@ -86,7 +87,7 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         "5",
     ];
     let mut first: Vec<&str> = common.to_vec();
-    first.extend(["--set", "run.max_agent_steps=6000"]);
+    first.extend(["--set", "run.max_agent_steps=4000"]);
     train(&first);
     let run = dir.path().join("e2e");
     let config = run.join("config.toml").display().to_string();
@@ -100,14 +101,18 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
     assert_eq!(s["ended"], "agent_steps", "{s}");
     let r = &s["replay"];
     let inserts = r["inserts_total"].as_f64().unwrap();
-    assert!(inserts >= 6000.0, "{s}");
-    // The limiter keeps inserts * 16 - samples within the error buffer of its target, so
+    // No more than the budget; what the actors still held when they stopped may be left
+    // out (they wait shutdown_timeout_s for the limiter to let it in).
+    assert!((1000.0..=4000.0).contains(&inserts), "{s}");
+    // A learner this slow held the actors back.
+    assert!(r["insert_blocked_s"].as_f64().unwrap() > 0.0, "{s}");
+    // The limiter keeps inserts * 64 - samples within the error buffer of its target, so
     // the realised ratio is off by at most buffer / (inserts - burn-in).
     let realised = r["samples_per_insert"].as_f64().unwrap();
     let slack = r["error_buffer"].as_f64().unwrap() / (inserts - r["min_size"].as_f64().unwrap());
     assert!(
-        (realised - 16.0).abs() <= slack + 1e-9,
-        "realised ratio {realised}, allowed 16 +- {slack}: {s}"
+        (realised - 64.0).abs() <= slack * (1.0 + 1e-9),
+        "realised ratio {realised}, allowed 64 +- {slack}: {s}"
     );
     let ckpts = checkpoints(&run);
     assert!(!ckpts.is_empty(), "no learner checkpoint");

@@ -3,6 +3,7 @@
 mod config;
 mod doctor;
 mod env_cmd;
+mod experiment;
 mod ops;
 mod overrides;
 mod record;
@@ -35,6 +36,8 @@ enum Command {
     Actor(services::ActorArgs),
     /// Evaluate a policy and write a report.
     Eval(services::EvalArgs),
+    /// Compare arms (presets, the random policy) over seeds: train, evaluate, report.
+    Experiment(experiment::ExperimentArgs),
     /// Environment tools: trace, bench, play, record.
     Env {
         #[command(subcommand)]
@@ -109,6 +112,7 @@ fn main() -> ExitCode {
         Command::Learner(a) => report(services::learner(&a)),
         Command::Actor(a) => report(services::actor(cli.rom.as_deref(), &a)),
         Command::Eval(a) => report(services::eval(cli.rom.as_deref(), &a)),
+        Command::Experiment(a) => report(experiment::main(cli.rom.as_deref(), &a)),
         Command::Env { command } => match command {
             EnvCommand::Trace(a) => report(env_cmd::trace(cli.rom.as_deref(), &a)),
             EnvCommand::Bench(a) => report(env_cmd::bench(cli.rom.as_deref(), &a)),

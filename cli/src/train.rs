@@ -536,6 +536,8 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
                 target_samples_per_insert: i.target_samples_per_insert,
                 error_buffer: i.error_buffer,
                 min_size: i.min_size,
+                insert_blocked_s: i.insert_blocked_seconds,
+                sample_blocked_s: i.sample_blocked_seconds,
             }),
     };
     if let Some(r) = &summary.replay {
@@ -637,6 +639,10 @@ struct ReplaySummary {
     target_samples_per_insert: f64,
     error_buffer: f64,
     min_size: u64,
+    /// Seconds inserts (actors) waited on the rate limiter: the learner was behind.
+    insert_blocked_s: f64,
+    /// Seconds samples (the learner) waited: the actors were behind, or the burn-in.
+    sample_blocked_s: f64,
 }
 
 fn write_summary(run_dir: &Path, s: &RunSummary) {

@@ -100,6 +100,10 @@ pub struct AlgoConfig {
     /// Factor on the n-step returns before they enter a target. Replay keeps raw rewards;
     /// a distributional head needs returns inside its `[v_min, v_max]` support.
     pub reward_scale: f32,
+    /// Value the next state as an agent acting epsilon-greedily with this epsilon would
+    /// (expected SARSA of that policy); 0 is Q-learning's greedy value. Set it to the
+    /// evaluation epsilon to learn a policy that survives its own random actions.
+    pub target_epsilon: f32,
 }
 
 impl Default for AlgoConfig {
@@ -110,6 +114,7 @@ impl Default for AlgoConfig {
             gamma: 0.99,
             n_step: 1,
             reward_scale: 1.0,
+            target_epsilon: 0.0,
         }
     }
 }
@@ -398,6 +403,7 @@ fn rainbow() -> LearnerConfig {
         gamma: 0.99,
         n_step: 3,
         reward_scale: 0.02,
+        target_epsilon: 0.0,
     };
     c.optimizer.lr = 6.25e-5;
     c.optimizer.eps = 1.5e-4;
@@ -429,6 +435,7 @@ fn ddqn_tutorial() -> LearnerConfig {
         gamma: 0.9,
         n_step: 1,
         reward_scale: 1.0,
+        target_epsilon: 0.0,
     };
     c.optimizer = OptimizerConfig {
         lr: 2.5e-4,
@@ -463,6 +470,7 @@ fn dqn_neat() -> LearnerConfig {
         gamma: 0.99,
         n_step: 1,
         reward_scale: 1.0,
+        target_epsilon: 0.0,
     };
     c.optimizer = OptimizerConfig {
         lr: 1e-3,
@@ -523,6 +531,12 @@ impl LearnerConfig {
         }
         if a.n_step == 0 {
             return Err(invalid("algo.n_step", "is 0, must be at least 1"));
+        }
+        if !(0.0..1.0).contains(&a.target_epsilon) {
+            return Err(invalid(
+                "algo.target_epsilon",
+                format!("is {}, must be in [0, 1)", a.target_epsilon),
+            ));
         }
         if !(a.reward_scale.is_finite() && a.reward_scale > 0.0) {
             return Err(invalid(

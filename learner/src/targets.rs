@@ -30,6 +30,26 @@ pub fn double_q_target(
     returns + discounts * q
 }
 
+/// Target for an agent that will act epsilon-greedily: the online net (or, for plain DQN,
+/// the target net itself) picks a* = argmax Q(s', .), and the next state is worth
+/// (1 - epsilon) Q_target(s', a*) + epsilon mean_a Q_target(s', a). With epsilon 0 it is the
+/// double-Q (or greedy) target. Q-learning values the greedy continuation, so a jump that
+/// one random action in twenty ruins looks as good as a safe one; scored with the noise it
+/// will be played with, the safer one wins (expected SARSA of the evaluation policy).
+pub fn epsilon_greedy_target(
+    next_q_select: &Tensor,
+    next_q_target: &Tensor,
+    returns: &Tensor,
+    discounts: &Tensor,
+    epsilon: f64,
+) -> Tensor {
+    let a_star = next_q_select.argmax(1, true);
+    let greedy = next_q_target.gather(1, &a_star, false).squeeze_dim(1);
+    let mean = next_q_target.mean_dim(1, false, next_q_target.kind());
+    let v = greedy * (1.0 - epsilon) + mean * epsilon;
+    returns + discounts * v
+}
+
 /// Projects the distribution `r + d * z` (probabilities `next_probs` `[B, atoms]` on the
 /// support of `c51`) back onto the support (Bellemare et al. 2017, algorithm 1).
 pub fn c51_project(

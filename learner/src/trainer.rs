@@ -7,7 +7,9 @@ use warpzone_common::batch::{ObsShape, SampledBatch};
 use crate::config::{ConfigError, LearnerConfig, TargetSync, resolve_device};
 use crate::model::{HostTensor, ModelError, QNetwork, snapshot};
 use crate::optim::{Adam, OptimError, hard_sync, polyak_sync};
-use crate::targets::{LossOut, c51_loss, c51_project, double_q_target, greedy_target, td_loss};
+use crate::targets::{
+    LossOut, c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, td_loss,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -430,15 +432,30 @@ impl Trainer {
                         .forward_input(&next_x, true)
                         .q
                         .to_kind(Kind::Float);
-                    if double {
-                        let next_o = self
-                            .online
-                            .forward_input(&next_x, true)
-                            .q
-                            .to_kind(Kind::Float);
-                        double_q_target(&next_o, &next_t, &b.returns, &b.discounts)
-                    } else {
-                        greedy_target(&next_t, &b.returns, &b.discounts)
+                    let eps = f64::from(self.config.algo.target_epsilon);
+                    match (double, eps > 0.0) {
+                        (true, robust) => {
+                            let next_o = self
+                                .online
+                                .forward_input(&next_x, true)
+                                .q
+                                .to_kind(Kind::Float);
+                            if robust {
+                                epsilon_greedy_target(
+                                    &next_o,
+                                    &next_t,
+                                    &b.returns,
+                                    &b.discounts,
+                                    eps,
+                                )
+                            } else {
+                                double_q_target(&next_o, &next_t, &b.returns, &b.discounts)
+                            }
+                        }
+                        (false, true) => {
+                            epsilon_greedy_target(&next_t, &next_t, &b.returns, &b.discounts, eps)
+                        }
+                        (false, false) => greedy_target(&next_t, &b.returns, &b.discounts),
                     }
                 });
                 td_loss(&q_sa, &target, &b.weights, self.config.algo.loss)
