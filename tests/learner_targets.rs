@@ -9,7 +9,8 @@ use warpzone_learner::model::{
     C51Config, HeadConfig, ModelConfig, NoisyConfig, NoisyLinear, QNetwork,
 };
 use warpzone_learner::targets::{
-    c51_loss, c51_project, double_q_target, greedy_target, nstep_return, td_loss,
+    c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, nstep_return,
+    td_loss,
 };
 
 fn t(v: &[f32]) -> Tensor {
@@ -46,6 +47,25 @@ fn double_q_uses_online_argmax_and_target_value() {
         &[10.0, 2.0],
     );
     close(&vec(&greedy_target(&target, &r, &d)), &[19.0, 2.0]);
+}
+
+#[test]
+fn epsilon_greedy_target_by_hand() {
+    let online = t(&[1.0, 3.0, 2.0, 0.0]).view([2, 2]);
+    let target = t(&[10.0, 20.0, 30.0, 40.0]).view([2, 2]);
+    let r = t(&[1.0, 2.0]);
+    let d = t(&[0.9, 0.5]);
+    // Row 0: a* = 1, (1 - 0.1) * 20 + 0.1 * mean(10, 20) = 19.5; 1 + 0.9 * 19.5 = 18.55.
+    // Row 1: a* = 0, 0.9 * 30 + 0.1 * 35 = 30.5; 2 + 0.5 * 30.5 = 17.25.
+    close(
+        &vec(&epsilon_greedy_target(&online, &target, &r, &d, 0.1)),
+        &[18.55, 17.25],
+    );
+    // Epsilon 0 is the double-Q target.
+    close(
+        &vec(&epsilon_greedy_target(&online, &target, &r, &d, 0.0)),
+        &vec(&double_q_target(&online, &target, &r, &d)),
+    );
 }
 
 #[test]
