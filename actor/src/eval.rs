@@ -1107,7 +1107,11 @@ async fn continuous(
         }
         // Evaluation episodes drive the learner's best-checkpoint selection.
         report_eval_episodes(&mut client, &r).await;
-        if best.as_ref().is_none_or(|b| r.reward.mean > b.reward_mean)
+        // Flags first (the point is to clear the stage), then reward; the weights saved are
+        // the very version evaluated, not whatever the learner holds by the time it is done.
+        if best
+            .as_ref()
+            .is_none_or(|b| (r.win_rate, r.reward.mean) > (b.win_rate, b.reward_mean))
             && let Some(out) = &cfg.out_dir
         {
             let b = BestRecord {

@@ -290,6 +290,10 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     cfg.replay.checkpoint.restore = true;
     cfg.learner.checkpoint.dir = Some(run_dir.join("checkpoints"));
     cfg.learner.checkpoint.resume = resuming;
+    // The evaluator keeps the best version it scored, weights and report, in eval/: the
+    // learner would only know a rolling mean of recent evaluation episodes and would save
+    // the weights it holds when they arrive, which are newer than the ones evaluated.
+    cfg.learner.checkpoint.keep_best = !cfg.run.evaluator;
     cfg.learner.metrics.log_dir = Some(run_dir.join("tensorboard"));
     cfg.eval.curves.episodes = episode_logs.clone();
     cfg.eval.curves.tensorboard_dir = Some(run_dir.join("tensorboard"));

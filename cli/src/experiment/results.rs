@@ -65,7 +65,7 @@ pub struct RunRecord {
     pub eval: Option<StepRecord>,
     /// The evaluated checkpoint, relative to the run folder.
     pub checkpoint: Option<String>,
-    /// Why the checkpoint is not `checkpoints/best.safetensors`, if it is not.
+    /// Why the checkpoint is not `eval/best.safetensors` (the evaluator's pick), if it is not.
     pub checkpoint_note: Option<String>,
     pub machine: Machine,
 }

@@ -137,13 +137,22 @@ fn eval_command(
     v
 }
 
-/// The checkpoint to evaluate: `best.safetensors`, else the newest `ckpt-*` (their names
-/// carry the zero-padded update count), with a note saying why.
+/// The checkpoint to evaluate: the weights the continuous evaluator scored best
+/// (`eval/best.safetensors`), else the learner's `best.safetensors` (runs without an
+/// evaluator), else the newest `ckpt-*` (their names carry the zero-padded update count),
+/// with a note saying why.
 pub fn pick_checkpoint(run: &Path) -> Option<(PathBuf, Option<String>)> {
+    let evaluated = run.join("eval").join("best.safetensors");
+    if evaluated.is_file() {
+        return Some((evaluated, None));
+    }
     let dir = run.join("checkpoints");
     let best = dir.join("best.safetensors");
     if best.is_file() {
-        return Some((best, None));
+        return Some((
+            best,
+            Some("no eval/best.safetensors: the learner's best checkpoint".into()),
+        ));
     }
     let mut ckpts: Vec<PathBuf> = std::fs::read_dir(&dir)
         .into_iter()
@@ -445,7 +454,7 @@ fn print_plan(plan: &[Planned], spec: &ExperimentSpec, dir: &Path) -> Result<(),
         if p.status == Status::Done {
             continue;
         }
-        let ck = p.dir.join("checkpoints/best.safetensors");
+        let ck = p.dir.join("eval/best.safetensors");
         if p.arm.policy == ArmPolicy::Train {
             if p.status != Status::EvalOnly {
                 let argv = train_command(&exe, p, &results::runs_dir(dir), budget);
@@ -661,9 +670,14 @@ policy = "random"
         let (ck, note) = pick_checkpoint(&run).unwrap();
         assert!(ck.ends_with("ckpt-000000000200.safetensors") && note.is_some());
         std::fs::write(run.join("checkpoints/best.safetensors"), b"x").unwrap();
+        let (ck, note) = pick_checkpoint(&run).unwrap();
+        assert!(ck == run.join("checkpoints/best.safetensors") && note.is_some());
+        // The evaluator's pick, the very weights it scored, comes first.
+        std::fs::create_dir_all(run.join("eval")).unwrap();
+        std::fs::write(run.join("eval/best.safetensors"), b"x").unwrap();
         assert_eq!(
             pick_checkpoint(&run).unwrap(),
-            (run.join("checkpoints/best.safetensors"), None)
+            (run.join("eval/best.safetensors"), None)
         );
         std::fs::create_dir_all(run.join("final-eval")).unwrap();
         std::fs::write(results::eval_report_path(&run), b"{}").unwrap();
