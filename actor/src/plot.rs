@@ -223,13 +223,7 @@ pub fn line_chart<Wr: Write>(
         let xl = label(x1);
         c.text(W - RIGHT - 4 * xl.len(), H - BOTTOM + 6, &xl, txt);
     }
-    let mut enc = png::Encoder::new(out, W as u32, H as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc.write_header()?;
-    w.write_image_data(&c.px)?;
-    w.finish()?;
-    Ok(())
+    write_png(out, &c)
 }
 
 /// Colours of the series of a multi-series chart (matplotlib's tab10), cycled.
