@@ -75,7 +75,6 @@ fn learner_cfg(tb: PathBuf) -> LearnerConfig {
     c.threads = Some(1);
     c.algo.n_step = 3;
     c.replay.batch_size = 16;
-    c.replay.min_size = 32;
     c.replay.samplers = 1;
     c.replay.prefetch = 2;
     c.publish_every = 5;
