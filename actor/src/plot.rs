@@ -256,9 +256,9 @@ impl Canvas {
     fn blend(&mut self, x: i64, y: i64, c: [u8; 3], alpha: f64) {
         if x >= 0 && y >= 0 && (x as usize) < W && (y as usize) < H {
             let i = (y as usize * W + x as usize) * 3;
-            for k in 0..3 {
-                let old = f64::from(self.px[i + k]);
-                self.px[i + k] = (old + alpha * (f64::from(c[k]) - old)).round() as u8;
+            for (p, &v) in self.px[i..i + 3].iter_mut().zip(&c) {
+                let old = f64::from(*p);
+                *p = (old + alpha * (f64::from(v) - old)).round() as u8;
             }
         }
     }

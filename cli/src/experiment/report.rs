@@ -223,7 +223,7 @@ pub fn build(spec: &ExperimentSpec, runs: &[RunResult]) -> Result<Report, Experi
             })
             .collect(),
     };
-    let training: Vec<(String, Vec<(u64, Vec<TrainPoint>)>)> = spec
+    let training: Vec<super::stats::ArmTraining> = spec
         .arms
         .iter()
         .filter(|a| a.policy == ArmPolicy::Train)

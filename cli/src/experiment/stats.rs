@@ -87,8 +87,7 @@ pub struct Comparison {
 /// Every pair of arms (in the given order) on max x and on speed, episodes pooled over
 /// seeds. Arms without episodes are left out.
 pub fn pairwise(arms: &[(String, Vec<EvalEpisode>)]) -> Vec<Comparison> {
-    let metrics: [(&'static str, fn(&EvalEpisode) -> f64); 2] =
-        [("max_x", |e| e.max_x), ("speed", |e| e.speed)];
+    let metrics: [Metric; 2] = [("max_x", |e| e.max_x), ("speed", |e| e.speed)];
     let with: Vec<&(String, Vec<EvalEpisode>)> =
         arms.iter().filter(|(_, e)| !e.is_empty()).collect();
     let mut out = Vec::new();
@@ -250,7 +249,13 @@ pub struct Curves {
 }
 
 /// `arms` holds, per arm, each seed's training episodes. The grid spans the longest run.
-pub fn curves(arms: &[(String, Vec<(u64, Vec<TrainPoint>)>)], bins: usize) -> Curves {
+/// A named per-episode quantity that Welch's test compares.
+type Metric = (&'static str, fn(&EvalEpisode) -> f64);
+
+/// One arm's training points per seed: (arm, [(seed, points)]).
+pub type ArmTraining = (String, Vec<(u64, Vec<TrainPoint>)>);
+
+pub fn curves(arms: &[ArmTraining], bins: usize) -> Curves {
     let end = arms
         .iter()
         .flat_map(|(_, s)| s.iter().flat_map(|(_, p)| p.last().map(|p| p.steps)))
