@@ -3,17 +3,22 @@
 //! folder, a second `run` resumes (skips) everything, and bad input fails with the fix.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn warpzone() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_warpzone"));
-    if std::env::var_os("WARPZONE_ROM").is_none() {
-        c.env(
-            "WARPZONE_ROM",
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes"),
-        );
-    }
-    c
+#[path = "bin_support.rs"]
+mod bin_support;
+use bin_support::warpzone;
+
+/// Runs `warpzone experiment <args> <out>`; its output and the text of both streams.
+fn experiment(args: &[&str], out: &Path) -> (Output, String) {
+    let o = warpzone()
+        .arg("experiment")
+        .args(args)
+        .arg(out)
+        .output()
+        .unwrap();
+    let t = text(&o);
+    (o, t)
 }
 
 fn text(o: &Output) -> String {
@@ -44,12 +49,7 @@ const REPORT_FILES: [&str; 5] = [
 fn smoke_experiment_runs_reports_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("smoke");
-    let o = warpzone()
-        .args(["experiment", "run", "smoke", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let t = text(&o);
+    let (o, t) = experiment(&["run", "smoke", "--out"], &out);
     assert!(o.status.success(), "{t}");
     assert!(t.contains("[1/2] smoke seed 1: done in"), "{t}");
     assert!(t.contains("[2/2] random seed 1: done in"), "{t}");
@@ -100,12 +100,8 @@ fn smoke_experiment_runs_reports_and_resumes() {
     for f in REPORT_FILES {
         std::fs::remove_file(out.join(f)).unwrap();
     }
-    let o = warpzone()
-        .args(["experiment", "report"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", text(&o));
+    let (o, t) = experiment(&["report"], &out);
+    assert!(o.status.success(), "{t}");
     assert_eq!(std::fs::read_to_string(out.join("report.md")).unwrap(), md);
     assert_eq!(json(&out.join("report.json")), j);
     for (f, bytes) in REPORT_FILES[2..].iter().zip(&pngs) {
@@ -113,22 +109,12 @@ fn smoke_experiment_runs_reports_and_resumes() {
     }
 
     // Running again finds every run evaluated and trains nothing.
-    let o = warpzone()
-        .args(["experiment", "run", "smoke", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let t = text(&o);
+    let (o, t) = experiment(&["run", "smoke", "--out"], &out);
     assert!(o.status.success(), "{t}");
     assert_eq!(t.matches("skipped, evaluated already").count(), 2, "{t}");
     assert!(!t.contains("training for"), "{t}");
     // Another budget in the same folder would mix incomparable runs.
-    let o = warpzone()
-        .args(["experiment", "run", "smoke", "--episodes", "3", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let t = text(&o);
+    let (o, t) = experiment(&["run", "smoke", "--episodes", "3", "--out"], &out);
     assert!(!o.status.success(), "{t}");
     assert!(t.contains("eval differ") && t.contains("--out"), "{t}");
 }
@@ -137,36 +123,30 @@ fn smoke_experiment_runs_reports_and_resumes() {
 fn dry_run_prints_the_plan_and_runs_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("tiles");
-    let o = warpzone()
-        .args(["experiment", "run", "tiles-1-1", "--dry-run", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let t = text(&o);
+    let (o, t) = experiment(&["run", "tiles-1-1", "--dry-run", "--out"], &out);
     assert!(o.status.success(), "{t}");
     assert!(
         t.contains("[6/6] random seed 3: evaluate the random policy"),
         "{t}"
     );
     assert!(t.contains(" train --preset tiles-1-1 "), "{t}");
-    assert!(t.contains("--minutes 20"), "{t}");
+    // The run's time cap is the shipped spec's, whatever it is set to.
+    let spec: toml::Value = toml::from_str(
+        &std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/experiments/tiles-1-1.toml"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let minutes = spec["budget"]["timeout_minutes"].as_integer().unwrap();
+    assert!(t.contains(&format!("--minutes {minutes}\n")), "{t}");
     assert!(t.contains("--policy random"), "{t}");
     assert!(!out.exists(), "a dry run creates nothing");
     // Presets that do not exist yet still give a plan, with a warning.
-    let o = warpzone()
-        .args([
-            "experiment",
-            "run",
-            "seed-001",
-            "--dry-run",
-            "--only",
-            "dqn-001",
-            "--out",
-        ])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let t = text(&o);
+    let (o, t) = experiment(
+        &["run", "seed-001", "--dry-run", "--only", "dqn-001", "--out"],
+        &out,
+    );
     assert!(o.status.success(), "{t}");
     assert!(t.contains("[3/3] dqn-001 seed 3: train, evaluate"), "{t}");
 }

@@ -3,19 +3,11 @@
 //! process behind, writes checkpoints, evaluation reports and its summary, holds the replay
 //! ratio with a learner slower than its actors, and `--resume` continues the same run.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-fn warpzone() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_warpzone"));
-    if std::env::var_os("WARPZONE_ROM").is_none() {
-        c.env(
-            "WARPZONE_ROM",
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.assets/super-mario-bros.nes"),
-        );
-    }
-    c
-}
+#[path = "bin_support.rs"]
+mod bin_support;
+use bin_support::warpzone;
 
 fn summary(run: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(run.join("summary.json")).expect("summary.json written");
@@ -166,10 +158,13 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         s2["learner_updates"].as_f64().unwrap() > resumed_at as f64,
         "updates restarted: {s2}"
     );
+    // Replay came back from its checkpoint: the counters restart, the contents do not.
+    let restored = s2["replay"]["restored_items"].as_f64().unwrap();
     assert!(
-        s2["replay"]["inserts_total"].as_f64().unwrap() > inserts,
-        "replay started empty: {s2}"
+        restored > 0.0 && restored <= inserts,
+        "replay restored {restored} of the {inserts} transitions inserted before: {s2}"
     );
+    assert_eq!(s["replay"]["restored_items"], 0, "{s}");
     let episodes_after = std::fs::read_to_string(run.join("logs/episodes-actor-0.jsonl"))
         .unwrap()
         .lines()

@@ -152,78 +152,66 @@ pub fn line_chart<Wr: Write>(
     points: &[(f64, f64)],
     smooth: usize,
 ) -> Result<(), PlotError> {
-    let mut c = Canvas::new();
     let pts: Vec<(f64, f64)> = points
         .iter()
         .copied()
         .filter(|(x, y)| x.is_finite() && y.is_finite())
         .collect();
-    let (pw, ph) = ((W - LEFT - RIGHT) as f64, (H - TOP - BOTTOM) as f64);
-    let axis = [60, 60, 60];
-    c.line(
-        (LEFT as f64, TOP as f64),
-        (LEFT as f64, (H - BOTTOM) as f64),
-        axis,
-    );
-    c.line(
-        (LEFT as f64, (H - BOTTOM) as f64),
-        ((W - RIGHT) as f64, (H - BOTTOM) as f64),
-        axis,
-    );
-    if !pts.is_empty() {
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for &(x, y) in &pts {
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-        if x1 <= x0 {
-            x1 = x0 + 1.0;
-        }
-        if y1 <= y0 {
-            y1 = y0 + 1.0;
-        }
-        let map = |(x, y): (f64, f64)| {
-            (
-                LEFT as f64 + (x - x0) / (x1 - x0) * pw,
-                TOP as f64 + (1.0 - (y - y0) / (y1 - y0)) * ph,
-            )
-        };
-        for k in 1..4 {
-            let gy = TOP as f64 + ph * k as f64 / 4.0;
-            c.line(
-                (LEFT as f64 + 1.0, gy),
-                ((W - RIGHT) as f64, gy),
-                [225, 225, 225],
-            );
-        }
-        let raw = [150, 185, 230];
-        for w in pts.windows(2) {
-            c.line(map(w[0]), map(w[1]), raw);
-        }
-        if pts.len() == 1 {
-            let (x, y) = map(pts[0]);
-            c.line((x - 2.0, y), (x + 2.0, y), raw);
-        }
-        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
-        let avg = moving_average(&ys, smooth);
-        let line = [20, 70, 160];
-        for i in 1..pts.len() {
-            c.line(
-                map((pts[i - 1].0, avg[i - 1])),
-                map((pts[i].0, avg[i])),
-                line,
-            );
-        }
-        let txt = [30, 30, 30];
-        c.text(2, TOP, &label(y1), txt);
-        c.text(2, H - BOTTOM - 5, &label(y0), txt);
-        c.text(LEFT, H - BOTTOM + 6, &label(x0), txt);
-        let xl = label(x1);
-        c.text(W - RIGHT - 4 * xl.len(), H - BOTTOM + 6, &xl, txt);
+    let range = extent(pts.iter().map(|&(x, y)| (x, y, y)));
+    let map = to_pixels(range);
+    let mut c = Canvas::new();
+    c.frame(range, "", &[]);
+    let raw = [150, 185, 230];
+    for w in pts.windows(2) {
+        c.line(map(w[0]), map(w[1]), raw);
+    }
+    if pts.len() == 1 {
+        let (x, y) = map(pts[0]);
+        c.line((x - 2.0, y), (x + 2.0, y), raw);
+    }
+    let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+    let avg = moving_average(&ys, smooth);
+    for i in 1..pts.len() {
+        c.line(
+            map((pts[i - 1].0, avg[i - 1])),
+            map((pts[i].0, avg[i])),
+            [20, 70, 160],
+        );
     }
     write_png(out, &c)
+}
+
+/// The (x0, x1, y0, y1) ranges of points given as (x, y low, y high), widened so that
+/// neither is empty; (0, 1, 0, 1) when there are no points.
+fn extent(points: impl Iterator<Item = (f64, f64, f64)>) -> (f64, f64, f64, f64) {
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, lo, hi) in points {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(lo);
+        y1 = y1.max(hi);
+    }
+    if x0 > x1 {
+        return (0.0, 1.0, 0.0, 1.0);
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    if y1 <= y0 {
+        y1 = y0 + 1.0;
+    }
+    (x0, x1, y0, y1)
+}
+
+/// Maps data coordinates within `range` to canvas pixels inside the plot area.
+fn to_pixels((x0, x1, y0, y1): (f64, f64, f64, f64)) -> impl Fn((f64, f64)) -> (f64, f64) {
+    let (pw, ph) = ((W - LEFT - RIGHT) as f64, (H - TOP - BOTTOM) as f64);
+    move |(x, y)| {
+        (
+            LEFT as f64 + (x - x0) / (x1 - x0) * pw,
+            TOP as f64 + (1.0 - (y - y0) / (y1 - y0)) * ph,
+        )
+    }
 }
 
 /// Colours of the series of a multi-series chart (matplotlib's tab10), cycled.
@@ -326,28 +314,17 @@ pub fn band_chart<Wr: Write>(out: Wr, title: &str, series: &[BandSeries]) -> Res
                 .collect()
         })
         .collect();
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y, lo, hi) in pts.iter().flatten() {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y.min(lo));
-        y1 = y1.max(y.max(hi));
-    }
-    if x0 > x1 {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
-    if x1 <= x0 {
-        x1 = x0 + 1.0;
-    }
-    if y1 <= y0 {
-        y1 = y0 + 1.0;
-    }
-    let (pw, ph) = ((W - LEFT - RIGHT) as f64, (H - TOP - BOTTOM) as f64);
-    let sx = |x: f64| LEFT as f64 + (x - x0) / (x1 - x0) * pw;
-    let sy = |y: f64| TOP as f64 + (1.0 - (y - y0) / (y1 - y0)) * ph;
+    let range = extent(
+        pts.iter()
+            .flatten()
+            .map(|&(x, y, lo, hi)| (x, y.min(lo), y.max(hi))),
+    );
+    let map = to_pixels(range);
+    let sx = |x: f64| map((x, 0.0)).0;
+    let sy = |y: f64| map((0.0, y)).1;
     let mut c = Canvas::new();
     let labels: Vec<&str> = series.iter().map(|s| s.label.as_str()).collect();
-    c.frame((x0, x1, y0, y1), title, &labels);
+    c.frame(range, title, &labels);
     for (i, p) in pts.iter().enumerate() {
         let col = series_colour(i);
         let mut fill = |px: i64, lo: f64, hi: f64| {

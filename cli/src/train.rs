@@ -542,6 +542,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
                 min_size: i.min_size,
                 insert_blocked_s: i.insert_blocked_seconds,
                 sample_blocked_s: i.sample_blocked_seconds,
+                restored_items: i.restored_items,
             }),
     };
     if let Some(r) = &summary.replay {
@@ -647,6 +648,8 @@ struct ReplaySummary {
     insert_blocked_s: f64,
     /// Seconds samples (the learner) waited: the actors were behind, or the burn-in.
     sample_blocked_s: f64,
+    /// Transitions the replay server restored from its checkpoint at start (`--resume`).
+    restored_items: u64,
 }
 
 fn write_summary(run_dir: &Path, s: &RunSummary) {

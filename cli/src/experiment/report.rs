@@ -659,33 +659,12 @@ mod tests {
     use super::*;
     use crate::experiment::results::{self, RunRecord, StepRecord};
 
-    const SPEC: &str = r#"
-name = "fab"
-description = "fabricated"
-seeds = [1, 2]
-[budget]
-agent_steps = 1000
-[eval]
-episodes = 2
-[curves]
-bins = 4
-[[arm]]
-name = "ddqn"
-preset = "smoke"
-[[arm]]
-name = "random"
-preset = "smoke"
-policy = "random"
-[reference]
-source = "paper"
-[[reference.row]]
-arm = "random"
-max_x_mean = 293.9
-max_x_std = 275.2
-[[reference.row]]
-arm = "ppo"
-flag_rate = 0.005
-"#;
+    fn spec_text() -> String {
+        crate::experiment::spec::tests::TEST_SPEC
+            .replace("minutes = 1.5", "agent_steps = 1000")
+            .replace("episodes = 3", "episodes = 2\n[curves]\nbins = 4")
+            + "max_x_std = 275.2\n[[reference.row]]\narm = \"ppo\"\nflag_rate = 0.005\n"
+    }
 
     fn eval_json(eps: &[(f64, f64, bool, f64)]) -> String {
         let per: Vec<serde_json::Value> = eps
@@ -710,7 +689,7 @@ flag_rate = 0.005
     /// An experiment folder as the runner leaves it: both seeds of `ddqn` trained and
     /// evaluated, seed 1 of `random` evaluated, seed 2 of `random` missing.
     fn fabricate(dir: &Path) -> ExperimentSpec {
-        let spec = ExperimentSpec::parse(SPEC, "fab").unwrap();
+        let spec = ExperimentSpec::parse(&spec_text(), "fab").unwrap();
         std::fs::write(dir.join(results::SPEC_FILE), spec.to_toml().unwrap()).unwrap();
         let runs = [
             (

@@ -563,27 +563,10 @@ mod tests {
     use super::*;
 
     fn spec() -> ExperimentSpec {
-        ExperimentSpec::parse(
-            r#"
-name = "t"
-seeds = [1, 2]
-[budget]
-agent_steps = 500
-timeout_minutes = 3
-[eval]
-episodes = 2
-[[arm]]
-name = "a"
-preset = "smoke"
-set = ["learner.optimizer.lr=1e-3"]
-[[arm]]
-name = "r"
-preset = "smoke"
-policy = "random"
-"#,
-            "t",
-        )
-        .unwrap()
+        let text = crate::experiment::spec::tests::TEST_SPEC
+            .replace("minutes = 1.5", "agent_steps = 500\ntimeout_minutes = 3")
+            .replace("episodes = 3", "episodes = 2");
+        ExperimentSpec::parse(&text, "t").unwrap()
     }
 
     #[test]
@@ -595,10 +578,10 @@ policy = "random"
         assert_eq!(
             order,
             [
-                ("a".into(), 1),
-                ("r".into(), 1),
-                ("a".into(), 2),
-                ("r".into(), 2)
+                ("ddqn".into(), 1),
+                ("random".into(), 1),
+                ("ddqn".into(), 2),
+                ("random".into(), 2)
             ],
             "seed-major order"
         );
@@ -611,11 +594,11 @@ policy = "random"
         ));
         assert_eq!(
             t,
-            "/bin/warpzone train --preset smoke --set learner.optimizer.lr=1e-3 --set run.dir=/x/runs --set run.name=a-s1 --set run.seed=1 --set run.max_agent_steps=500 --minutes 3"
+            "/bin/warpzone train --preset smoke --set learner.optimizer.lr=1e-3 --set run.dir=/x/runs --set run.name=ddqn-s1 --set run.seed=1 --set run.max_agent_steps=500 --minutes 3"
         );
         let ck = plan[0].dir.join("checkpoints/best.safetensors");
         let e = command_line(&eval_command(exe, &plan[0], &sp, Some(&ck)));
-        assert!(e.contains("/a-s1/config.toml --checkpoint "), "{e}");
+        assert!(e.contains("/ddqn-s1/config.toml --checkpoint "), "{e}");
         assert!(
             e.ends_with(&format!(
                 "--set eval.baseline.kind=none --episodes 2 --epsilon 0.05 --out {}",
@@ -641,7 +624,7 @@ policy = "random"
         let sp = spec();
         let tmp = tempfile::tempdir().unwrap();
         let arm = &sp.arms[0];
-        let run = results::run_dir(tmp.path(), "a", 1);
+        let run = results::run_dir(tmp.path(), "ddqn", 1);
         assert_eq!(status(&run, arm).unwrap(), Status::Fresh);
         std::fs::create_dir_all(run.join("checkpoints")).unwrap();
         assert_eq!(
@@ -653,7 +636,7 @@ policy = "random"
         std::fs::write(run.join("checkpoints/ckpt-000000000200.safetensors"), b"x").unwrap();
         assert_eq!(status(&run, arm).unwrap(), Status::Stale, "no record of it");
         let rec = RunRecord {
-            arm: "a".into(),
+            arm: "ddqn".into(),
             seed: 1,
             budget: "b".into(),
             train: Some(StepRecord {
@@ -688,11 +671,11 @@ policy = "random"
     fn only_names_known_arms() {
         let sp = spec();
         let tmp = tempfile::tempdir().unwrap();
-        assert_eq!(plan(&sp, tmp.path(), &["r".into()]).unwrap().len(), 2);
+        assert_eq!(plan(&sp, tmp.path(), &["random".into()]).unwrap().len(), 2);
         let e = plan(&sp, tmp.path(), &["x".into()])
             .unwrap_err()
             .to_string();
-        assert!(e.contains("'x'") && e.contains("a, r"), "{e}");
+        assert!(e.contains("'x'") && e.contains("ddqn, random"), "{e}");
     }
 
     #[test]

@@ -371,10 +371,11 @@ pub fn check_arm(arm: &ArmSpec, extra: &[String]) -> Result<(), ExperimentError>
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    const OK: &str = r#"
+    /// A valid two-arm spec that the runner's and the report's tests adapt too.
+    pub(crate) const TEST_SPEC: &str = r#"
 name = "t"
 seeds = [1, 2]
 [budget]
@@ -382,7 +383,7 @@ minutes = 1.5
 [eval]
 episodes = 3
 [[arm]]
-name = "a"
+name = "ddqn"
 preset = "smoke"
 set = ["learner.optimizer.lr=1e-3"]
 [[arm]]
@@ -404,7 +405,7 @@ max_x_mean = 293.9
 
     #[test]
     fn parses_defaults_and_round_trips() {
-        let s = ExperimentSpec::parse(OK, "x.toml").unwrap();
+        let s = ExperimentSpec::parse(TEST_SPEC, "x.toml").unwrap();
         assert_eq!(s.eval.epsilon, 0.05);
         assert_eq!(s.curves.bins, 40);
         assert_eq!(s.arms[0].policy, ArmPolicy::Train);
@@ -417,37 +418,37 @@ max_x_mean = 293.9
 
     #[test]
     fn unknown_keys_and_bad_values_are_named() {
-        let e = err(&OK.replace("episodes = 3", "episodes = 3\nepisdoes = 4"));
+        let e = err(&TEST_SPEC.replace("episodes = 3", "episodes = 3\nepisdoes = 4"));
         assert!(e.contains("x.toml") && e.contains("episdoes"), "{e}");
-        let e = err(&OK.replace("policy = \"random\"", "policy = \"ppo\""));
+        let e = err(&TEST_SPEC.replace("policy = \"random\"", "policy = \"ppo\""));
         assert!(e.contains("ppo"), "{e}");
-        let e = err(&OK.replace("minutes = 1.5", "minutes = 1.5\nagent_steps = 10"));
+        let e = err(&TEST_SPEC.replace("minutes = 1.5", "minutes = 1.5\nagent_steps = 10"));
         assert!(e.contains("exactly one of minutes and agent_steps"), "{e}");
-        let e = err(&OK.replace("minutes = 1.5", "minutes = 0"));
+        let e = err(&TEST_SPEC.replace("minutes = 1.5", "minutes = 0"));
         assert!(e.contains("budget.minutes"), "{e}");
-        let e = err(&OK.replace("minutes = 1.5", "agent_steps = 5\ntimeout_minutes = -1"));
+        let e = err(&TEST_SPEC.replace("minutes = 1.5", "agent_steps = 5\ntimeout_minutes = -1"));
         assert!(e.contains("budget.timeout_minutes"), "{e}");
-        let e = err(&OK.replace("seeds = [1, 2]", "seeds = [1, 1]"));
+        let e = err(&TEST_SPEC.replace("seeds = [1, 2]", "seeds = [1, 1]"));
         assert!(e.contains("seeds") && e.contains("repeats"), "{e}");
-        let e = err(&OK.replace("seeds = [1, 2]", "seeds = []"));
+        let e = err(&TEST_SPEC.replace("seeds = [1, 2]", "seeds = []"));
         assert!(e.contains("seeds"), "{e}");
-        let e = err(&OK.replace("episodes = 3", "episodes = 0"));
+        let e = err(&TEST_SPEC.replace("episodes = 3", "episodes = 0"));
         assert!(e.contains("eval.episodes"), "{e}");
-        let e = err(&OK.replace("episodes = 3", "episodes = 3\nepsilon = 2"));
+        let e = err(&TEST_SPEC.replace("episodes = 3", "episodes = 3\nepsilon = 2"));
         assert!(e.contains("eval.epsilon"), "{e}");
-        let e = err(&OK.replace("name = \"a\"", "name = \"random\""));
+        let e = err(&TEST_SPEC.replace("name = \"ddqn\"", "name = \"random\""));
         assert!(e.contains("appears twice"), "{e}");
-        let e = err(&OK.replace("name = \"a\"", "name = \"a/b\""));
+        let e = err(&TEST_SPEC.replace("name = \"ddqn\"", "name = \"a/b\""));
         assert!(e.contains("names run folders"), "{e}");
-        let e = err(&OK.replace("learner.optimizer.lr=1e-3", "run.seed=4"));
+        let e = err(&TEST_SPEC.replace("learner.optimizer.lr=1e-3", "run.seed=4"));
         assert!(e.contains("run.seed") && e.contains("change seeds"), "{e}");
-        let e = err(&OK.replace("learner.optimizer.lr=1e-3", "eval.baseline.kind=none"));
+        let e = err(&TEST_SPEC.replace("learner.optimizer.lr=1e-3", "eval.baseline.kind=none"));
         assert!(e.contains("eval.baseline"), "{e}");
     }
 
     #[test]
     fn budget_replacement_and_differences() {
-        let mut s = ExperimentSpec::parse(OK, "x.toml").unwrap();
+        let mut s = ExperimentSpec::parse(TEST_SPEC, "x.toml").unwrap();
         let saved = s.clone();
         s.set_budget(Budget::AgentSteps {
             steps: 100,
