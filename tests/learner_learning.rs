@@ -3,8 +3,9 @@
 //! test thread (acting, replay, updates), so the run is reproducible.
 
 use tch::{Device, Tensor};
+use warpzone_common::rng::Rng;
 use warpzone_learner::config::{LearnerConfig, TargetSync};
-use warpzone_learner::memory::{MemoryReplay, NStepBuilder, SplitMix64};
+use warpzone_learner::memory::{MemoryReplay, NStepBuilder};
 use warpzone_learner::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 use warpzone_learner::toy::Chain;
 use warpzone_learner::trainer::{HostBatch, Trainer};
@@ -66,7 +67,7 @@ fn train(cfg: &LearnerConfig) -> (Vec<u32>, f32) {
     let alpha = if cfg.replay.prioritized { 0.5 } else { 0.0 };
     let replay = MemoryReplay::new(env.shape(), 10_000, alpha, cfg.seed);
     let mut nstep = NStepBuilder::new(cfg.algo.n_step, cfg.algo.gamma);
-    let mut rng = SplitMix64(cfg.seed);
+    let mut rng = Rng(cfg.seed);
     let mut obs = env.reset();
     let mut step = 0u64;
     while trainer.updates() < UPDATES {

@@ -3,14 +3,15 @@
 
 use tch::{Device, Kind, Tensor, nn};
 use warpzone_common::batch::ObsShape;
+use warpzone_common::nstep::{StepEnd, n_step_return};
+use warpzone_common::rng::Rng;
 use warpzone_learner::config::{Exploration, LearnerConfig, LossKind, TargetSync};
-use warpzone_learner::memory::{MemoryReplay, NStepBuilder, SplitMix64};
+use warpzone_learner::memory::{MemoryReplay, NStepBuilder};
 use warpzone_learner::model::{
     C51Config, HeadConfig, ModelConfig, NoisyConfig, NoisyLinear, QNetwork,
 };
 use warpzone_learner::targets::{
-    c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, nstep_return,
-    td_loss,
+    c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, td_loss,
 };
 
 fn t(v: &[f32]) -> Tensor {
@@ -70,9 +71,19 @@ fn epsilon_greedy_target_by_hand() {
 
 #[test]
 fn nstep_returns_and_discounts_by_hand() {
-    // 1 + 0.5 * 0 + 0.25 * 2 = 1.5, bootstrap gamma^3.
-    assert_eq!(nstep_return(&[1.0, 0.0, 2.0], 0.5, false), (1.5, 0.125));
-    assert_eq!(nstep_return(&[1.0, 0.0, 2.0], 0.5, true), (1.5, 0.0));
+    // 1 + 0.5 * 0 + 0.25 * 2 = 1.5, bootstrap gamma^3 (the one n-step definition, shared
+    // with the replay server and the actors).
+    let steps = |last| {
+        [
+            (1.0, StepEnd::Continue),
+            (0.0, StepEnd::Continue),
+            (2.0, last),
+        ]
+    };
+    let ns = n_step_return(&steps(StepEnd::Continue), 3, 0.5).unwrap();
+    assert_eq!((ns.ret, ns.discount, ns.steps), (1.5, 0.125, 3));
+    let ns = n_step_return(&steps(StepEnd::Terminated), 3, 0.5).unwrap();
+    assert_eq!((ns.ret, ns.discount), (1.5, 0.0));
     // A 3-step target: R + gamma^3 * Q(s_3) = 1.5 + 0.125 * 8.
     let q = t(&[8.0, 4.0]).view([1, 2]);
     close(&vec(&greedy_target(&q, &t(&[1.5]), &t(&[0.125]))), &[2.5]);
@@ -171,7 +182,7 @@ fn noisy_layer_statistics() {
     // sigma^2 E|e| = sigma^2 sqrt(2 / pi).
     let n = 2000;
     let (mut ws, mut bs) = (Vec::new(), Vec::new());
-    let mut rng = SplitMix64(3);
+    let mut rng = Rng(3);
     for _ in 0..n {
         l.reset_noise(&mut rng);
         let (w, b) = l.noisy_params();
@@ -204,9 +215,9 @@ fn noisy_layer_statistics() {
         "bias noise std {bsd}, want {want_b}"
     );
     // Same seed, same noise.
-    l.reset_noise(&mut SplitMix64(11));
+    l.reset_noise(&mut Rng(11));
     let a = vec(&l.noisy_params().0);
-    l.reset_noise(&mut SplitMix64(11));
+    l.reset_noise(&mut Rng(11));
     assert_eq!(a, vec(&l.noisy_params().0));
 }
 
@@ -397,13 +408,17 @@ fn adam_follows_the_pytorch_update_rule() {
     let vs = nn::VarStore::new(Device::Cpu);
     let w = vs.root().var("w", &[3], nn::Init::Const(0.5));
     let unused = vs.root().var("unused", &[2], nn::Init::Const(1.0));
+    // The rate falls linearly from 0.1 to 0.05 over two updates, then stays.
     let cfg = OptimizerConfig {
         lr: 0.1,
         beta1: 0.9,
         beta2: 0.99,
         eps: 1e-2,
         grad_clip: None,
+        lr_end: Some(0.05),
+        decay_updates: 2,
     };
+    let lrs = [0.075, 0.05, 0.05];
     let mut adam = Adam::new(&vs, &cfg);
     let grads_by_step = [[1.0f64, -2.0, 0.01], [0.5, 1.0, -0.02], [-3.0, 0.0, 0.03]];
     let (mut p, mut m, mut v) = ([0.5f64; 3], [0.0f64; 3], [0.0f64; 3]);
@@ -417,7 +432,7 @@ fn adam_follows_the_pytorch_update_rule() {
         for i in 0..3 {
             m[i] = 0.9 * m[i] + 0.1 * g[i];
             v[i] = 0.99 * v[i] + 0.01 * g[i] * g[i];
-            p[i] -= 0.1 / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + 1e-2);
+            p[i] -= lrs[k] / bc1 * m[i] / (v[i].sqrt() / bc2.sqrt() + 1e-2);
         }
         let got = vec(&w);
         for i in 0..3 {
@@ -427,6 +442,30 @@ fn adam_follows_the_pytorch_update_rule() {
     }
     assert_eq!(adam.step_count(), 3);
     assert_eq!(vec(&unused), vec![1.0, 1.0]);
+}
+
+#[test]
+fn learning_rate_decay_is_linear_then_flat_and_validated() {
+    use warpzone_learner::config::OptimizerConfig;
+    let o = OptimizerConfig {
+        lr: 1e-3,
+        lr_end: Some(1e-4),
+        decay_updates: 100,
+        ..Default::default()
+    };
+    assert_eq!(o.lr_at(0), 1e-3);
+    assert!((o.lr_at(50) - 5.5e-4).abs() < 1e-12);
+    assert_eq!(o.lr_at(100), 1e-4);
+    assert_eq!(o.lr_at(10_000), 1e-4);
+    assert_eq!(OptimizerConfig::default().lr_at(10_000), 1e-4);
+    let mut c = LearnerConfig::preset("ddqn").unwrap();
+    c.optimizer.lr_end = Some(1e-5);
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("optimizer.decay_updates"), "{e}");
+    c.optimizer.decay_updates = 10;
+    c.optimizer.lr_end = Some(-1.0);
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("optimizer.lr_end"), "{e}");
 }
 
 #[test]

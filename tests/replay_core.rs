@@ -15,11 +15,11 @@ use prost::Message;
 use support::{episode_chunks, value};
 use warpzone_common::batch::{ObsShape, SampledBatch};
 use warpzone_common::nstep::StepEnd;
+use warpzone_common::rng::Rng;
 use warpzone_replay::ReplayConfig;
 use warpzone_replay::batch::CompressedBatch;
 use warpzone_replay::chunk::{Chunk, ChunkLimits};
 use warpzone_replay::rate_limiter::RateLimiterConfig;
-use warpzone_replay::rng::Rng;
 use warpzone_replay::selector::{Prioritized, Selector, SelectorError, SelectorKind};
 use warpzone_replay::table::{InsertAck, Table, TableError};
 

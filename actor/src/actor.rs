@@ -8,6 +8,8 @@ use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use warpzone_common::time::unix_ms;
+use warpzone_learner::model::max_row;
 
 use tch::Device;
 use tokio::sync::{mpsc, watch};
@@ -22,9 +24,9 @@ use warpzone_replay::chunk::{Chunk, ChunkError};
 
 use crate::config::{ActorConfig, ConfigError, WeightSync};
 use crate::net::{self, NetError, ReplayExpect, StreamHealth};
-use crate::rng::Rng;
 use crate::stats::{ActorStats, ActorSummary, EpisodeRecord};
 use crate::transitions::{EnvTrack, PendingStep, ReadyStep, StreamChunker};
+use warpzone_common::rng::Rng;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
@@ -254,23 +256,6 @@ struct Acting {
     health: Arc<StreamHealth>,
     stats: Arc<ActorStats>,
     stop: Arc<AtomicBool>,
-}
-
-fn max_row(q: &[f32]) -> (usize, f32) {
-    let mut best = 0;
-    for (i, &v) in q.iter().enumerate() {
-        if v > q[best] {
-            best = i;
-        }
-    }
-    (best, q.get(best).copied().unwrap_or(0.0))
-}
-
-fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
 }
 
 fn acting_loop(mut a: Acting) -> Result<(), ActorError> {

@@ -13,6 +13,7 @@
 
 use std::future::Future;
 use std::path::{Path, PathBuf};
+use warpzone_common::time::unix_ms;
 
 use serde::{Deserialize, Serialize};
 use tch::Device;
@@ -27,8 +28,8 @@ use warpzone_proto::v1 as pb;
 use crate::config::Backoff;
 use crate::net::{self, NetError};
 use crate::plot;
-use crate::rng::Rng;
 use crate::welch::{WelchResult, mean_std, welch};
+use warpzone_common::rng::Rng;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
@@ -316,13 +317,6 @@ pub struct EvalReport {
     /// Where the training curves came from.
     pub curves_source: Vec<String>,
     pub created_unix_ms: i64,
-}
-
-fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
 }
 
 /// Loads a policy from exported weights or a learner checkpoint (its online network).

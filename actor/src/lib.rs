@@ -17,7 +17,6 @@ pub mod config;
 pub mod eval;
 pub mod net;
 pub mod plot;
-pub mod rng;
 pub mod stats;
 pub mod transitions;
 pub mod welch;

@@ -234,9 +234,7 @@ fn run_name(args: &ConfigArgs) -> String {
                 .map(|s| s.to_string_lossy().into_owned())
         })
         .unwrap_or_else(|| "ddqn-1-1".to_owned());
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
+    let secs = warpzone_common::time::unix_ms() / 1000;
     format!("{base}-{secs}")
 }
 

@@ -3,4 +3,6 @@
 
 pub mod batch;
 pub mod nstep;
+pub mod rng;
 pub mod rom;
+pub mod time;

@@ -1,5 +1,6 @@
 //! n-step returns: the one definition the replay server (which builds n-step transitions from
-//! per-step rewards) and the actor (Ape-X initial priorities) share.
+//! per-step rewards), the actor (Ape-X initial priorities) and the learner's in-process
+//! replay share.
 //!
 //! For a transition starting at step t, the return sums `gamma^k * r_{t+k}` over the next
 //! `m = min(n, steps until the episode ends)` steps; it never crosses an episode end. The

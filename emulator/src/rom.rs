@@ -144,8 +144,10 @@ impl Rom {
 
     /// CRC-32 over PRG then CHR: identifies the cartridge inside snapshots.
     pub fn fingerprint(&self) -> u32 {
-        let c = crate::snapshot::crc32_update(0xFFFF_FFFF, &self.prg);
-        !crate::snapshot::crc32_update(c, &self.chr)
+        let mut h = crc32fast::Hasher::new();
+        h.update(&self.prg);
+        h.update(&self.chr);
+        h.finalize()
     }
 }
 

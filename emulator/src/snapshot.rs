@@ -50,39 +50,6 @@ pub struct Snapshot {
     pub(crate) rom_fingerprint: u32,
 }
 
-const fn crc_table() -> [u32; 256] {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-}
-static CRC_TABLE: [u32; 256] = crc_table();
-
-/// CRC-32 (IEEE) running update; start with `!0`, finish with `!`.
-pub(crate) fn crc32_update(mut c: u32, data: &[u8]) -> u32 {
-    for &b in data {
-        c = CRC_TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
-    }
-    c
-}
-
-pub(crate) fn crc32(data: &[u8]) -> u32 {
-    !crc32_update(!0, data)
-}
-
 struct W(Vec<u8>);
 impl W {
     fn u8(&mut self, v: u8) {
@@ -243,7 +210,7 @@ impl Snapshot {
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&VERSION.to_le_bytes());
         out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        out.extend_from_slice(&crc32(&payload).to_le_bytes());
+        out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
         out.extend_from_slice(&payload);
         out
     }
@@ -272,7 +239,7 @@ impl Snapshot {
             });
         }
         let stored = u32::from_le_bytes([bytes[10], bytes[11], bytes[12], bytes[13]]);
-        let computed = crc32(payload);
+        let computed = crc32fast::hash(payload);
         if stored != computed {
             return Err(SnapshotError::BadCrc { stored, computed });
         }

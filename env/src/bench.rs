@@ -6,6 +6,7 @@ use crate::pipeline::MarioEnv;
 use crate::smb::{CYCLES_PER_STEP, SmbEnv};
 use crate::vec_env::VecEnv;
 use std::time::{Duration, Instant};
+use warpzone_common::rng::Rng;
 use warpzone_emu::Rom;
 
 /// What to measure and for how long.
@@ -48,13 +49,6 @@ pub struct BenchReport {
     pub scaling: f64,
 }
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        crate::pipeline::splitmix(&mut self.0)
-    }
-}
-
 fn raw(rom: &Rom, seconds: f64, render: bool) -> Result<f64, EnvError> {
     let mut nes = SmbEnv::new(rom, Some("1-1".parse()?))?.into_nes();
     let mut rng = Rng(1);
@@ -63,7 +57,7 @@ fn raw(rom: &Rom, seconds: f64, render: bool) -> Result<f64, EnvError> {
     let mut frames = 0u64;
     while t0.elapsed() < limit {
         for _ in 0..100 {
-            nes.set_pad(0, rng.next() as u8);
+            nes.set_pad(0, rng.next_u64() as u8);
             nes.run_cycles(CYCLES_PER_STEP, render);
         }
         frames += 100;
@@ -80,7 +74,7 @@ fn pipeline(rom: &Rom, cfg: &EnvConfig, seconds: f64) -> Result<(f64, f64), EnvE
     let (mut steps, mut frames) = (0u64, 0u64);
     while t0.elapsed() < limit {
         for _ in 0..25 {
-            let s = env.step((rng.next() % n) as usize)?;
+            let s = env.step((rng.next_u64() % n) as usize)?;
             steps += 1;
             if let Some(e) = s.episode {
                 frames += e.frames;
@@ -116,7 +110,7 @@ fn vectorised(
     let mut steps = 0u64;
     while t0.elapsed() < limit {
         for x in actions.iter_mut() {
-            *x = (rng.next() % a) as usize;
+            *x = (rng.next_u64() % a) as usize;
         }
         venv.step(&actions)?;
         steps += n as u64;

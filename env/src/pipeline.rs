@@ -11,6 +11,7 @@ use crate::preprocess::{Preprocessor, SRC_H, SRC_W};
 use crate::ram::{self, Info, Stage};
 use crate::smb::{EnvState, SmbEnv};
 use crate::{EnvError, tiles};
+use warpzone_common::rng::Rng;
 use warpzone_emu::Rom;
 
 /// Statistics of a finished episode.
@@ -86,7 +87,7 @@ pub struct MarioEnv {
     parked: Vec<Option<SmbEnv>>,
     stages: Vec<Option<Stage>>,
     current: usize,
-    rng: u64,
+    rng: Rng,
     pre: Preprocessor,
     prev_frame: Vec<u8>,
     /// The state before this step's first undrawn frame; overwritten in place each step
@@ -108,15 +109,6 @@ impl std::fmt::Debug for MarioEnv {
             .field("current", &self.current)
             .finish_non_exhaustive()
     }
-}
-
-/// splitmix64: a tiny deterministic generator for stage draws and benchmarks.
-pub(crate) fn splitmix(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 impl MarioEnv {
@@ -144,7 +136,7 @@ impl MarioEnv {
             actions,
             stages,
             current: 0,
-            rng: cfg.seed ^ 0x5EED,
+            rng: Rng::new(cfg.seed ^ 0x5EED),
             prev_frame: vec![0; SRC_W * SRC_H],
             saved,
             saved_valid: false,
@@ -220,7 +212,7 @@ impl MarioEnv {
     /// Starts a new episode (a stage drawn at random in random-stage mode).
     pub fn reset(&mut self) -> Result<&[u8], EnvError> {
         if self.stages.len() > 1 {
-            let i = (splitmix(&mut self.rng) % self.stages.len() as u64) as usize;
+            let i = self.rng.below(self.stages.len());
             self.switch_to(i)?;
         }
         self.game.reset();

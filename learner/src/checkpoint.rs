@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use warpzone_common::time::unix_ms;
 
 use serde::{Deserialize, Serialize};
 
@@ -64,13 +65,6 @@ pub struct CheckpointMeta {
     pub eval_return: Option<f64>,
     pub created_unix_ms: i64,
     pub config: LearnerConfig,
-}
-
-pub fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
 }
 
 /// Tensors plus metadata: what the training thread hands the checkpoint writer.

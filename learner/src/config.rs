@@ -130,6 +130,12 @@ pub struct OptimizerConfig {
     pub eps: f64,
     /// Clip the global gradient L2 norm to this (`None`: no clipping).
     pub grad_clip: Option<f64>,
+    /// Learning rate reached after `decay_updates` updates, falling linearly from `lr`
+    /// (`None`: constant `lr`). A late, smaller step keeps the greedy policy from
+    /// oscillating between versions once it plays well.
+    pub lr_end: Option<f64>,
+    /// Updates over which the rate falls from `lr` to `lr_end`; it stays at `lr_end` after.
+    pub decay_updates: u64,
 }
 
 impl Default for OptimizerConfig {
@@ -140,6 +146,22 @@ impl Default for OptimizerConfig {
             beta2: 0.999,
             eps: 1.5e-4,
             grad_clip: Some(10.0),
+            lr_end: None,
+            decay_updates: 0,
+        }
+    }
+}
+
+impl OptimizerConfig {
+    /// The learning rate of update `step` (1 for the first).
+    pub fn lr_at(&self, step: u64) -> f64 {
+        match self.lr_end {
+            Some(end) if self.decay_updates > 0 => {
+                let t = (step as f64 / self.decay_updates as f64).min(1.0);
+                self.lr + t * (end - self.lr)
+            }
+            Some(end) => end,
+            None => self.lr,
         }
     }
 }
@@ -443,6 +465,7 @@ fn ddqn_tutorial() -> LearnerConfig {
         beta2: 0.999,
         eps: 1e-8,
         grad_clip: None,
+        ..Default::default()
     };
     // The blog counts agent steps and learns every 3rd: 1e4 steps = 3333 updates.
     c.target = TargetSync::Hard { every: 3_333 };
@@ -478,6 +501,7 @@ fn dqn_neat() -> LearnerConfig {
         beta2: 0.999,
         eps: 1e-8,
         grad_clip: None,
+        ..Default::default()
     };
     c.target = TargetSync::Hard { every: 10_000 };
     c.exploration = Exploration::Linear {
@@ -550,6 +574,20 @@ impl LearnerConfig {
                 "optimizer.lr",
                 format!("is {}, must be positive", o.lr),
             ));
+        }
+        if let Some(end) = o.lr_end {
+            if !(end.is_finite() && end > 0.0) {
+                return Err(invalid(
+                    "optimizer.lr_end",
+                    format!("is {end}, must be positive or absent"),
+                ));
+            }
+            if o.decay_updates == 0 {
+                return Err(invalid(
+                    "optimizer.decay_updates",
+                    "is 0 with lr_end set: give the updates the decay takes",
+                ));
+            }
         }
         if !(0.0..1.0).contains(&o.beta1) || !(0.0..1.0).contains(&o.beta2) {
             return Err(invalid("optimizer.beta1/beta2", "must be in [0, 1)"));

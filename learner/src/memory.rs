@@ -6,37 +6,10 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Mutex};
 
 use warpzone_common::batch::{ObsShape, SampledBatch};
+use warpzone_common::nstep::{StepEnd, n_step_return};
+use warpzone_common::rng::Rng;
 
 use crate::pipeline::{BatchSource, PrioritySink, ReplayConnector, SourceError};
-use crate::targets::nstep_return;
-
-/// SplitMix64: tiny, seedable, good enough for sampling; its whole state is one u64.
-#[derive(Debug, Clone)]
-pub struct SplitMix64(pub u64);
-
-impl SplitMix64 {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Standard normal (Box-Muller).
-    pub fn next_gaussian(&mut self) -> f32 {
-        let u1 = (self.next_f64()).max(f64::MIN_POSITIVE);
-        let u2 = self.next_f64();
-        ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32
-    }
-    /// Uniform in 0..n (n > 0).
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_f64() * n as f64) as usize % n.max(1)
-    }
-}
 
 /// One stored n-step transition.
 #[derive(Debug, Clone)]
@@ -59,7 +32,7 @@ struct Inner {
     order: VecDeque<u64>,
     items: HashMap<u64, Item>,
     max_priority: f64,
-    rng: SplitMix64,
+    rng: Rng,
 }
 
 /// A FIFO prioritised replay in memory. Items are keyed by an increasing u64 so a late
@@ -81,7 +54,7 @@ impl MemoryReplay {
                 order: VecDeque::new(),
                 items: HashMap::new(),
                 max_priority: 1.0,
-                rng: SplitMix64(seed),
+                rng: Rng(seed),
             })),
         }
     }
@@ -230,20 +203,44 @@ impl NStepBuilder {
         version: u64,
     ) {
         self.window.push_back((obs.to_vec(), action, reward));
-        let emit = |w: &VecDeque<(Vec<u8>, u32, f32)>, term: bool| {
-            let rewards: Vec<f32> = w.iter().map(|x| x.2).collect();
-            let (ret, disc) = nstep_return(&rewards, self.gamma, term);
-            if let Some(first) = w.front() {
-                replay.insert(&first.0, first.1, ret, disc, next_obs, version);
+        let end = StepEnd::from_flags(terminated, truncated);
+        // The window's last step is the one just pushed: only it can end the episode.
+        let emit = |w: &VecDeque<(Vec<u8>, u32, f32)>| {
+            let steps: Vec<(f32, StepEnd)> = w
+                .iter()
+                .enumerate()
+                .map(|(i, x)| {
+                    (
+                        x.2,
+                        if i + 1 == w.len() {
+                            end
+                        } else {
+                            StepEnd::Continue
+                        },
+                    )
+                })
+                .collect();
+            if let (Some(first), Some(t)) = (
+                w.front(),
+                n_step_return(&steps, self.n, f64::from(self.gamma)),
+            ) {
+                replay.insert(
+                    &first.0,
+                    first.1,
+                    t.ret as f32,
+                    t.discount as f32,
+                    next_obs,
+                    version,
+                );
             }
         };
-        if terminated || truncated {
+        if end.ends_episode() {
             while !self.window.is_empty() {
-                emit(&self.window, terminated);
+                emit(&self.window);
                 self.window.pop_front();
             }
         } else if self.window.len() == self.n {
-            emit(&self.window, false);
+            emit(&self.window);
             self.window.pop_front();
         }
     }
@@ -311,7 +308,7 @@ impl SyntheticSource {
 
     /// Batch number `i`.
     pub fn batch(&self, i: u64) -> SampledBatch {
-        let mut rng = SplitMix64(self.seed ^ i.wrapping_mul(0xD6E8_FEB8_6659_FD93));
+        let mut rng = Rng(self.seed ^ i.wrapping_mul(0xD6E8_FEB8_6659_FD93));
         let n = self.batch_size;
         let len = self.shape.len();
         let mut bytes = |k: usize| {
@@ -321,7 +318,7 @@ impl SyntheticSource {
         };
         let obs = bytes(n * len);
         let next_obs = bytes(n * len);
-        let mut rng = SplitMix64(self.seed ^ i.wrapping_add(1).wrapping_mul(0xA076_1D64_78BD_642F));
+        let mut rng = Rng(self.seed ^ i.wrapping_add(1).wrapping_mul(0xA076_1D64_78BD_642F));
         SampledBatch {
             shape: Some(self.shape),
             keys: (0..n as u64).map(|k| i * n as u64 + k).collect(),

@@ -20,38 +20,14 @@ pub enum MetricsError {
         offset: usize,
         problem: String,
     },
-    #[error("metrics endpoint failed: {0}")]
-    Serve(std::io::Error),
 }
 
-// CRC32C (Castagnoli, reflected polynomial 0x82F63B78), table built at compile time.
-const CRC32C_TABLE: [u32; 256] = {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 {
-                (c >> 1) ^ 0x82F6_3B78
-            } else {
-                c >> 1
-            };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-};
+/// CRC-32C (Castagnoli), the checksum of TFRecord frames.
+const CASTAGNOLI: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
 
 /// CRC32C of `data`.
 pub fn crc32c(data: &[u8]) -> u32 {
-    let mut c = !0u32;
-    for &b in data {
-        c = CRC32C_TABLE[((c ^ b as u32) & 0xff) as usize] ^ (c >> 8);
-    }
-    !c
+    CASTAGNOLI.checksum(data)
 }
 
 /// TFRecord's masked CRC: rotate right by 15 and add a constant, so a CRC of data that
@@ -91,13 +67,6 @@ pub struct SummaryValue {
     pub simple_value: Option<f32>,
 }
 
-fn now_secs() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
-}
-
 /// Appends TFRecord-framed events to `events.out.tfevents.<time>.<host>`.
 #[derive(Debug)]
 pub struct EventWriter {
@@ -117,7 +86,7 @@ impl EventWriter {
             .unwrap_or_else(|_| "localhost".into());
         let path = dir.join(format!(
             "events.out.tfevents.{}.{host}.{}",
-            now_secs() as u64,
+            warpzone_common::time::unix_secs_f64() as u64,
             std::process::id()
         ));
         let file = File::create(&path).map_err(err(&path))?;
@@ -126,7 +95,7 @@ impl EventWriter {
             out: BufWriter::new(file),
         };
         w.write_event(&Event {
-            wall_time: now_secs(),
+            wall_time: warpzone_common::time::unix_secs_f64(),
             step: 0,
             file_version: Some("brain.Event:2".into()),
             summary: None,
@@ -169,7 +138,7 @@ impl EventWriter {
             })
             .collect();
         self.write_event(&Event {
-            wall_time: now_secs(),
+            wall_time: warpzone_common::time::unix_secs_f64(),
             step: step as i64,
             file_version: None,
             summary: Some(Summary { value }),
@@ -360,44 +329,5 @@ impl Metrics {
             self.eval_return.get(),
         );
         s
-    }
-}
-
-/// Serves `GET /metrics` (any path, in fact) with [`Metrics::render`] until `shutdown`.
-pub async fn serve_prometheus(
-    listener: tokio::net::TcpListener,
-    metrics: std::sync::Arc<Metrics>,
-    shutdown: impl std::future::Future<Output = ()>,
-) -> Result<(), MetricsError> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    tokio::pin!(shutdown);
-    loop {
-        let (mut sock, _) = tokio::select! {
-            _ = &mut shutdown => return Ok(()),
-            r = listener.accept() => r.map_err(MetricsError::Serve)?,
-        };
-        let m = metrics.clone();
-        tokio::spawn(async move {
-            // Read the request head (bounded) and answer; the request itself is not parsed
-            // beyond that: this endpoint exists only for scrapers.
-            let mut buf = vec![0u8; 8192];
-            let mut n = 0;
-            while n < buf.len() {
-                match sock.read(&mut buf[n..]).await {
-                    Ok(0) | Err(_) => break,
-                    Ok(k) => n += k,
-                }
-                if buf[..n].windows(4).any(|w| w == b"\r\n\r\n") {
-                    break;
-                }
-            }
-            let body = m.render();
-            let resp = format!(
-                "HTTP/1.1 200 OK\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
-                body.len()
-            );
-            let _ = sock.write_all(resp.as_bytes()).await;
-            let _ = sock.shutdown().await;
-        });
     }
 }

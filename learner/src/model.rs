@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn};
 use warpzone_common::batch::ObsShape;
 
-use crate::memory::SplitMix64;
+use warpzone_common::rng::Rng;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
@@ -320,14 +320,14 @@ impl NoisyLinear {
     /// Draws fresh factorised noise from `rng`. The noise comes from a generator the
     /// caller owns rather than libtorch's process-global one, so other threads drawing
     /// random numbers cannot perturb it and a (seed, update) pair reproduces it exactly.
-    pub fn reset_noise(&self, rng: &mut SplitMix64) {
+    pub fn reset_noise(&self, rng: &mut Rng) {
         self.reset_noise_for(rng, None);
     }
 
     /// Draws noise for one weight sample (`None`) or for each of `batch` inputs of the next
     /// forward pass. Actors act for many envs in one pass; with one sample, every env of a
     /// deterministic emulator would follow the same perturbed policy.
-    pub fn reset_noise_for(&self, rng: &mut SplitMix64, batch: Option<i64>) {
+    pub fn reset_noise_for(&self, rng: &mut Rng, batch: Option<i64>) {
         let (i, o) = (self.weight_mu.size()[1], self.weight_mu.size()[0]);
         let dev = self.weight_mu.device();
         let rows = batch.unwrap_or(1);
@@ -390,7 +390,7 @@ impl Dense {
             Dense::Noisy(l) => l.forward(x, noise),
         }
     }
-    fn reset_noise(&self, rng: &mut SplitMix64, batch: Option<i64>) {
+    fn reset_noise(&self, rng: &mut Rng, batch: Option<i64>) {
         if let Dense::Noisy(l) = self {
             l.reset_noise_for(rng, batch);
         }
@@ -436,7 +436,7 @@ impl Stream {
             None => self.out.forward(x, noise),
         }
     }
-    fn reset_noise(&self, rng: &mut SplitMix64, batch: Option<i64>) {
+    fn reset_noise(&self, rng: &mut Rng, batch: Option<i64>) {
         if let Some(h) = &self.hidden {
             h.reset_noise(rng, batch);
         }
@@ -564,13 +564,13 @@ impl QNetwork {
     }
 
     /// Resamples the noise of every noisy layer from `rng`.
-    pub fn reset_noise(&self, rng: &mut SplitMix64) {
+    pub fn reset_noise(&self, rng: &mut Rng) {
         self.reset_noise_for(rng, None);
     }
 
     /// Resamples the noise for each of `batch` inputs of the next forward pass (`None`: one
     /// draw for the whole batch, as an update uses).
-    pub fn reset_noise_for(&self, rng: &mut SplitMix64, batch: Option<i64>) {
+    pub fn reset_noise_for(&self, rng: &mut Rng, batch: Option<i64>) {
         self.adv.reset_noise(rng, batch);
         if let Some(v) = &self.value {
             v.reset_noise(rng, batch);
@@ -834,7 +834,7 @@ pub struct Policy {
     vs: nn::VarStore,
     net: QNetwork,
     version: u64,
-    rng: RefCell<SplitMix64>,
+    rng: RefCell<Rng>,
 }
 
 impl Policy {
@@ -849,7 +849,7 @@ impl Policy {
             vs,
             net,
             version: 0,
-            rng: RefCell::new(SplitMix64(0x5EED)),
+            rng: RefCell::new(Rng(0x5EED)),
         })
     }
 
@@ -899,7 +899,7 @@ impl Policy {
 
     /// Seeds the exploration noise of [`Policy::act_noisy`] (e.g. by actor index).
     pub fn seed_noise(&self, seed: u64) {
-        *self.rng.borrow_mut() = SplitMix64(seed);
+        *self.rng.borrow_mut() = Rng(seed);
     }
 
     pub fn device(&self) -> Device {
@@ -956,16 +956,20 @@ impl Policy {
 /// Index of the largest value in each row of `n` (first on ties).
 pub fn argmax_rows(q: &[f32], n: usize) -> Vec<u32> {
     q.chunks(n.max(1))
-        .map(|row| {
-            let mut best = 0;
-            for (i, &v) in row.iter().enumerate() {
-                if v > row[best] {
-                    best = i;
-                }
-            }
-            best as u32
-        })
+        .map(|row| max_row(row).0 as u32)
         .collect()
+}
+
+/// The greedy action of one row of Q-values and its value: the first maximum, so ties go
+/// to the lower action index; (0, 0.0) for an empty row.
+pub fn max_row(row: &[f32]) -> (usize, f32) {
+    let mut best = 0;
+    for (i, &v) in row.iter().enumerate() {
+        if v > row[best] {
+            best = i;
+        }
+    }
+    (best, row.get(best).copied().unwrap_or(0.0))
 }
 
 #[cfg(test)]
@@ -976,7 +980,7 @@ mod tests {
     fn per_sample_noise_differs_per_row_and_matches_the_explicit_weights() {
         let vs = nn::VarStore::new(Device::Cpu);
         let layer = NoisyLinear::new(vs.root() / "l", 5, 3, 0.5);
-        layer.reset_noise_for(&mut SplitMix64(7), Some(4));
+        layer.reset_noise_for(&mut Rng(7), Some(4));
         let x = Tensor::ones([4, 5], (Kind::Float, Device::Cpu));
         let y = layer.forward(&x, true);
         let rows: Vec<Vec<f32>> = (0..4)
@@ -997,7 +1001,7 @@ mod tests {
             }
         }
         // One draw for the batch (an update) gives every row the same weights.
-        layer.reset_noise(&mut SplitMix64(7));
+        layer.reset_noise(&mut Rng(7));
         let y = layer.forward(&x, true);
         assert_eq!(
             Vec::<f32>::try_from(&y.get(0)).unwrap(),

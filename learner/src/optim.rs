@@ -94,7 +94,7 @@ impl Adam {
         // denominator so that no pass divides by it:
         // p += m / d with d = -(sqrt(v) + eps * bc2_sqrt) / (lr * bc2_sqrt / bc1).
         let eps = self.cfg.eps * bc2_sqrt;
-        let neg_inv_step = -bc1 / (self.cfg.lr * bc2_sqrt);
+        let neg_inv_step = -bc1 / (self.cfg.lr_at(self.step) * bc2_sqrt);
         tch::no_grad(|| -> Result<(), tch::TchError> {
             let state = self.params.iter_mut().zip(&mut self.m).zip(&mut self.v);
             for ((((p, m), v), d), g) in state.zip(&mut self.scratch).zip(grads) {

@@ -63,9 +63,10 @@ pub async fn run_with(
     }));
     let metrics_server = listeners.metrics.map(|l| {
         let mut rx = stop_rx.clone();
-        tokio::spawn(crate::metrics::serve_prometheus(
+        let metrics = shared.metrics.clone();
+        tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
             l,
-            shared.metrics.clone(),
+            move || metrics.render(),
             async move {
                 let _ = rx.wait_for(|s| *s).await;
             },

@@ -121,16 +121,3 @@ pub fn c51_loss(log_p_sa: &Tensor, target_probs: &Tensor, weights: &Tensor) -> L
         priorities: kl,
     }
 }
-
-/// n-step return of `rewards` (r_0 .. r_{k-1}) and the bootstrap discount gamma^k, or 0
-/// if the episode terminated at the last of them. Truncation is not termination: pass
-/// `terminated = false` for a time-limit cut so the target bootstraps.
-pub fn nstep_return(rewards: &[f32], gamma: f32, terminated: bool) -> (f32, f32) {
-    let mut ret = 0.0f32;
-    let mut g = 1.0f32;
-    for &r in rewards {
-        ret += g * r;
-        g *= gamma;
-    }
-    (ret, if terminated { 0.0 } else { g })
-}

@@ -324,7 +324,7 @@ impl Trainer {
         let _span = tracing::trace_span!("update", n = self.updates).entered();
         if self.online.is_noisy() {
             let mut rng =
-                crate::memory::SplitMix64(update_seed(self.config.seed, self.updates) as u64);
+                warpzone_common::rng::Rng(update_seed(self.config.seed, self.updates) as u64);
             self.online.reset_noise(&mut rng);
             self.target.reset_noise(&mut rng);
         }

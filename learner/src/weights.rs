@@ -9,12 +9,11 @@ use std::sync::{Arc, Mutex};
 use futures::{Stream, StreamExt};
 use prost::bytes::Bytes;
 use tokio_stream::wrappers::WatchStream;
-use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
+use warpzone_proto::net::{ClientHeaders, check_request};
 use warpzone_proto::v1 as pb;
-use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 
 use crate::metrics::Metrics;
 use crate::model::{ModelConfig, ModelError, Policy};
@@ -71,7 +70,7 @@ impl WeightsSnapshot {
             model_config_json: model_config.to_json(),
             model_config,
             safetensors: Bytes::from(safetensors),
-            published_unix_ms: crate::checkpoint::unix_ms(),
+            published_unix_ms: warpzone_common::time::unix_ms(),
         }
     }
 
@@ -238,24 +237,6 @@ impl StatsTracker {
     }
 }
 
-/// Refuses clients speaking another protocol version (the one place this is decided).
-#[allow(clippy::result_large_err)]
-pub fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
-    warpzone_proto::net::authorize(&req)?;
-    let got = req
-        .metadata()
-        .get(PROTOCOL_HEADER)
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_owned);
-    match got.as_deref().map(str::parse::<u32>) {
-        Some(Ok(v)) if v == PROTOCOL_VERSION => Ok(req),
-        _ => Err(Status::failed_precondition(format!(
-            "client speaks protocol {}, this learner speaks {PROTOCOL_VERSION}: run matching warpzone versions",
-            got.unwrap_or_else(|| "none (no warpzone-protocol header)".into())
-        ))),
-    }
-}
-
 /// The service implementation.
 #[derive(Debug, Clone)]
 pub struct WeightService {
@@ -345,8 +326,8 @@ pub async fn serve(
     };
     warpzone_proto::net::server_builder()?
         .add_service(health)
-        .add_service(InterceptedService::new(weights, check_protocol))
-        .add_service(InterceptedService::new(stats, check_protocol))
+        .add_service(InterceptedService::new(weights, check_request))
+        .add_service(InterceptedService::new(stats, check_request))
         .serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
             shutdown,
@@ -355,20 +336,7 @@ pub async fn serve(
     Ok(())
 }
 
-/// Adds the protocol header to every request.
-#[derive(Debug, Clone, Copy)]
-pub struct ProtocolHeader;
-
-impl tonic::service::Interceptor for ProtocolHeader {
-    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
-        req.metadata_mut()
-            .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
-        warpzone_proto::net::attach_token(&mut req);
-        Ok(req)
-    }
-}
-
-type Chan = InterceptedService<Channel, ProtocolHeader>;
+type Chan = InterceptedService<Channel, ClientHeaders>;
 
 /// A stream of weight versions.
 pub type WeightsWatch =
@@ -395,13 +363,13 @@ impl WeightsClient {
             })?;
         let weights = pb::weight_service_client::WeightServiceClient::with_interceptor(
             channel.clone(),
-            ProtocolHeader,
+            ClientHeaders,
         )
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let stats = pb::learner_stats_service_client::LearnerStatsServiceClient::with_interceptor(
             channel,
-            ProtocolHeader,
+            ClientHeaders,
         );
         Ok(Self { weights, stats })
     }

@@ -8,6 +8,7 @@ pub const PROTOCOL_HEADER: &str = "warpzone-protocol";
 pub const PROTOCOL_VERSION: u32 = 2;
 
 pub mod codec;
+pub mod metrics_http;
 pub mod net;
 
 // Generated code: not held to the workspace lints.

@@ -1,4 +1,5 @@
-//! Transport security of every warpzone server and client: a shared bearer token and TLS.
+//! Transport security of every warpzone server and client (a shared bearer token and TLS),
+//! and the protocol-version check that goes with it on every request.
 //!
 //! A process installs its [`Security`] once at start (the binary reads it from the
 //! environment with [`Security::from_env`]); every server built with [`server_builder`] and
@@ -17,6 +18,9 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 use tonic::metadata::MetadataValue;
+use tonic::service::Interceptor;
+
+use crate::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
 
@@ -253,6 +257,41 @@ pub fn authorize<T>(req: &Request<T>) -> Result<(), Status> {
         None => Err(Status::unauthenticated(
             "this server requires a token: set WARPZONE_TOKEN on the client",
         )),
+    }
+}
+
+/// Server side, as an interceptor: refuses a request without the installed token or one
+/// that speaks another protocol version (the one place every server decides both).
+#[allow(clippy::result_large_err)]
+pub fn check_request(req: Request<()>) -> Result<Request<()>, Status> {
+    authorize(&req)?;
+    let got = req
+        .metadata()
+        .get(PROTOCOL_HEADER)
+        .and_then(|v| v.to_str().ok())
+        .map(|v| v.trim().to_owned());
+    match got {
+        Some(v) if v.parse::<u32>() == Ok(PROTOCOL_VERSION) => Ok(req),
+        Some(v) => Err(Status::failed_precondition(format!(
+            "client speaks warpzone protocol {v} but this server speaks {PROTOCOL_VERSION}: run matching warpzone versions"
+        ))),
+        None => Err(Status::failed_precondition(format!(
+            "request lacks the {PROTOCOL_HEADER} header; this server speaks warpzone protocol {PROTOCOL_VERSION}: use a warpzone client of the same version"
+        ))),
+    }
+}
+
+/// Client side, as an interceptor: the protocol header and the installed token on every
+/// request.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ClientHeaders;
+
+impl Interceptor for ClientHeaders {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        req.metadata_mut()
+            .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
+        attach_token(&mut req);
+        Ok(req)
     }
 }
 

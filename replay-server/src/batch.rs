@@ -336,7 +336,7 @@ mod tests {
             width: 7,
         };
         let fl = shape.frame_len();
-        let mut rng = crate::rng::Rng::new(3);
+        let mut rng = warpzone_common::rng::Rng::new(3);
         let raw: Vec<Vec<u8>> = (0..40)
             .map(|_| (0..fl).map(|_| rng.below(4) as u8 * 60).collect())
             .collect();
@@ -354,7 +354,7 @@ mod tests {
                 let base = rng.below(raw.len() - 8) as u32;
                 for k in 0..4u32 {
                     // Sometimes a padded stack (a frame repeated), sometimes any frame.
-                    let pick = |rng: &mut crate::rng::Rng, j: u32| match rng.below(5) {
+                    let pick = |rng: &mut warpzone_common::rng::Rng, j: u32| match rng.below(5) {
                         0 => rng.below(raw.len()) as u32,
                         1 => base,
                         _ => base + j,

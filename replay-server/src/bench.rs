@@ -19,8 +19,8 @@ use crate::chunk::{Chunk, Step};
 use crate::client::ReplayClient;
 use crate::config::ReplayConfig;
 use crate::rate_limiter::RateLimiterConfig;
-use crate::rng::Rng;
 use crate::selector::SelectorKind;
+use warpzone_common::rng::Rng;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]

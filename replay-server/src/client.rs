@@ -11,13 +11,11 @@ use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::Streaming;
-use tonic::metadata::MetadataValue;
-use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use warpzone_common::batch::SampledBatch;
+use warpzone_proto::net::ClientHeaders;
 use warpzone_proto::v1::{self, replay_client::ReplayClient as Grpc};
-use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 
 use crate::batch::{BatchError, CompressedBatch};
 use crate::chunk::Chunk;
@@ -54,19 +52,7 @@ impl ClientError {
     }
 }
 
-#[derive(Debug, Clone)]
-pub struct ProtocolHeader;
-
-impl Interceptor for ProtocolHeader {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        req.metadata_mut()
-            .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
-        warpzone_proto::net::attach_token(&mut req);
-        Ok(req)
-    }
-}
-
-type Inner = Grpc<InterceptedService<Channel, ProtocolHeader>>;
+type Inner = Grpc<InterceptedService<Channel, ClientHeaders>>;
 
 #[derive(Debug, Clone)]
 pub struct ReplayClient {
@@ -95,7 +81,7 @@ impl ReplayClient {
                 addr: addr.to_string(),
                 source,
             })?;
-        let inner = Grpc::with_interceptor(channel, ProtocolHeader)
+        let inner = Grpc::with_interceptor(channel, ClientHeaders)
             .max_decoding_message_size(MAX_DECODED_BYTES)
             .max_encoding_message_size(MAX_DECODED_BYTES);
         Ok(ReplayClient { inner })

@@ -467,7 +467,7 @@ mod tests {
 
     #[test]
     fn decoder_matches_lz4_flex_on_runs_patterns_and_noise() {
-        let mut rng = crate::rng::Rng::new(5);
+        let mut rng = warpzone_common::rng::Rng::new(5);
         let mut inputs: Vec<Vec<u8>> = vec![
             vec![],
             vec![7],
@@ -528,7 +528,7 @@ mod tests {
         for cut in 0..c.len() {
             assert!(decompress_into(&c[..cut], &mut out).is_err(), "cut {cut}");
         }
-        let mut rng = crate::rng::Rng::new(11);
+        let mut rng = warpzone_common::rng::Rng::new(11);
         for _ in 0..2000 {
             let mut bad = c.to_vec();
             for _ in 0..1 + rng.below(4) {

@@ -15,7 +15,6 @@ pub mod frames;
 pub mod ids;
 pub mod metrics;
 pub mod rate_limiter;
-pub mod rng;
 pub mod selector;
 pub mod server;
 pub mod sumtree;

@@ -1,14 +1,9 @@
-//! Prometheus text exposition of the table's state and a minimal HTTP/1.1 endpoint serving it
-//! at `/metrics` (one request per connection, bounded header size and read time).
+//! Prometheus text exposition of the table's state (served by
+//! [`warpzone_proto::metrics_http`]).
 
 use std::fmt::Write as _;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpListener;
-
-use crate::table::{Table, TableInfo};
+use crate::table::TableInfo;
 
 /// Rates over the last second, kept by the server's metrics ticker.
 #[derive(Debug, Default, Clone, Copy)]
@@ -166,56 +161,4 @@ pub fn render(info: &TableInfo, rates: Rates, selector: &str) -> String {
         info.checkpoints_total as f64,
     );
     s
-}
-
-/// Serves `/metrics` until the task is dropped.
-pub async fn serve_metrics(listener: TcpListener, table: Arc<Table>, rates: Arc<Mutex<Rates>>) {
-    loop {
-        let Ok((mut sock, _)) = listener.accept().await else {
-            continue;
-        };
-        let table = table.clone();
-        let rates = rates.clone();
-        tokio::spawn(async move {
-            let mut buf = vec![0u8; 8192];
-            let mut len = 0;
-            let read = tokio::time::timeout(Duration::from_secs(5), async {
-                while len < buf.len() {
-                    let n = sock.read(&mut buf[len..]).await?;
-                    if n == 0 {
-                        break;
-                    }
-                    len += n;
-                    if buf[..len].windows(4).any(|w| w == b"\r\n\r\n") {
-                        break;
-                    }
-                }
-                Ok::<_, std::io::Error>(())
-            })
-            .await;
-            if !matches!(read, Ok(Ok(()))) {
-                return;
-            }
-            let head = String::from_utf8_lossy(&buf[..len]);
-            let path = head.split_whitespace().nth(1).unwrap_or("");
-            let (status, body) = if head.starts_with("GET ")
-                && (path == "/metrics" || path.starts_with("/metrics?"))
-            {
-                let info = table.info();
-                let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
-                ("200 OK", render(&info, r, table.selector_kind().name()))
-            } else {
-                (
-                    "404 Not Found",
-                    "only GET /metrics is served here\n".to_string(),
-                )
-            };
-            let resp = format!(
-                "HTTP/1.1 {status}\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
-                body.len()
-            );
-            let _ = sock.write_all(resp.as_bytes()).await;
-            let _ = sock.shutdown().await;
-        });
-    }
 }

@@ -5,8 +5,8 @@
 use std::collections::BTreeSet;
 
 use crate::ids::IdMap;
-use crate::rng::Rng;
 use crate::sumtree::SumTree;
+use warpzone_common::rng::Rng;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

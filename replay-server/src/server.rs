@@ -15,7 +15,6 @@ use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
 use tonic::{Request, Response, Status, Streaming};
 use warpzone_proto::v1::replay_server::{Replay, ReplayServer};
 use warpzone_proto::v1::{self};
-use warpzone_proto::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 
 use crate::checkpoint::{self, CheckpointError, Written};
 use crate::chunk::{Chunk, ChunkError, ChunkLimits};
@@ -175,24 +174,6 @@ impl Shared {
 #[derive(Clone)]
 pub struct ReplayService {
     shared: Arc<Shared>,
-}
-
-fn check_protocol(req: Request<()>) -> Result<Request<()>, Status> {
-    warpzone_proto::net::authorize(&req)?;
-    let got = req
-        .metadata()
-        .get(PROTOCOL_HEADER)
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_owned);
-    match got {
-        Some(v) if v.trim() == PROTOCOL_VERSION.to_string() => Ok(req),
-        Some(v) => Err(Status::failed_precondition(format!(
-            "client speaks warpzone protocol {v} but this server speaks {PROTOCOL_VERSION}; run matching warpzone versions"
-        ))),
-        None => Err(Status::failed_precondition(format!(
-            "request lacks the {PROTOCOL_HEADER} header; this server speaks warpzone protocol {PROTOCOL_VERSION}, use warpzone_replay::client"
-        ))),
-    }
 }
 
 #[tonic::async_trait]
@@ -380,7 +361,7 @@ impl Replay for ReplayService {
             height: shape.height as u32,
             width: shape.width as u32,
             checkpoints_total: i.checkpoints_total,
-            protocol_version: PROTOCOL_VERSION,
+            protocol_version: warpzone_proto::PROTOCOL_VERSION,
             inserts_waiting: i.inserts_waiting,
             samples_waiting: i.samples_waiting,
             duplicate_chunks: i.duplicate_chunks,
@@ -480,10 +461,16 @@ pub async fn serve_with(
         shutdown_rx.clone(),
     )));
     if let Some(l) = metrics_listener {
-        background.push(tokio::spawn(metrics::serve_metrics(
+        let (table, rates) = (table.clone(), rates.clone());
+        let render = move || {
+            let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
+            metrics::render(&table.info(), r, table.selector_kind().name())
+        };
+        // Aborted with the other background tasks once the server has stopped.
+        background.push(tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
             l,
-            table.clone(),
-            rates.clone(),
+            render,
+            std::future::pending(),
         )));
     }
     if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
@@ -512,7 +499,10 @@ pub async fn serve_with(
     })
     .max_decoding_message_size(config.max_message_bytes)
     .max_encoding_message_size(MAX_ENCODED_BYTES);
-    let service = tonic::service::interceptor::InterceptedService::new(service, check_protocol);
+    let service = tonic::service::interceptor::InterceptedService::new(
+        service,
+        warpzone_proto::net::check_request,
+    );
 
     let stop_table = table.clone();
     let signal = async move {

@@ -33,8 +33,8 @@ use crate::config::ReplayConfig;
 use crate::frames::FrameStore;
 use crate::ids::IdMap;
 use crate::rate_limiter::{RateLimiter, RateLimiterConfig, RateLimiterCounts};
-use crate::rng::Rng;
 use crate::selector::{Selector, SelectorError, SelectorKind};
+use warpzone_common::rng::Rng;
 
 /// Largest batch one sample request may ask for.
 pub const MAX_BATCH: usize = 16_384;

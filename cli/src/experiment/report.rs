@@ -13,6 +13,7 @@ use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::Path;
 use warpzone_actor::plot::{self, BandSeries};
+use warpzone_common::time::unix_ms;
 
 /// report.json.
 #[derive(Debug, Clone, Serialize)]
@@ -125,12 +126,6 @@ pub fn command_line(argv: &[String]) -> String {
         .map(|a| shell_quote(a))
         .collect::<Vec<_>>()
         .join(" ")
-}
-
-fn unix_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
 }
 
 fn episodes_of<'a>(runs: &'a [RunResult], arm: &str) -> Vec<&'a RunResult> {
