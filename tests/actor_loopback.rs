@@ -16,7 +16,6 @@ use warpzone_actor::eval::{self, Baseline, CurveSources, EvalConfig, PolicySourc
 use warpzone_actor::{ActorConfig, ActorStats, Backoff, WeightSync};
 use warpzone_common::batch::ObsShape;
 use warpzone_env::EnvConfig;
-use warpzone_env::config::{ActionSpec, ObsKind};
 use warpzone_learner::LearnerConfig;
 use warpzone_learner::config::{Exploration, TargetSync};
 use warpzone_learner::model::ModelConfig;
@@ -28,27 +27,16 @@ use warpzone_replay::client::ReplayClient;
 mod rom_support;
 use rom_support::rom;
 
+#[path = "tiles_support.rs"]
+mod tiles_support;
+
+// Short episodes so episode stats and episode-end chunks show up quickly.
 fn env_cfg() -> EnvConfig {
-    EnvConfig {
-        observation: ObsKind::Tiles,
-        actions: ActionSpec::Named("right-only".into()),
-        // Short episodes so episode stats and episode-end chunks show up quickly.
-        max_episode_steps: 40,
-        ..EnvConfig::default()
-    }
+    tiles_support::tiles_env(40)
 }
 
 fn model(actions: usize) -> ModelConfig {
-    ModelConfig::mlp(
-        ObsShape {
-            stack: 4,
-            height: 13,
-            width: 16,
-        },
-        actions,
-        vec![32],
-        1.0 / 255.0,
-    )
+    tiles_support::tiles_mlp(actions, 32)
 }
 
 fn replay_cfg() -> ReplayConfig {

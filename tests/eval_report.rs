@@ -3,35 +3,22 @@
 
 use anyhow::Result;
 use warpzone_actor::eval::{self, Baseline, EvalConfig, EvalReport, PolicySource};
-use warpzone_common::batch::ObsShape;
 use warpzone_env::EnvConfig;
-use warpzone_env::config::{ActionSpec, ObsKind};
 use warpzone_learner::model::ModelConfig;
 
 #[path = "rom_support.rs"]
 mod rom_support;
 use rom_support::rom;
 
+#[path = "tiles_support.rs"]
+mod tiles_support;
+
 fn env_cfg() -> EnvConfig {
-    EnvConfig {
-        observation: ObsKind::Tiles,
-        actions: ActionSpec::Named("right-only".into()),
-        max_episode_steps: 30,
-        ..EnvConfig::default()
-    }
+    tiles_support::tiles_env(30)
 }
 
 fn model(actions: usize) -> ModelConfig {
-    ModelConfig::mlp(
-        ObsShape {
-            stack: 4,
-            height: 13,
-            width: 16,
-        },
-        actions,
-        vec![16],
-        1.0 / 255.0,
-    )
+    tiles_support::tiles_mlp(actions, 16)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -156,8 +156,8 @@ impl OptimizerConfig {
     /// The learning rate of update `step` (1 for the first).
     pub fn lr_at(&self, step: u64) -> f64 {
         match self.lr_end {
-            Some(end) if self.decay_updates > 0 => {
-                let t = (step as f64 / self.decay_updates as f64).min(1.0);
+            Some(end) if step < self.decay_updates => {
+                let t = step as f64 / self.decay_updates as f64;
                 self.lr + t * (end - self.lr)
             }
             Some(end) => end,
