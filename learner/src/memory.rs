@@ -175,7 +175,7 @@ impl MemoryReplay {
 pub struct NStepBuilder {
     n: usize,
     gamma: f32,
-    window: VecDeque<(Vec<u8>, u32, f32)>,
+    window: VecDeque<(Vec<u8>, u32, f32, StepEnd)>,
 }
 
 impl NStepBuilder {
@@ -202,36 +202,16 @@ impl NStepBuilder {
         truncated: bool,
         version: u64,
     ) {
-        self.window.push_back((obs.to_vec(), action, reward));
         let end = StepEnd::from_flags(terminated, truncated);
-        // The window's last step is the one just pushed: only it can end the episode.
-        let emit = |w: &VecDeque<(Vec<u8>, u32, f32)>| {
-            let steps: Vec<(f32, StepEnd)> = w
-                .iter()
-                .enumerate()
-                .map(|(i, x)| {
-                    (
-                        x.2,
-                        if i + 1 == w.len() {
-                            end
-                        } else {
-                            StepEnd::Continue
-                        },
-                    )
-                })
-                .collect();
-            if let (Some(first), Some(t)) = (
-                w.front(),
-                n_step_return(&steps, self.n, f64::from(self.gamma)),
-            ) {
-                replay.insert(
-                    &first.0,
-                    first.1,
-                    t.ret as f32,
-                    t.discount as f32,
-                    next_obs,
-                    version,
-                );
+        self.window.push_back((obs.to_vec(), action, reward, end));
+        let emit = |w: &VecDeque<(Vec<u8>, u32, f32, StepEnd)>| {
+            let steps: Vec<(f32, StepEnd)> = w.iter().map(|x| (x.2, x.3)).collect();
+            let Some(t) = n_step_return(&steps, self.n, f64::from(self.gamma)) else {
+                return;
+            };
+            if let Some(first) = w.front() {
+                let (ret, discount) = (t.ret as f32, t.discount as f32);
+                replay.insert(&first.0, first.1, ret, discount, next_obs, version);
             }
         };
         if end.ends_episode() {

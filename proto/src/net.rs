@@ -19,10 +19,10 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
-
-use crate::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
+
+use crate::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 
 /// Errors of setting up transport security or an endpoint.
 #[derive(Debug, thiserror::Error)]
