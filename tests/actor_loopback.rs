@@ -17,9 +17,10 @@ use warpzone_actor::{ActorConfig, ActorStats, Backoff, WeightSync};
 use warpzone_common::batch::ObsShape;
 use warpzone_env::EnvConfig;
 use warpzone_learner::LearnerConfig;
-use warpzone_learner::config::{Exploration, TargetSync};
-use warpzone_learner::model::ModelConfig;
-use warpzone_learner::weights::{StatsTracker, WeightService, WeightStore};
+use warpzone_learner::config::TargetSync;
+use warpzone_policy::Exploration;
+use warpzone_policy::model::ModelConfig;
+use warpzone_policy::weights::{StatsTracker, WeightService, WeightStore};
 use warpzone_replay::ReplayConfig;
 use warpzone_replay::client::ReplayClient;
 
@@ -355,12 +356,12 @@ async fn weights_for_another_model_are_refused_naming_both() -> Result<()> {
     store.publish(warpzone_actor::bench::initial_weights(&wrong).map_err(anyhow::Error::msg)?);
     let svc = WeightService {
         store,
-        stats: StatsTracker::new(Arc::default()),
+        stats: StatsTracker::new(Arc::new(())),
     };
     let l = TcpListener::bind("127.0.0.1:0").await?;
     let addr = l.local_addr()?;
     let (stop_tx, stop_rx) = watch::channel(false);
-    let server = tokio::spawn(warpzone_learner::weights::serve(
+    let server = tokio::spawn(warpzone_policy::weights::serve(
         l,
         svc,
         stop_future(&stop_rx),
@@ -411,19 +412,19 @@ async fn static_weights(
     stop: &watch::Receiver<bool>,
 ) -> Result<(
     SocketAddr,
-    tokio::task::JoinHandle<Result<(), warpzone_learner::weights::WeightsError>>,
+    tokio::task::JoinHandle<Result<(), warpzone_policy::weights::WeightsError>>,
 )> {
     let store = WeightStore::new();
     store.publish(warpzone_actor::bench::initial_weights(&model(5)).map_err(anyhow::Error::msg)?);
     let svc = WeightService {
         store,
-        stats: StatsTracker::new(Arc::default()),
+        stats: StatsTracker::new(Arc::new(())),
     };
     let l = TcpListener::bind("127.0.0.1:0").await?;
     let addr = l.local_addr()?;
     Ok((
         addr,
-        tokio::spawn(warpzone_learner::weights::serve(l, svc, stop_future(stop))),
+        tokio::spawn(warpzone_policy::weights::serve(l, svc, stop_future(stop))),
     ))
 }
 

@@ -4,7 +4,7 @@
 use anyhow::Result;
 use warpzone_actor::eval::{self, Baseline, EvalConfig, EvalReport, PolicySource};
 use warpzone_env::EnvConfig;
-use warpzone_learner::model::ModelConfig;
+use warpzone_policy::model::ModelConfig;
 
 #[path = "rom_support.rs"]
 mod rom_support;

@@ -9,10 +9,11 @@ use warpzone_common::batch::ObsShape;
 use warpzone_learner::checkpoint::{CheckpointData, CheckpointDir, export_weights};
 use warpzone_learner::config::LearnerConfig;
 use warpzone_learner::memory::SyntheticSource;
-use warpzone_learner::model::{
-    C51Config, HeadConfig, ModelConfig, ModelError, NoisyConfig, Policy, encode_weights,
-};
 use warpzone_learner::trainer::{HostBatch, Trainer};
+use warpzone_policy::QPolicy;
+use warpzone_policy::model::{
+    C51Config, HeadConfig, ModelConfig, ModelError, NoisyConfig, encode_weights,
+};
 
 /// Rainbow on a small MLP: noisy layers exercise the RNG, C51 the projection, Adam the
 /// optimizer state.
@@ -132,7 +133,7 @@ fn weights_refuse_shape_and_config_mismatches() {
     let t = Trainer::with_device(&c, Device::Cpu).unwrap();
     let tensors = t.export_online().unwrap();
     let bytes = encode_weights(&tensors, &c.model, 4).unwrap();
-    let p = Policy::from_safetensors(&bytes, Some(&c.model), Device::Cpu).unwrap();
+    let p = QPolicy::from_safetensors(&bytes, Some(&c.model), Device::Cpu).unwrap();
     assert_eq!(p.version(), 4);
     let obs = vec![3u8; 2 * c.model.obs.len()];
     let q = p.act(&obs, 2).unwrap();
@@ -147,14 +148,14 @@ fn weights_refuse_shape_and_config_mismatches() {
 
     let mut other = c.model.clone();
     other.num_actions = 7;
-    let e = Policy::from_safetensors(&bytes, Some(&other), Device::Cpu).unwrap_err();
+    let e = QPolicy::from_safetensors(&bytes, Some(&other), Device::Cpu).unwrap_err();
     assert!(matches!(e, ModelError::ConfigMismatch { .. }), "{e}");
     // Weights whose metadata lies about the shape: refused tensor by tensor.
     let lying = encode_weights(&tensors, &other, 4).unwrap();
-    let e = Policy::from_safetensors(&lying, None, Device::Cpu).unwrap_err();
+    let e = QPolicy::from_safetensors(&lying, None, Device::Cpu).unwrap_err();
     assert!(matches!(e, ModelError::ShapeMismatch { .. }), "{e}");
     assert!(e.to_string().contains("head.adv_out"), "{e}");
-    assert!(Policy::from_safetensors(b"garbage", None, Device::Cpu).is_err());
+    assert!(QPolicy::from_safetensors(b"garbage", None, Device::Cpu).is_err());
 }
 
 fn python_with_torch() -> Option<PathBuf> {

@@ -6,9 +6,9 @@ use tch::{Device, Tensor};
 use warpzone_common::rng::Rng;
 use warpzone_learner::config::{LearnerConfig, TargetSync};
 use warpzone_learner::memory::{MemoryReplay, NStepBuilder};
-use warpzone_learner::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 use warpzone_learner::toy::Chain;
 use warpzone_learner::trainer::{HostBatch, Trainer};
+use warpzone_policy::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 
 const CHAIN: usize = 7;
 const UPDATES: u64 = 1500;
@@ -60,7 +60,6 @@ fn judge(trainer: &Trainer, env: &Chain, gamma: f32) -> (Vec<u32>, f32) {
 /// Trains with epsilon-greedy acting on the chain; returns the greedy policy and the
 /// worst value error.
 fn train(cfg: &LearnerConfig) -> (Vec<u32>, f32) {
-    tch::manual_seed(cfg.seed as i64);
     let mut trainer = Trainer::with_device(cfg, Device::Cpu).unwrap();
     let mut env = Chain::new(CHAIN);
     // Rainbow's priority exponent (a replay-server setting in a run configuration).

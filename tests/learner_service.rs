@@ -14,13 +14,14 @@ use tokio::net::TcpListener;
 use warpzone_common::batch::ObsShape;
 use warpzone_learner::config::LearnerConfig;
 use warpzone_learner::memory::SyntheticSource;
-use warpzone_learner::metrics::{EventWriter, crc32c, masked_crc32c, read_events};
-use warpzone_learner::model::{ModelConfig, Policy, encode_weights};
-use warpzone_learner::weights::{
+use warpzone_learner::{Listeners, Shared};
+use warpzone_policy::QPolicy;
+use warpzone_policy::model::{ModelConfig, encode_weights};
+use warpzone_policy::weights::{
     StatsTracker, WeightService, WeightStore, WeightsClient, WeightsError, WeightsSnapshot,
 };
-use warpzone_learner::{Listeners, Shared};
 use warpzone_proto::v1 as pb;
+use warpzone_telemetry::tensorboard::{EventWriter, crc32c, masked_crc32c, read_events};
 
 fn tiny_model() -> ModelConfig {
     ModelConfig::mlp(
@@ -36,7 +37,7 @@ fn tiny_model() -> ModelConfig {
 }
 
 fn snapshot(model: &ModelConfig, version: u64) -> WeightsSnapshot {
-    let p = Policy::new(model, Device::Cpu).unwrap();
+    let p = QPolicy::new(model, Device::Cpu).unwrap();
     let vs_tensors = {
         // Policy does not expose its var store; export through a trainer-free path.
         let mut c = LearnerConfig::preset("ddqn").unwrap();
@@ -60,11 +61,11 @@ fn snapshot(model: &ModelConfig, version: u64) -> WeightsSnapshot {
 async fn weight_service_poll_newer_than_and_watch() {
     let model = tiny_model();
     let store = WeightStore::new();
-    let stats = StatsTracker::new(Arc::default());
+    let stats = StatsTracker::new(Arc::new(()));
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap().to_string();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(warpzone_learner::weights::serve(
+    let server = tokio::spawn(warpzone_policy::weights::serve(
         listener,
         WeightService {
             store: store.clone(),

@@ -5,13 +5,14 @@ use tch::{Device, Kind, Tensor, nn};
 use warpzone_common::batch::ObsShape;
 use warpzone_common::nstep::{StepEnd, n_step_return};
 use warpzone_common::rng::Rng;
-use warpzone_learner::config::{Exploration, LearnerConfig, LossKind, TargetSync};
+use warpzone_learner::config::{LearnerConfig, LossKind, TargetSync};
 use warpzone_learner::memory::{MemoryReplay, NStepBuilder};
-use warpzone_learner::model::{
-    C51Config, HeadConfig, ModelConfig, NoisyConfig, NoisyLinear, QNetwork,
-};
 use warpzone_learner::targets::{
     c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, td_loss,
+};
+use warpzone_policy::Exploration;
+use warpzone_policy::model::{
+    C51Config, HeadConfig, ModelConfig, NoisyConfig, NoisyLinear, QNetwork,
 };
 
 fn t(v: &[f32]) -> Tensor {
@@ -27,6 +28,16 @@ fn close(a: &[f32], b: &[f32]) {
     for (x, y) in a.iter().zip(b) {
         assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
     }
+}
+
+/// Runs `f` holding the lock the learner takes around its own seeded initialisation, so
+/// draws here from libtorch's process-global generator cannot interleave with a trainer's
+/// in another test thread (two trainers built from one seed must start identical).
+fn global_rng<T>(f: impl FnOnce() -> T) -> T {
+    let _guard = warpzone_policy::model::INIT_LOCK
+        .lock()
+        .unwrap_or_else(|p| p.into_inner());
+    f()
 }
 
 #[test]
@@ -159,10 +170,13 @@ fn losses_with_importance_weights_by_hand() {
 
 #[test]
 fn noisy_layer_statistics() {
-    tch::manual_seed(3);
     let vs = nn::VarStore::new(Device::Cpu);
     let (fan_in, fan_out, sigma0) = (64i64, 16i64, 0.5);
-    let l = NoisyLinear::new(vs.root() / "noisy", fan_in, fan_out, sigma0);
+    let (l, x) = global_rng(|| {
+        tch::manual_seed(3);
+        let l = NoisyLinear::new(vs.root() / "noisy", fan_in, fan_out, sigma0);
+        (l, Tensor::randn([5, fan_in], (Kind::Float, Device::Cpu)))
+    });
     let sigma = sigma0 / (fan_in as f64).sqrt();
     // sigma starts at sigma0 / sqrt(fan_in), mu within +-1/sqrt(fan_in).
     close(&vec(&l.weight_sigma.mean(Kind::Float)), &[sigma as f32]);
@@ -174,7 +188,6 @@ fn noisy_layer_statistics() {
             <= 1.0 / 8.0
     );
     // Without noise the layer is exactly the mean linear map.
-    let x = Tensor::randn([5, fan_in], (Kind::Float, Device::Cpu));
     let mean_out = x.linear(&l.weight_mu, Some(&l.bias_mu));
     close(&vec(&l.forward(&x, false)), &vec(&mean_out));
     // Factorised noise: w - mu = sigma f(e_out) f(e_in) with f(e) = sign(e) sqrt|e|, so
@@ -223,7 +236,7 @@ fn noisy_layer_statistics() {
 
 fn forward_shape(cfg: &ModelConfig, batch: i64) -> (Vec<i64>, Option<Vec<i64>>) {
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = QNetwork::new(&vs.root(), cfg).unwrap();
+    let net = global_rng(|| QNetwork::new(&vs.root(), cfg)).unwrap();
     let o = cfg.obs;
     let x = Tensor::zeros(
         [batch, o.stack as i64, o.height as i64, o.width as i64],
@@ -281,8 +294,13 @@ fn networks_and_heads_compose() {
     assert_eq!((q, lp), (vec![4, 7], Some(vec![4, 7, 51])));
     // C51 probabilities sum to 1 per action and Q is their mean.
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = QNetwork::new(&vs.root(), &tiles).unwrap();
-    let x = Tensor::randint(4, [2, 2, 13, 16], (Kind::Uint8, Device::Cpu));
+    let (net, x) = global_rng(|| {
+        let net = QNetwork::new(&vs.root(), &tiles).unwrap();
+        (
+            net,
+            Tensor::randint(4, [2, 2, 13, 16], (Kind::Uint8, Device::Cpu)),
+        )
+    });
     let out = net.forward(&x, false);
     let p = out.log_probs.unwrap().exp();
     close(&vec(&p.sum_dim_intlist(-1, false, Kind::Float)), &[1.0; 14]);
@@ -368,10 +386,15 @@ fn conv_forward_matches_the_plain_reference() {
         7,
     );
     let vs = nn::VarStore::new(Device::Cpu);
-    let net = QNetwork::new(&vs.root(), &cfg).unwrap();
+    let (net, obs) = global_rng(|| {
+        let net = QNetwork::new(&vs.root(), &cfg).unwrap();
+        (
+            net,
+            Tensor::randint(256, [3, 4, 84, 84], (Kind::Uint8, Device::Cpu)),
+        )
+    });
     let vars = vs.variables();
     let var = |n: &str| vars.get(n).unwrap_or_else(|| panic!("no variable {n}"));
-    let obs = Tensor::randint(256, [3, 4, 84, 84], (Kind::Uint8, Device::Cpu));
     let mut x = obs.to_kind(Kind::Float) / 255.0;
     for (i, stride) in [4, 2, 1].into_iter().enumerate() {
         let w = var(&format!("torso.conv{i}.weight"));
@@ -513,7 +536,7 @@ fn tiny_trainer(prioritized: bool, reward_scale: f32) -> warpzone_learner::train
             width: 2,
         },
         num_actions: 2,
-        torso: warpzone_learner::model::Torso::Mlp {
+        torso: warpzone_policy::model::Torso::Mlp {
             hidden: vec![8],
             input_scale: 1.0 / 255.0,
         },

@@ -4,7 +4,7 @@
 use warpzone_common::batch::ObsShape;
 use warpzone_env::EnvConfig;
 use warpzone_env::config::{ActionSpec, ObsKind};
-use warpzone_learner::model::ModelConfig;
+use warpzone_policy::model::ModelConfig;
 
 /// Tiles observations, right-only actions, episodes cut at `max_episode_steps` so episode
 /// ends show up quickly.

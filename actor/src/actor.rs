@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use warpzone_common::time::unix_ms;
-use warpzone_learner::model::max_row;
+use warpzone_policy::max_row;
 
 use tch::Device;
 use tokio::sync::{mpsc, watch};
@@ -17,9 +17,10 @@ use tracing::Instrument;
 use warpzone_common::nstep::StepEnd;
 use warpzone_emu::Rom;
 use warpzone_env::VecEnv;
-use warpzone_learner::config::Exploration;
-use warpzone_learner::model::{ModelConfig, ModelError, Policy};
-use warpzone_learner::weights::WeightsSnapshot;
+use warpzone_policy::Exploration;
+use warpzone_policy::QPolicy;
+use warpzone_policy::model::{ModelConfig, ModelError};
+use warpzone_policy::weights::WeightsSnapshot;
 use warpzone_replay::chunk::{Chunk, ChunkError};
 
 use crate::config::{ActorConfig, ConfigError, WeightSync};
@@ -261,7 +262,7 @@ struct Acting {
 fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
     let cfg = a.cfg.clone();
     tch::set_num_threads(cfg.torch_threads);
-    let mut policy = Policy::from_safetensors(&a.first.safetensors, Some(&a.model), Device::Cpu)?;
+    let mut policy = QPolicy::from_safetensors(&a.first.safetensors, Some(&a.model), Device::Cpu)?;
     let mut version = a.first.version;
     policy.seed_noise(cfg.seed ^ (cfg.actor_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     a.stats.weights_version.store(version, Ordering::Relaxed);

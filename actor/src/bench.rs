@@ -14,8 +14,8 @@ use warpzone_common::batch::ObsShape;
 use warpzone_emu::Rom;
 use warpzone_env::EnvConfig;
 use warpzone_env::config::ObsKind;
-use warpzone_learner::model::{ModelConfig, QNetwork, encode_weights, snapshot};
-use warpzone_learner::weights::{WeightService, WeightStore, WeightsSnapshot};
+use warpzone_policy::model::{ModelConfig, QNetwork, encode_weights, snapshot};
+use warpzone_policy::weights::{WeightService, WeightStore, WeightsSnapshot};
 
 use crate::config::{ActorConfig, WeightSync};
 use crate::stats::ActorStats;
@@ -155,14 +155,14 @@ async fn one(
     store.publish(initial_weights(&mc).map_err(|e| setup(&e))?);
     let svc = WeightService {
         store,
-        stats: warpzone_learner::weights::StatsTracker::new(Arc::default()),
+        stats: warpzone_policy::weights::StatsTracker::new(Arc::new(())),
     };
     let wl = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(|e| setup(&e))?;
     let waddr = wl.local_addr().map_err(|e| setup(&e))?;
     let mut s2 = stop_rx.clone();
-    let weights = tokio::spawn(warpzone_learner::weights::serve(wl, svc, async move {
+    let weights = tokio::spawn(warpzone_policy::weights::serve(wl, svc, async move {
         let _ = s2.wait_for(|s| *s).await;
     }));
 

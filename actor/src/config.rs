@@ -7,8 +7,8 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use warpzone_env::EnvConfig;
 use warpzone_env::config::ObsKind;
-use warpzone_learner::config::Exploration;
-use warpzone_learner::model::ModelConfig;
+use warpzone_policy::Exploration;
+use warpzone_policy::model::ModelConfig;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ConfigError {

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use futures::StreamExt;
 use tokio::sync::{mpsc, watch};
-use warpzone_learner::model::ModelConfig;
-use warpzone_learner::weights::{WeightsClient, WeightsError, WeightsSnapshot};
+use warpzone_policy::model::ModelConfig;
+use warpzone_policy::weights::{WeightsClient, WeightsError, WeightsSnapshot};
 use warpzone_proto::v1 as pb;
 use warpzone_replay::chunk::Chunk;
 use warpzone_replay::client::{ClientError, InsertStream, ReplayClient};

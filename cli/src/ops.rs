@@ -85,7 +85,7 @@ pub fn status(a: &StatusArgs) -> Result<()> {
             Ok(c) => c.info().await.map_err(anyhow::Error::from),
             Err(e) => Err(e.into()),
         };
-        let learner = match warpzone_learner::weights::WeightsClient::connect(&a.learner_addr).await
+        let learner = match warpzone_policy::weights::WeightsClient::connect(&a.learner_addr).await
         {
             // An empty report is the cheapest call that answers with the latest version.
             Ok(mut c) => c

@@ -431,7 +431,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     let mut last_inserts = 0u64;
     let mut last_t = Instant::now();
     let mut failed = None;
-    let mut tb = warpzone_learner::metrics::EventWriter::create(&run_dir.join("tensorboard"))
+    let mut tb = warpzone_telemetry::EventWriter::create(&run_dir.join("tensorboard"))
         .map_err(|e| tracing::warn!(error = %e, "no tensorboard scalars from train"))
         .ok();
     let budget_steps = cfg.run.max_agent_steps;

@@ -8,8 +8,11 @@
 /// Shape of one stacked observation: `stack` frames of `height` x `width` uint8.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ObsShape {
+    /// Frames per observation (the frame-stack depth).
     pub stack: usize,
+    /// Frame height in pixels.
     pub height: usize,
+    /// Frame width in pixels.
     pub width: usize,
 }
 
@@ -18,6 +21,7 @@ impl ObsShape {
     pub fn len(&self) -> usize {
         self.stack * self.height * self.width
     }
+    /// Whether an observation has zero bytes (some dimension is 0).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -31,11 +35,15 @@ impl ObsShape {
 /// `obs[i * shape.len()..(i + 1) * shape.len()]`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SampledBatch {
+    /// Shape of each observation; `None` only in a `Default` (empty) batch.
     pub shape: Option<ObsShape>,
     /// Replay item keys, for priority updates.
     pub keys: Vec<u64>,
+    /// Observations at the transitions' first steps, `len() * shape.len()` bytes.
     pub obs: Vec<u8>,
+    /// Bootstrap observations, `NStep::steps` ahead of `obs`; same layout as `obs`.
     pub next_obs: Vec<u8>,
+    /// Action index taken at each transition's first step.
     pub actions: Vec<u32>,
     /// n-step discounted return.
     pub returns: Vec<f32>,
@@ -48,9 +56,11 @@ pub struct SampledBatch {
 }
 
 impl SampledBatch {
+    /// Number of transitions.
     pub fn len(&self) -> usize {
         self.keys.len()
     }
+    /// Whether the batch holds no transitions.
     pub fn is_empty(&self) -> bool {
         self.keys.is_empty()
     }

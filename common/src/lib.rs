@@ -1,6 +1,8 @@
 //! Shared pieces every warpzone component needs: where the ROM lives and whether it is the
 //! dump the project is built against, and the data contracts between components.
 
+#![warn(missing_docs)]
+
 pub mod batch;
 pub mod nstep;
 pub mod rng;

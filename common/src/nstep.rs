@@ -31,6 +31,7 @@ impl StepEnd {
         }
     }
 
+    /// Whether the episode is over after this step (terminated or truncated).
     pub fn ends_episode(self) -> bool {
         self != StepEnd::Continue
     }
@@ -39,7 +40,9 @@ impl StepEnd {
 /// An n-step target's ingredients: `target = ret + discount * Q(obs_{t+steps})`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NStep {
+    /// Discounted sum of the covered rewards, `sum_k gamma^k * r_{t+k}`.
     pub ret: f64,
+    /// Bootstrap factor: `gamma^steps`, or 0 when the episode terminated within the steps.
     pub discount: f64,
     /// How many steps the return covers (`m`); the bootstrap observation is `steps` ahead.
     pub steps: usize,

@@ -9,10 +9,12 @@
 pub struct Rng(pub u64);
 
 impl Rng {
+    /// A generator whose state is `seed`; equal seeds give equal streams.
     pub fn new(seed: u64) -> Self {
         Rng(seed)
     }
 
+    /// The next 64 uniformly random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;

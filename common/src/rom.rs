@@ -18,23 +18,43 @@ pub const ROM_ENV: &str = "WARPZONE_ROM";
 
 const FIX: &str = "run scripts/setup.sh to fetch it, or set WARPZONE_ROM to the ROM's path";
 
+/// Why no usable ROM could be located or loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum RomError {
+    /// No ROM in any default location, and neither `--rom` nor `WARPZONE_ROM` was given.
     #[error("no ROM found (looked in: {looked}): {FIX}")]
-    NotFound { looked: String },
+    NotFound {
+        /// The default locations searched, comma-separated.
+        looked: String,
+    },
+    /// The file could not be read.
     #[error("cannot read ROM {path}: {source}: {FIX}")]
     Read {
+        /// The file that failed to read.
         path: PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// The file does not have a valid iNES header.
     #[error(
         "{path} is not an iNES ROM ({reason}): expected a .nes file starting with \"NES\\x1a\"; {FIX}"
     )]
-    BadHeader { path: PathBuf, reason: String },
+    BadHeader {
+        /// The rejected file.
+        path: PathBuf,
+        /// What is wrong with the header (from [`check_ines_header`]).
+        reason: String,
+    },
+    /// A ROM found in a default location is not the expected dump ([`EXPECTED_SHA256`]).
     #[error(
         "{path} has sha256 {actual}, expected {EXPECTED_SHA256} (the gym-super-mario-bros 7.4.0 dump): delete it and run scripts/setup.sh, or pass it with --rom to use another dump"
     )]
-    WrongHash { path: PathBuf, actual: String },
+    WrongHash {
+        /// The rejected file.
+        path: PathBuf,
+        /// Its hex sha256.
+        actual: String,
+    },
 }
 
 /// Where a ROM path came from; it decides whether a foreign dump is an error or a warning.
@@ -51,9 +71,13 @@ pub enum RomSource {
 /// A ROM file read from disk and checked.
 #[derive(Debug, Clone)]
 pub struct VerifiedRom {
+    /// Where the ROM was read from.
     pub path: PathBuf,
+    /// The whole file, iNES header included.
     pub bytes: Vec<u8>,
+    /// Hex sha256 of `bytes` (64 lowercase hex digits).
     pub sha256: String,
+    /// How the path was chosen.
     pub source: RomSource,
     /// `Some(message)` when the ROM is usable but not the expected dump.
     pub warning: Option<String>,

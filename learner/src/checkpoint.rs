@@ -12,8 +12,8 @@ use warpzone_common::time::unix_ms;
 use serde::{Deserialize, Serialize};
 
 use crate::config::LearnerConfig;
-use crate::model::{HostTensor, ModelError, encode_safetensors};
 use crate::trainer::{TrainError, Trainer};
+use warpzone_policy::model::{HostTensor, ModelError, encode_safetensors};
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
@@ -41,8 +41,9 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
-/// Metadata key holding [`CheckpointMeta`] as JSON.
-pub const META_CHECKPOINT: &str = "warpzone.checkpoint";
+// The key of [`CheckpointMeta`]'s JSON is defined with the reader of a checkpoint's online
+// network, which evaluators use without depending on the learner.
+pub use warpzone_policy::model::META_CHECKPOINT;
 
 /// How the learner's randomness is derived; recorded so a reader knows the RNG state is
 /// (seed, updates) and nothing else.
@@ -268,6 +269,6 @@ impl CheckpointDir {
 /// with the model config in its metadata).
 pub fn export_weights(trainer: &Trainer, version: u64, path: &Path) -> Result<(), CheckpointError> {
     let tensors = trainer.export_online()?;
-    let bytes = crate::model::encode_weights(&tensors, &trainer.config().model, version)?;
+    let bytes = warpzone_policy::model::encode_weights(&tensors, &trainer.config().model, version)?;
     write_atomic(path, &bytes)
 }

@@ -9,7 +9,8 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 use warpzone_common::batch::ObsShape;
 
-use crate::model::{C51Config, ConvLayer, HeadConfig, ModelConfig, NoisyConfig, Torso};
+use warpzone_policy::Exploration;
+use warpzone_policy::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -223,87 +224,6 @@ impl ReplayConfig {
         }
         let f = (updates as f64 / self.beta_anneal_updates as f64).min(1.0);
         self.beta_start + f * (self.beta_end - self.beta_start)
-    }
-}
-
-/// Exploration schedule for the actors using these weights. Steps count agent steps of
-/// the whole fleet (every env of every actor), so a schedule means the same amount of
-/// experience however many actors and envs produce it. Epsilons that spread over envs give
-/// env `j` of actor `i` the slot `i * num_envs + j` of `actors * num_envs`: the envs of a
-/// deterministic emulator must not all play one trajectory.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Exploration {
-    /// Epsilon decays linearly from `start` to `end` over `steps` after `warmup` steps.
-    Linear {
-        start: f64,
-        end: f64,
-        steps: u64,
-        warmup: u64,
-    },
-    /// Epsilon multiplies by `decay` every step, floored at `min`.
-    Exponential { start: f64, decay: f64, min: f64 },
-    /// Ape-X: slot k of K uses base^(1 + alpha k / (K - 1)) from the first step.
-    ApeX { base: f64, alpha: f64 },
-    /// Linear from `start` over `steps` to each slot's Ape-X epsilon: every env explores
-    /// fully at first and the fleet keeps Ape-X's spread (some envs near greedy, some at
-    /// `base`) afterwards.
-    AnnealedApeX {
-        start: f64,
-        steps: u64,
-        base: f64,
-        alpha: f64,
-    },
-    /// Noisy nets explore: actors act greedily under noise drawn afresh for each env at
-    /// each step.
-    Noisy,
-}
-
-impl Default for Exploration {
-    fn default() -> Self {
-        Exploration::AnnealedApeX {
-            start: 1.0,
-            steps: 250_000,
-            base: 0.4,
-            alpha: 7.0,
-        }
-    }
-}
-
-impl Exploration {
-    /// Epsilon at fleet agent step `step` for slot `slot` of `slots`.
-    pub fn epsilon(&self, step: u64, slot: usize, slots: usize) -> f64 {
-        let apex = |base: f64, alpha: f64| {
-            let k = slot as f64;
-            let n = slots.max(2) as f64;
-            base.powf(1.0 + alpha * k / (n - 1.0))
-        };
-        let linear = |start: f64, end: f64, t: u64, steps: u64| {
-            if steps == 0 || t >= steps {
-                end
-            } else {
-                start + (end - start) * (t as f64 / steps as f64)
-            }
-        };
-        match *self {
-            Exploration::Linear {
-                start,
-                end,
-                steps,
-                warmup,
-            } => linear(start, end, step.saturating_sub(warmup), steps),
-            Exploration::Exponential { start, decay, min } => {
-                (start * decay.powf(step as f64)).max(min)
-            }
-            Exploration::ApeX { base, alpha } => apex(base, alpha),
-            Exploration::AnnealedApeX {
-                start,
-                steps,
-                base,
-                alpha,
-            } => linear(start, apex(base, alpha), step, steps),
-            Exploration::Noisy => 0.0,
-        }
     }
 }
 
@@ -694,55 +614,5 @@ pub fn resolve_device(spec: &str) -> Result<tch::Device, ConfigError> {
                 })
             }
         }
-    }
-}
-
-/// Layers of the Nature CNN (Mnih et al. 2015).
-pub fn nature_layers() -> Vec<ConvLayer> {
-    vec![
-        ConvLayer {
-            channels: 32,
-            kernel: 8,
-            stride: 4,
-        },
-        ConvLayer {
-            channels: 64,
-            kernel: 4,
-            stride: 2,
-        },
-        ConvLayer {
-            channels: 64,
-            kernel: 3,
-            stride: 1,
-        },
-    ]
-}
-
-/// Layers of the DQN-vs-NEAT seed's CNN (third layer has 128 filters).
-pub fn seed_layers() -> Vec<ConvLayer> {
-    vec![
-        ConvLayer {
-            channels: 32,
-            kernel: 8,
-            stride: 4,
-        },
-        ConvLayer {
-            channels: 64,
-            kernel: 4,
-            stride: 2,
-        },
-        ConvLayer {
-            channels: 128,
-            kernel: 3,
-            stride: 1,
-        },
-    ]
-}
-
-/// The torso used for the tiles observation (13x16 grid): an MLP.
-pub fn tiles_torso(hidden: Vec<usize>) -> Torso {
-    Torso::Mlp {
-        hidden,
-        input_scale: 1.0,
     }
 }

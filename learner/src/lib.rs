@@ -1,20 +1,11 @@
 //! Learner: DDQN and Rainbow on tch, fed by prioritised replay, publishing versioned
 //! weights over gRPC.
 //!
-//! Layout: [`model`] (networks, [`model::Policy`] for actors), [`targets`] (the learning
-//! math as plain tensor functions), [`optim`] (Adam with checkpointable state),
-//! [`trainer`] (one update), [`pipeline`] (sampler threads, training thread, publisher),
-//! [`weights`] (gRPC weight service and client), [`checkpoint`], [`metrics`]
-//! (TensorBoard event files, Prometheus), [`bench`].
-//!
-//! Exported weights (`checkpoint::export_weights`, or the bytes the weight service sends)
-//! are plain safetensors with PyTorch parameter names; in Python:
-//!
-//! ```text
-//! from safetensors.torch import load_file
-//! state = load_file("weights.safetensors")   # {"torso.conv0.weight": tensor, ...}
-//! net.load_state_dict(state)                 # a module with the same layer names
-//! ```
+//! Layout: [`targets`] (the learning math as plain tensor functions), [`optim`] (Adam
+//! with checkpointable state), [`trainer`] (one update), [`pipeline`] (sampler threads,
+//! training thread, publisher), [`checkpoint`], [`metrics`] (the learner's Prometheus
+//! metrics), [`bench`]. Networks, weights files and the weight service it hosts come from
+//! `warpzone-policy`, shared with actors; TensorBoard files from `warpzone-telemetry`.
 //!
 //! It also owns the libtorch facts `warpzone doctor` reports.
 
@@ -23,7 +14,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod memory;
 pub mod metrics;
-pub mod model;
 pub mod optim;
 pub mod pipeline;
 pub mod replay;
@@ -31,7 +21,6 @@ pub mod run;
 pub mod targets;
 pub mod toy;
 pub mod trainer;
-pub mod weights;
 
 pub use config::LearnerConfig;
 pub use pipeline::{BatchSource, PrioritySink, ReplayConnector, RunSummary, Shared};

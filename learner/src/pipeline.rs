@@ -15,10 +15,11 @@ use warpzone_common::batch::SampledBatch;
 
 use crate::checkpoint::{CheckpointData, CheckpointDir, CheckpointError};
 use crate::config::LearnerConfig;
-use crate::metrics::{EventWriter, Metrics};
-use crate::model::{HostTensor, encode_weights};
+use crate::metrics::Metrics;
 use crate::trainer::{HostBatch, TrainError, Trainer};
-use crate::weights::{StatsTracker, WeightStore, WeightsSnapshot};
+use warpzone_policy::model::{HostTensor, encode_weights};
+use warpzone_policy::weights::{StatsTracker, WeightStore, WeightsSnapshot};
+use warpzone_telemetry::EventWriter;
 
 /// Why a batch source or priority sink failed.
 #[derive(Debug, thiserror::Error)]
@@ -61,7 +62,7 @@ pub enum PipelineError {
     #[error(transparent)]
     Source(#[from] SourceError),
     #[error(transparent)]
-    Metrics(#[from] crate::metrics::MetricsError),
+    Metrics(#[from] warpzone_telemetry::TensorboardError),
     #[error("could not start learner thread {name}: {source}")]
     Spawn {
         name: &'static str,

@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 
 use crate::config::{ConfigError, LearnerConfig};
 use crate::pipeline::{PipelineError, ReplayConnector, RunSummary, Shared, train};
-use crate::weights::{WeightService, WeightsError};
+use warpzone_policy::weights::{WeightService, WeightsError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
@@ -17,7 +17,7 @@ pub enum LearnerError {
     #[error(transparent)]
     Weights(#[from] WeightsError),
     #[error(transparent)]
-    Metrics(#[from] crate::metrics::MetricsError),
+    Metrics(#[from] warpzone_telemetry::TensorboardError),
     #[error("the training thread ended without a result (it panicked): see the log above")]
     TrainingThread,
 }
@@ -58,9 +58,13 @@ pub async fn run_with(
         stats: shared.stats.clone(),
     };
     let mut rx = stop_rx.clone();
-    let server = tokio::spawn(crate::weights::serve(listeners.weights, svc, async move {
-        let _ = rx.wait_for(|s| *s).await;
-    }));
+    let server = tokio::spawn(warpzone_policy::weights::serve(
+        listeners.weights,
+        svc,
+        async move {
+            let _ = rx.wait_for(|s| *s).await;
+        },
+    ));
     let metrics_server = listeners.metrics.map(|l| {
         let mut rx = stop_rx.clone();
         let metrics = shared.metrics.clone();

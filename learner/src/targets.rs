@@ -9,7 +9,7 @@
 use tch::{Kind, Tensor};
 
 use crate::config::LossKind;
-use crate::model::C51Config;
+use warpzone_policy::model::C51Config;
 
 /// DQN target: r + d * max_a Q_target(s', a).
 pub fn greedy_target(next_q_target: &Tensor, returns: &Tensor, discounts: &Tensor) -> Tensor {

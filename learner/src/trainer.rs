@@ -5,11 +5,11 @@ use tch::{Device, Kind, Tensor, nn};
 use warpzone_common::batch::{ObsShape, SampledBatch};
 
 use crate::config::{ConfigError, LearnerConfig, TargetSync, resolve_device};
-use crate::model::{HostTensor, ModelError, QNetwork, snapshot};
 use crate::optim::{Adam, OptimError, hard_sync, polyak_sync};
 use crate::targets::{
     LossOut, c51_loss, c51_project, double_q_target, epsilon_greedy_target, greedy_target, td_loss,
 };
+use warpzone_policy::model::{HostTensor, ModelError, QNetwork, snapshot};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -275,7 +275,7 @@ impl Trainer {
         // Initialisation draws from libtorch's process-global generator: hold the init
         // lock so another thread's draws cannot interleave between seeding and init.
         let (online_vs, online, mut target_vs, target) = {
-            let _guard = crate::model::INIT_LOCK
+            let _guard = warpzone_policy::model::INIT_LOCK
                 .lock()
                 .unwrap_or_else(|p| p.into_inner());
             tch::manual_seed(update_seed(config.seed, u64::MAX));
@@ -478,7 +478,7 @@ impl Trainer {
         let mut out = snapshot(&self.online_vs, "online.")?;
         out.extend(snapshot(&self.target_vs, "target.")?);
         for (name, t) in self.adam.state() {
-            out.push(crate::model::tensor_to_host(&name, t)?);
+            out.push(warpzone_policy::model::tensor_to_host(&name, t)?);
         }
         Ok(out)
     }
@@ -494,8 +494,8 @@ impl Trainer {
         updates: u64,
         adam_steps: u64,
     ) -> Result<(), TrainError> {
-        crate::model::load_into(&self.online_vs, st, "online.", false)?;
-        crate::model::load_into(&self.target_vs, st, "target.", false)?;
+        warpzone_policy::model::load_into(&self.online_vs, st, "online.", false)?;
+        warpzone_policy::model::load_into(&self.target_vs, st, "target.", false)?;
         let device = self.device;
         self.adam.restore(adam_steps, |name| {
             let v = st.tensor(name).ok()?;

@@ -27,22 +27,37 @@ use crate::{PROTOCOL_HEADER, PROTOCOL_VERSION};
 /// Errors of setting up transport security or an endpoint.
 #[derive(Debug, thiserror::Error)]
 pub enum NetError {
+    /// A PEM file named by a variable could not be read.
     #[error("cannot read {what} {path}: {source}")]
     Read {
+        /// The variable that named the file, e.g. `WARPZONE_TLS_CA`.
         what: &'static str,
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// Only one of the certificate and key variables is set: (the set one, the missing one).
     #[error("{0} is set but {1} is not: set both to serve TLS")]
     Half(&'static str, &'static str),
+    /// The token is the empty string.
     #[error("WARPZONE_TOKEN is set but empty: unset it or give it a value")]
     EmptyToken,
+    /// The token cannot be sent in an `authorization` header.
     #[error("WARPZONE_TOKEN is not a valid header value: use printable ASCII only")]
     BadToken,
+    /// An address [`endpoint`] cannot turn into a URI.
     #[error("invalid address {addr:?}: {reason} (write host:port or http(s)://host:port)")]
-    Address { addr: String, reason: String },
+    Address {
+        /// The address as given.
+        addr: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// tonic rejected the server or client TLS configuration.
     #[error("tls set-up failed: {0}")]
     Tls(#[from] tonic::transport::Error),
+    /// [`install`] was called again with settings different from the installed ones.
     #[error("transport security was already installed with different settings")]
     AlreadyInstalled,
 }
@@ -109,15 +124,18 @@ impl Security {
         Ok(self)
     }
 
+    /// Uses `tls` for servers and clients, replacing any earlier TLS settings.
     pub fn with_tls(mut self, tls: Tls) -> Self {
         self.tls = tls;
         self
     }
 
+    /// The bearer token servers require and clients send; `None` when open.
     pub fn token(&self) -> Option<&str> {
         self.token.as_deref()
     }
 
+    /// The TLS settings.
     pub fn tls(&self) -> &Tls {
         &self.tls
     }

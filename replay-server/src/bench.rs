@@ -164,6 +164,19 @@ impl GapProbe {
 /// Removes the bench's checkpoint folder however the bench ends.
 struct TempDir(std::path::PathBuf);
 
+impl TempDir {
+    /// A folder name in the system's temporary folder no other bench run uses.
+    fn for_bench() -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        TempDir(std::env::temp_dir().join(format!(
+            "warpzone-replay-bench-{}-{nanos}",
+            std::process::id()
+        )))
+    }
+}
+
 impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
@@ -266,140 +279,30 @@ async fn run_async(
         height: 84,
         width: 84,
     };
-    let config = ReplayConfig {
-        capacity: opts.capacity,
-        selector: opts.selector,
-        n_step: opts.n_step,
-        obs: shape,
-        rate_limiter: RateLimiterConfig {
-            min_size: 1000.min(opts.capacity as u64),
-            samples_per_insert: opts.samples_per_insert,
-            // Wide enough that neither side stalls on the other's bursts (chunks, batches).
-            error_buffer: opts
-                .samples_per_insert
-                .map_or(100.0, |spi| (spi * 4096.0).max(8192.0)),
-        },
-        ..Default::default()
-    };
-    let ckpt_dir = opts.checkpoint_stall.then(|| {
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos());
-        TempDir(std::env::temp_dir().join(format!(
-            "warpzone-replay-bench-{}-{nanos}",
-            std::process::id()
-        )))
-    });
-    let mut config = config;
-    if let Some(d) = &ckpt_dir {
-        config.checkpoint.dir = Some(d.0.clone());
-        config.checkpoint.restore = false;
-        config.checkpoint.period_s = 0;
-    }
-    // Bound here, polled by the server's runtime (the one it is registered with).
-    let listener =
-        std::net::TcpListener::bind("127.0.0.1:0").context("binding the bench server")?;
-    listener
-        .set_nonblocking(true)
-        .context("binding the bench server")?;
-    let addr = listener.local_addr()?.to_string();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = server_rt.spawn(async move {
-        let listener = TcpListener::from_std(listener).context("binding the bench server")?;
-        crate::server::serve(config, listener, async move {
-            let _ = stop_rx.await;
-        })
-        .await?;
-        Ok::<_, anyhow::Error>(())
-    });
+    let ckpt_dir = opts.checkpoint_stall.then(TempDir::for_bench);
+    let config = bench_config(opts, shape, ckpt_dir.as_ref());
+    let BenchServer {
+        addr,
+        stop: stop_tx,
+        task: server,
+    } = BenchServer::start(&server_rt, config)?;
 
     let deadline = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let probe = Arc::new(GapProbe::default());
-    let pool = opts
-        .frame_pool
-        .clone()
-        .filter(|p| !p.frames.is_empty())
-        .unwrap_or_else(|| FramePool::synthetic(1024));
-    anyhow::ensure!(
-        pool.frames.iter().all(|f| f.len() == shape.frame_len()),
-        "bench frames must be {}x{} bytes each",
-        shape.height,
-        shape.width
-    );
+    let pool = frame_pool(opts, shape)?;
     let mut actors = Vec::new();
     for a in 0..opts.actors {
-        let addr = addr.clone();
-        let stop = deadline.clone();
-        let probe = probe.clone();
-        let chunk_steps = opts.chunk_steps.max(1);
-        // Each actor starts its walk through the shared pool at its own place.
         let frames = pool.frames.clone();
-        let base = a * frames.len() / opts.actors.max(1);
-        let actor = async move {
-            let client = ReplayClient::connect(&addr).await?;
-            let mut ins = client.insert_stream(8).await?;
-            let mut rng = Rng::new(a as u64 + 1);
-            let frame = |x: u64| frames[(base + x as usize) % frames.len()].as_slice();
-            let (mut raw, mut packed) = (0u64, 0u64);
-            let mut episode = 0u64;
-            let mut last_send = Instant::now();
-            'episodes: while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                let len = 200 + rng.below(1800) as u64;
-                let mut x = rng.below(10_000) as u64;
-                let mut step = 0u64;
-                while step < len {
-                    let mut chunk = Chunk::new(a as u64, episode, step, 84, 84, episode);
-                    if step == 0 {
-                        chunk.set_reset_frame(frame(x))?;
-                    }
-                    // Each step compresses its frame, which is an actor's real per-step cost.
-                    for _ in 0..chunk_steps.min((len - step) as usize) {
-                        x += 1 + rng.below(2) as u64;
-                        let f = frame(x);
-                        let last = step + 1 == len;
-                        chunk.push_step(Step {
-                            action: rng.below(7) as u32,
-                            reward: (rng.next_f64() * 2.0 - 0.5) as f32,
-                            next_frame: f,
-                            terminated: last && episode.is_multiple_of(2),
-                            truncated: last && episode % 2 == 1,
-                            priority: None,
-                        })?;
-                        step += 1;
-                        raw += f.len() as u64;
-                    }
-                    packed += chunk.frames.iter().map(|b| b.len() as u64).sum::<u64>();
-                    if let Err(e) = ins.send(chunk).await {
-                        // Once the bench is over the server closes and refuses waiting inserts.
-                        if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                            break 'episodes;
-                        }
-                        return Err(e.into());
-                    }
-                    // A send returns once the server acknowledged enough earlier chunks.
-                    let now = Instant::now();
-                    probe.record_insert(now - last_send);
-                    last_send = now;
-                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                        break 'episodes;
-                    }
-                }
-                episode += 1;
-            }
-            let _ = ins.flush().await;
-            Ok::<_, anyhow::Error>((raw, packed))
+        let actor = Actor {
+            id: a,
+            addr: addr.clone(),
+            stop: deadline.clone(),
+            probe: probe.clone(),
+            chunk_steps: opts.chunk_steps.max(1),
+            base: a * frames.len() / opts.actors.max(1),
+            frames,
         };
-        let thread = std::thread::Builder::new()
-            .name(format!("bench-actor-{a}"))
-            .spawn(move || {
-                tokio::runtime::Builder::new_current_thread()
-                    .enable_all()
-                    .build()
-                    .context("starting an actor's tokio runtime")?
-                    .block_on(actor)
-            })
-            .context("starting an actor thread")?;
-        actors.push(thread);
+        actors.push(actor.spawn()?);
     }
 
     // Learner: wait for the table to reach min_size (the stream waits on the rate limiter),
@@ -439,15 +342,7 @@ async fn run_async(
     drop(batches);
     // Stop the server first: actors waiting on the rate limiter are released by its closing.
     let _ = stop_tx.send(());
-    let (mut raw, mut packed) = (0u64, 0u64);
-    for a in actors {
-        let (r, p) = tokio::task::spawn_blocking(move || a.join())
-            .await
-            .context("joining an actor thread")?
-            .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
-        raw += r;
-        packed += p;
-    }
+    let (raw, packed) = join_actors(actors).await?;
     server.await.context("server task panicked")??;
     tracing::debug!(checksum = learn.checksum, "bench done");
     drop(ckpt_dir);
@@ -474,6 +369,194 @@ async fn run_async(
         frames: pool.kind.clone(),
         checkpoint,
     })
+}
+
+/// The server's config for the bench: the options' table, and a checkpoint folder (written
+/// on demand only) when the checkpoint stall is measured.
+fn bench_config(opts: &BenchOptions, shape: ObsShape, ckpt_dir: Option<&TempDir>) -> ReplayConfig {
+    let mut config = ReplayConfig {
+        capacity: opts.capacity,
+        selector: opts.selector,
+        n_step: opts.n_step,
+        obs: shape,
+        rate_limiter: RateLimiterConfig {
+            min_size: 1000.min(opts.capacity as u64),
+            samples_per_insert: opts.samples_per_insert,
+            // Wide enough that neither side stalls on the other's bursts (chunks, batches).
+            error_buffer: opts
+                .samples_per_insert
+                .map_or(100.0, |spi| (spi * 4096.0).max(8192.0)),
+        },
+        ..Default::default()
+    };
+    if let Some(d) = ckpt_dir {
+        config.checkpoint.dir = Some(d.0.clone());
+        config.checkpoint.restore = false;
+        config.checkpoint.period_s = 0;
+    }
+    config
+}
+
+/// The bench's server, on a runtime of its own.
+struct BenchServer {
+    /// Where it listens: a free port of 127.0.0.1.
+    addr: String,
+    /// Stops it.
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl BenchServer {
+    fn start(server_rt: &tokio::runtime::Handle, config: ReplayConfig) -> anyhow::Result<Self> {
+        // Bound here, polled by the server's runtime (the one it is registered with).
+        let listener =
+            std::net::TcpListener::bind("127.0.0.1:0").context("binding the bench server")?;
+        listener
+            .set_nonblocking(true)
+            .context("binding the bench server")?;
+        let addr = listener.local_addr()?.to_string();
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let server = server_rt.spawn(async move {
+            let listener = TcpListener::from_std(listener).context("binding the bench server")?;
+            crate::server::serve(config, listener, async move {
+                let _ = stop_rx.await;
+            })
+            .await?;
+            Ok::<_, anyhow::Error>(())
+        });
+        Ok(BenchServer {
+            addr,
+            stop: stop_tx,
+            task: server,
+        })
+    }
+}
+
+/// The frames the actors send: the options' pool, else synthetic ones; each must be one
+/// frame of `shape`.
+fn frame_pool(opts: &BenchOptions, shape: ObsShape) -> anyhow::Result<FramePool> {
+    let pool = opts
+        .frame_pool
+        .clone()
+        .filter(|p| !p.frames.is_empty())
+        .unwrap_or_else(|| FramePool::synthetic(1024));
+    anyhow::ensure!(
+        pool.frames.iter().all(|f| f.len() == shape.frame_len()),
+        "bench frames must be {}x{} bytes each",
+        shape.height,
+        shape.width
+    );
+    Ok(pool)
+}
+
+/// Waits for every actor thread; returns the raw and compressed frame bytes they sent.
+async fn join_actors(
+    actors: Vec<std::thread::JoinHandle<anyhow::Result<(u64, u64)>>>,
+) -> anyhow::Result<(u64, u64)> {
+    let (mut raw, mut packed) = (0u64, 0u64);
+    for a in actors {
+        let (r, p) = tokio::task::spawn_blocking(move || a.join())
+            .await
+            .context("joining an actor thread")?
+            .map_err(|_| anyhow::anyhow!("an actor thread panicked"))??;
+        raw += r;
+        packed += p;
+    }
+    Ok((raw, packed))
+}
+
+/// One inserting actor: episodes of random length walking forward through the shared frame
+/// pool, sent in chunks of `chunk_steps` until `stop`.
+struct Actor {
+    id: usize,
+    addr: String,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+    probe: Arc<GapProbe>,
+    frames: Arc<Vec<Vec<u8>>>,
+    /// Where this actor starts its walk through the shared pool (each at its own place).
+    base: usize,
+    chunk_steps: usize,
+}
+
+impl Actor {
+    /// Runs the actor on a thread and runtime of its own, as its own process would; the
+    /// thread returns the raw and compressed frame bytes it sent.
+    fn spawn(self) -> anyhow::Result<std::thread::JoinHandle<anyhow::Result<(u64, u64)>>> {
+        std::thread::Builder::new()
+            .name(format!("bench-actor-{}", self.id))
+            .spawn(move || {
+                tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                    .context("starting an actor's tokio runtime")?
+                    .block_on(self.run())
+            })
+            .context("starting an actor thread")
+    }
+
+    async fn run(self) -> anyhow::Result<(u64, u64)> {
+        let Actor {
+            id: a,
+            addr,
+            stop,
+            probe,
+            frames,
+            base,
+            chunk_steps,
+        } = self;
+        let client = ReplayClient::connect(&addr).await?;
+        let mut ins = client.insert_stream(8).await?;
+        let mut rng = Rng::new(a as u64 + 1);
+        let frame = |x: u64| frames[(base + x as usize) % frames.len()].as_slice();
+        let (mut raw, mut packed) = (0u64, 0u64);
+        let mut episode = 0u64;
+        let mut last_send = Instant::now();
+        'episodes: while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let len = 200 + rng.below(1800) as u64;
+            let mut x = rng.below(10_000) as u64;
+            let mut step = 0u64;
+            while step < len {
+                let mut chunk = Chunk::new(a as u64, episode, step, 84, 84, episode);
+                if step == 0 {
+                    chunk.set_reset_frame(frame(x))?;
+                }
+                // Each step compresses its frame, which is an actor's real per-step cost.
+                for _ in 0..chunk_steps.min((len - step) as usize) {
+                    x += 1 + rng.below(2) as u64;
+                    let f = frame(x);
+                    let last = step + 1 == len;
+                    chunk.push_step(Step {
+                        action: rng.below(7) as u32,
+                        reward: (rng.next_f64() * 2.0 - 0.5) as f32,
+                        next_frame: f,
+                        terminated: last && episode.is_multiple_of(2),
+                        truncated: last && episode % 2 == 1,
+                        priority: None,
+                    })?;
+                    step += 1;
+                    raw += f.len() as u64;
+                }
+                packed += chunk.frames.iter().map(|b| b.len() as u64).sum::<u64>();
+                if let Err(e) = ins.send(chunk).await {
+                    // Once the bench is over the server closes and refuses waiting inserts.
+                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        break 'episodes;
+                    }
+                    return Err(e.into());
+                }
+                // A send returns once the server acknowledged enough earlier chunks.
+                let now = Instant::now();
+                probe.record_insert(now - last_send);
+                last_send = now;
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    break 'episodes;
+                }
+            }
+            episode += 1;
+        }
+        let _ = ins.flush().await;
+        Ok::<_, anyhow::Error>((raw, packed))
+    }
 }
 
 /// The learner's side of the bench: takes, touches and (optionally) recycles batches and

@@ -3,7 +3,8 @@
 //! Sans-IO core: [`sumtree`], [`selector`], [`rate_limiter`], [`frames`], [`chunk`],
 //! [`batch`], [`table`] and [`checkpoint`] are plain threads-and-locks code with no async
 //! runtime. [`server`] puts the table behind tonic; [`client`] is what actors and the learner
-//! use; [`bench`] measures both ends. n-step returns are built on the server (see [`table`]).
+//! use; [`bench`](mod@bench) measures both ends. n-step returns are built on the server (see
+//! [`table`]).
 
 pub mod batch;
 pub mod bench;

@@ -414,31 +414,7 @@ pub async fn serve_with(
 ) -> Result<ServeSummary, ServerError> {
     config.validate()?;
     let table = Arc::new(Table::new(&config));
-    let mut restored_items = 0;
-    let mut restored_streams = 0;
-    if let (Some(dir), true) = (config.checkpoint.dir.clone(), config.checkpoint.restore) {
-        let t = table.clone();
-        let report = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
-            match checkpoint::read(&dir)? {
-                Some(snap) => Ok(Some(t.restore(snap)?)),
-                None => Ok(None),
-            }
-        })
-        .await
-        .map_err(|e| ServerError::Worker(e.to_string()))??;
-        if let Some(r) = report {
-            restored_items = r.items;
-            restored_streams = r.streams;
-            tracing::info!(
-                items = r.items,
-                frames = r.frames,
-                skipped = r.skipped,
-                streams = r.streams,
-                skipped_streams = r.skipped_streams,
-                "restored replay checkpoint"
-            );
-        }
-    }
+    let (restored_items, restored_streams) = restore_checkpoint(&config, &table).await?;
 
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let shared = Arc::new(Shared {
@@ -453,44 +429,7 @@ pub async fn serve_with(
         shutdown: shutdown_rx.clone(),
     });
 
-    let rates = Arc::new(Mutex::new(Rates::default()));
-    let mut background = Vec::new();
-    background.push(tokio::spawn(track_rates(
-        table.clone(),
-        rates.clone(),
-        shutdown_rx.clone(),
-    )));
-    if let Some(l) = metrics_listener {
-        let (table, rates) = (table.clone(), rates.clone());
-        let render = move || {
-            let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
-            metrics::render(&table.info(), r, table.selector_kind().name())
-        };
-        // Aborted with the other background tasks once the server has stopped.
-        background.push(tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
-            l,
-            render,
-            std::future::pending(),
-        )));
-    }
-    if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
-        let shared = shared.clone();
-        let period = Duration::from_secs(config.checkpoint.period_s);
-        let mut stop = shutdown_rx.clone();
-        background.push(tokio::spawn(async move {
-            let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
-            loop {
-                tokio::select! {
-                    _ = tick.tick() => {
-                        if let Err(e) = shared.checkpoint().await {
-                            tracing::error!(error = %e, "periodic replay checkpoint failed");
-                        }
-                    }
-                    _ = stopped(&mut stop) => break,
-                }
-            }
-        }));
-    }
+    let background = spawn_background(&config, &shared, metrics_listener, &shutdown_rx);
 
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<ReplayServer<ReplayService>>().await;
@@ -549,6 +488,99 @@ pub async fn serve_with(
         restored_streams,
         final_checkpoint,
     })
+}
+
+/// Loads the checkpoint into the new table when the config asks for one; returns the items
+/// and open streams restored.
+async fn restore_checkpoint(
+    config: &ReplayConfig,
+    table: &Arc<Table>,
+) -> Result<(u64, u64), ServerError> {
+    let mut restored_items = 0;
+    let mut restored_streams = 0;
+    if let (Some(dir), true) = (config.checkpoint.dir.clone(), config.checkpoint.restore) {
+        let t = table.clone();
+        let report = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
+            match checkpoint::read(&dir)? {
+                Some(snap) => Ok(Some(t.restore(snap)?)),
+                None => Ok(None),
+            }
+        })
+        .await
+        .map_err(|e| ServerError::Worker(e.to_string()))??;
+        if let Some(r) = report {
+            restored_items = r.items;
+            restored_streams = r.streams;
+            tracing::info!(
+                items = r.items,
+                frames = r.frames,
+                skipped = r.skipped,
+                streams = r.streams,
+                skipped_streams = r.skipped_streams,
+                "restored replay checkpoint"
+            );
+        }
+    }
+    Ok((restored_items, restored_streams))
+}
+
+/// Starts the tasks beside the service: the rates ticker, `/metrics` on its listener if any,
+/// and periodic checkpoints if configured. The caller aborts them once the server stopped.
+fn spawn_background(
+    config: &ReplayConfig,
+    shared: &Arc<Shared>,
+    metrics_listener: Option<TcpListener>,
+    shutdown_rx: &watch::Receiver<bool>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let table = &shared.table;
+    let rates = Arc::new(Mutex::new(Rates::default()));
+    let mut background = Vec::new();
+    background.push(tokio::spawn(track_rates(
+        table.clone(),
+        rates.clone(),
+        shutdown_rx.clone(),
+    )));
+    if let Some(l) = metrics_listener {
+        let (table, rates) = (table.clone(), rates.clone());
+        let render = move || {
+            let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
+            metrics::render(&table.info(), r, table.selector_kind().name())
+        };
+        // Aborted with the other background tasks once the server has stopped.
+        background.push(tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
+            l,
+            render,
+            std::future::pending(),
+        )));
+    }
+    if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
+        background.push(tokio::spawn(checkpoint_periodically(
+            shared.clone(),
+            Duration::from_secs(config.checkpoint.period_s),
+            shutdown_rx.clone(),
+        )));
+    }
+    background
+}
+
+/// Writes a checkpoint every `period` (the first one `period` after the start) until
+/// shutdown; a failed one is logged and the next one tried on time.
+async fn checkpoint_periodically(
+    shared: Arc<Shared>,
+    period: Duration,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + period, period);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                if let Err(e) = shared.checkpoint().await {
+                    tracing::error!(error = %e, "periodic replay checkpoint failed");
+                }
+            }
+            _ = stopped(&mut stop) => break,
+        }
+    }
 }
 
 async fn track_rates(table: Arc<Table>, rates: Arc<Mutex<Rates>>, mut stop: watch::Receiver<bool>) {

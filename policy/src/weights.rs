@@ -15,8 +15,8 @@ use tonic::{Request, Response, Status};
 use warpzone_proto::net::{ClientHeaders, check_request};
 use warpzone_proto::v1 as pb;
 
-use crate::metrics::Metrics;
-use crate::model::{ModelConfig, ModelError, Policy};
+use crate::inference::QPolicy;
+use crate::model::{ModelConfig, ModelError};
 
 /// Largest message either side accepts: a Nature CNN is about 7 MB of float32, the
 /// 128-filter seed net about 13 MB; tonic's 4 MB default would refuse both.
@@ -79,8 +79,8 @@ impl WeightsSnapshot {
         &self,
         expected: Option<&ModelConfig>,
         device: tch::Device,
-    ) -> Result<Policy, ModelError> {
-        Policy::from_safetensors(&self.safetensors, expected, device)
+    ) -> Result<QPolicy, ModelError> {
+        QPolicy::from_safetensors(&self.safetensors, expected, device)
     }
 
     fn to_reply(&self) -> pb::WeightsReply {
@@ -173,21 +173,33 @@ struct StatsInner {
     eval_count: u64,
 }
 
+/// Where episode statistics go as they arrive (the learner's Prometheus gauges); the
+/// weight service does not know which metrics its host exposes.
+pub trait EpisodeSink: std::fmt::Debug + Send + Sync {
+    /// `added` episodes arrived; the means are over the recent window (NaN when empty).
+    fn episodes(&self, added: u64, mean_return: f64, mean_eval_return: f64);
+}
+
+/// Discards episode statistics (benchmarks and tests that need no metrics).
+impl EpisodeSink for () {
+    fn episodes(&self, _: u64, _: f64, _: f64) {}
+}
+
 /// Episode statistics from actors: feeds metrics and best-checkpoint selection.
 #[derive(Debug, Clone)]
 pub struct StatsTracker {
     inner: Arc<Mutex<StatsInner>>,
-    metrics: Arc<Metrics>,
+    sink: Arc<dyn EpisodeSink>,
 }
 
 const RECENT_EPISODES: usize = 100;
 const RECENT_EVALS: usize = 10;
 
 impl StatsTracker {
-    pub fn new(metrics: Arc<Metrics>) -> Self {
+    pub fn new(sink: Arc<dyn EpisodeSink>) -> Self {
         Self {
             inner: Arc::default(),
-            metrics,
+            sink,
         }
     }
 
@@ -211,7 +223,6 @@ impl StatsTracker {
                 }
             }
         }
-        self.metrics.episodes.add(episodes.len() as u64);
         let mean = |v: &VecDeque<f64>| {
             if v.is_empty() {
                 f64::NAN
@@ -219,8 +230,8 @@ impl StatsTracker {
                 v.iter().sum::<f64>() / v.len() as f64
             }
         };
-        self.metrics.episode_return.set(mean(&g.returns));
-        self.metrics.eval_return.set(mean(&g.evals));
+        self.sink
+            .episodes(episodes.len() as u64, mean(&g.returns), mean(&g.evals));
     }
 
     pub fn eval_summary(&self) -> EvalSummary {

@@ -1,0 +1,187 @@
+//! What an evaluation plays and with which policy: the evaluator's config, validated.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use warpzone_env::config::GameMode;
+use warpzone_env::{EnvConfig, Stage};
+use warpzone_policy::model::ModelConfig;
+
+use super::EvalError;
+use crate::config::Backoff;
+
+fn invalid(field: &'static str, problem: impl Into<String>) -> EvalError {
+    EvalError::Invalid {
+        field,
+        problem: problem.into(),
+    }
+}
+
+/// Where the evaluated policy comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PolicySource {
+    /// A running learner's weight service (`http://host:port`); `version` waits for that
+    /// version (the learner serves only its latest).
+    Learner { addr: String, version: Option<u64> },
+    /// Exported weights or a learner checkpoint (`ckpt-*.safetensors`, `best.safetensors`).
+    Checkpoint { path: PathBuf },
+    /// Uniformly random actions: the baseline.
+    Random,
+}
+
+/// What the t-test compares against.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Baseline {
+    /// The random agent on the same stages and episode count (run alongside).
+    Random,
+    /// A previous report's per-episode returns.
+    Report {
+        path: PathBuf,
+    },
+    None,
+}
+
+/// Continuous mode: evaluate every `every_nth` new weight version as it is published.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Continuous {
+    pub every_nth: u64,
+    /// TensorBoard event files of the evaluation scalars (`eval/*`, step = weights version).
+    pub tensorboard_dir: Option<PathBuf>,
+    /// Stop after this many evaluations (`None`: until shut down).
+    pub max_evaluations: Option<u64>,
+}
+
+impl Default for Continuous {
+    fn default() -> Self {
+        Continuous {
+            every_nth: 1,
+            tensorboard_dir: None,
+            max_evaluations: None,
+        }
+    }
+}
+
+/// Files the training curves are read from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CurveSources {
+    /// Actors' `episodes_log` JSONL files (episode return and length).
+    pub episodes: Vec<PathBuf>,
+    /// The learner's TensorBoard directory (`loss`, `mean_q`).
+    pub tensorboard_dir: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    pub policy: PolicySource,
+    /// Episodes M.
+    pub episodes: usize,
+    /// Stages, cycled over episodes; empty plays the env's stage (or its `stages` in
+    /// random-stages mode).
+    pub stages: Vec<Stage>,
+    /// Probability of a random action (0 is fully greedy; Nature DQN evaluates at 0.05).
+    pub epsilon: f64,
+    /// Envs played side by side, acted for with one batched forward pass.
+    pub num_envs: usize,
+    pub torch_threads: i32,
+    pub env: EnvConfig,
+    pub baseline: Baseline,
+    /// Report folder; `None` writes no files.
+    pub out_dir: Option<PathBuf>,
+    /// GIFs of the best and the worst episode.
+    pub record: bool,
+    /// Most frames per GIF (longer episodes are subsampled).
+    pub gif_max_frames: usize,
+    pub curves: CurveSources,
+    /// Send the episodes to the learner as evaluation episodes (best-checkpoint selection).
+    pub report_to_learner: bool,
+    pub continuous: Option<Continuous>,
+    /// Expected model; other weights are refused.
+    pub model: Option<ModelConfig>,
+    pub backoff: Backoff,
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            policy: PolicySource::Random,
+            episodes: 10,
+            stages: Vec::new(),
+            epsilon: 0.05,
+            num_envs: 4,
+            torch_threads: 1,
+            env: EnvConfig::default(),
+            baseline: Baseline::Random,
+            out_dir: None,
+            record: true,
+            gif_max_frames: 400,
+            curves: CurveSources::default(),
+            report_to_learner: false,
+            continuous: None,
+            model: None,
+            backoff: Backoff::default(),
+            seed: 0,
+        }
+    }
+}
+
+/// Parses a comma-separated stage list such as `1-1,1-2,4-1`.
+pub fn parse_stages(s: &str) -> Result<Vec<Stage>, EvalError> {
+    s.split(',')
+        .filter(|p| !p.trim().is_empty())
+        .map(|p| p.trim().parse::<Stage>().map_err(EvalError::from))
+        .collect()
+}
+
+impl EvalConfig {
+    pub fn validate(&self) -> Result<(), EvalError> {
+        if self.episodes == 0 {
+            return Err(invalid("episodes", "is 0, must be at least 1"));
+        }
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(invalid(
+                "epsilon",
+                format!("is {}, must be in [0, 1]", self.epsilon),
+            ));
+        }
+        if self.num_envs == 0 || self.torch_threads < 1 {
+            return Err(invalid("num_envs/torch_threads", "must be at least 1"));
+        }
+        if self.continuous.as_ref().is_some_and(|c| c.every_nth == 0) {
+            return Err(invalid("continuous.every_nth", "is 0, must be at least 1"));
+        }
+        if self.continuous.is_some() && !matches!(self.policy, PolicySource::Learner { .. }) {
+            return Err(invalid(
+                "continuous",
+                "needs policy = learner (it watches for new versions)",
+            ));
+        }
+        self.env.validate()?;
+        Ok(())
+    }
+
+    pub(super) fn stage_list(&self) -> Vec<Option<Stage>> {
+        if !self.stages.is_empty() {
+            return self.stages.iter().copied().map(Some).collect();
+        }
+        match self.env.mode {
+            GameMode::Stage => vec![Some(self.env.stage)],
+            GameMode::RandomStages => self.env.stages.iter().copied().map(Some).collect(),
+            GameMode::FullGame => vec![None],
+        }
+    }
+
+    pub(super) fn env_for(&self, stage: Option<Stage>) -> EnvConfig {
+        let mut c = self.env.clone();
+        if let Some(s) = stage {
+            c.mode = GameMode::Stage;
+            c.stage = s;
+        }
+        c
+    }
+}
