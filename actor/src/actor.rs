@@ -90,25 +90,11 @@ pub async fn run_actor_with(
         r = net::first_weights(&config.learner_addr, &config.backoff, stop_rx.clone()) => r?,
         _ = &mut shutdown => return Ok(ActorSummary::from_stats(actor_id, &stats, start.elapsed().as_secs_f64())),
     };
-    let (fh, fw) = config.env.frame_hw();
-    let actions = config.env.actions.build()?.len();
-    net::check_model(
-        &config.learner_addr,
-        &snap.model_config,
-        config.model.as_ref(),
-        (config.env.stack, fh, fw),
-        actions,
-    )?;
+    check_model(&config, &snap.model_config)?;
     let model = snap.model_config.clone();
     tracing::info!(parent: &span, version = snap.version, model = %model.to_json(), "first weights received");
 
-    let expect = ReplayExpect {
-        stack: config.env.stack as u32,
-        height: fh as u32,
-        width: fw as u32,
-        n_step: config.n_step,
-        gamma: config.gamma,
-    };
+    let expect = replay_expect(&config);
     let health = Arc::new(StreamHealth::new(
         config.num_envs,
         stream_id(config.stream_base(), 0),
@@ -159,8 +145,7 @@ pub async fn run_actor_with(
         ],
         stop: stop_flag.clone(),
     };
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    {
+    let done_rx = {
         let ctx = Acting {
             cfg: config.clone(),
             rom,
@@ -174,16 +159,8 @@ pub async fn run_actor_with(
             stats: stats.clone(),
             stop: stop_flag.clone(),
         };
-        let span = span.clone();
-        std::thread::Builder::new()
-            .name(format!("{actor_id}-act"))
-            .spawn(move || {
-                let _e = span.enter();
-                let r = acting_loop(ctx);
-                let _ = done_tx.send(r);
-            })
-            .map_err(ActorError::Spawn)?;
-    }
+        spawn_acting(ctx, format!("{actor_id}-act"), span.clone())?
+    };
 
     tokio::pin!(done_rx);
     let mut sender = sender;
@@ -206,29 +183,78 @@ pub async fn run_actor_with(
     // Acting has stopped and dropped its chunk sender: the sender drains, flushes and returns.
     let sender_result = match sender_result {
         Some(r) => r,
-        None => {
-            let limit = Duration::from_secs_f64(config.shutdown_timeout_s);
-            match tokio::time::timeout(limit, &mut sender).await {
-                Ok(r) => r,
-                Err(_) => {
-                    tracing::warn!(parent: &span, seconds = config.shutdown_timeout_s, "replay flush timed out; unacknowledged chunks are counted as unconfirmed");
-                    let _ = hard_tx.send(true);
-                    sender.await
-                }
-            }
-        }
+        None => drain_sender(sender, config.shutdown_timeout_s, hard_tx, &span).await,
     };
     let _ = weights.await;
     let _ = tokio::time::timeout(Duration::from_secs(2), reporter).await;
     let summary = ActorSummary::from_stats(actor_id, &stats, start.elapsed().as_secs_f64());
-    match sender_result {
-        Ok(Err(e)) => return Err(e.into()),
-        Err(_) => return Err(ActorError::Panicked),
-        Ok(Ok(())) => {}
-    }
+    sender_result.map_err(|_| ActorError::Panicked)??;
     acting.map_err(|_| ActorError::Panicked)??;
     tracing::info!(parent: &span, steps = summary.agent_steps, acked = summary.steps_acked, dropped = summary.dropped_steps, resent = summary.resent_chunks, unconfirmed = summary.unconfirmed_steps, "actor finished");
     Ok(summary)
+}
+
+/// Refuses weights for a network this actor's envs cannot feed.
+fn check_model(config: &ActorConfig, model: &ModelConfig) -> Result<(), ActorError> {
+    let (fh, fw) = config.env.frame_hw();
+    let actions = config.env.actions.build()?.len();
+    net::check_model(
+        &config.learner_addr,
+        model,
+        config.model.as_ref(),
+        (config.env.stack, fh, fw),
+        actions,
+    )?;
+    Ok(())
+}
+
+/// What the replay server must agree with before this actor streams to it.
+fn replay_expect(config: &ActorConfig) -> ReplayExpect {
+    let (fh, fw) = config.env.frame_hw();
+    ReplayExpect {
+        stack: config.env.stack as u32,
+        height: fh as u32,
+        width: fw as u32,
+        n_step: config.n_step,
+        gamma: config.gamma,
+    }
+}
+
+/// Starts the acting thread; its result arrives on the returned channel.
+fn spawn_acting(
+    ctx: Acting,
+    name: String,
+    span: tracing::Span,
+) -> Result<tokio::sync::oneshot::Receiver<Result<(), ActorError>>, ActorError> {
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name(name)
+        .spawn(move || {
+            let _e = span.enter();
+            let r = acting_loop(ctx);
+            let _ = done_tx.send(r);
+        })
+        .map_err(ActorError::Spawn)?;
+    Ok(done_rx)
+}
+
+/// Waits for the replay sender to flush what acting handed over, up to `timeout_s`; then
+/// tells it to stop waiting for acknowledgements.
+async fn drain_sender(
+    mut sender: tokio::task::JoinHandle<Result<(), NetError>>,
+    timeout_s: f64,
+    hard_tx: watch::Sender<bool>,
+    span: &tracing::Span,
+) -> Result<Result<(), NetError>, tokio::task::JoinError> {
+    let limit = Duration::from_secs_f64(timeout_s);
+    match tokio::time::timeout(limit, &mut sender).await {
+        Ok(r) => r,
+        Err(_) => {
+            tracing::warn!(parent: span, seconds = timeout_s, "replay flush timed out; unacknowledged chunks are counted as unconfirmed");
+            let _ = hard_tx.send(true);
+            sender.await
+        }
+    }
 }
 
 struct AbortOnDrop {
@@ -259,130 +285,197 @@ struct Acting {
     stop: Arc<AtomicBool>,
 }
 
+/// What the acting thread owns between steps: the policy, the envs, the per-env n-step
+/// tracks and chunkers, and the buffers reused every step.
+struct ActingState {
+    cfg: ActorConfig,
+    policy: QPolicy,
+    version: u64,
+    noisy: bool,
+    venv: VecEnv,
+    frame_len: usize,
+    num_actions: usize,
+    tracks: Vec<EnvTrack>,
+    chunkers: Vec<StreamChunker>,
+    log: Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>,
+    rng: Rng,
+    pull_every: Option<u64>,
+    next_pull: u64,
+    /// Agent steps of this actor (every env counts).
+    steps: u64,
+    actions: Vec<usize>,
+    q_taken: Vec<f32>,
+    ready: Vec<ReadyStep>,
+    out: Vec<Chunk>,
+    /// The weights version each env's current episode started under.
+    ep_versions: Vec<u64>,
+    last_version_log: Instant,
+}
+
 fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
-    let cfg = a.cfg.clone();
-    tch::set_num_threads(cfg.torch_threads);
-    let mut policy = QPolicy::from_safetensors(&a.first.safetensors, Some(&a.model), Device::Cpu)?;
-    let mut version = a.first.version;
-    policy.seed_noise(cfg.seed ^ (cfg.actor_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    a.stats.weights_version.store(version, Ordering::Relaxed);
-    let noisy = matches!(cfg.exploration, Exploration::Noisy);
-
-    let n = cfg.num_envs;
-    let mut env_cfg = cfg.env.clone();
-    // Distinct episodes across actors: env j of actor i gets seed base + i * n + j.
-    env_cfg.seed = cfg.env.seed.wrapping_add((cfg.actor_index * n) as u64);
-    let mut venv = VecEnv::new(&a.rom, &env_cfg, n, cfg.env_threads)?;
-    let frame_len = venv.frame_len();
-    let num_actions = venv.action_count();
-    let (h, w) = cfg.env.frame_hw();
-    let mut tracks: Vec<EnvTrack> = (0..n).map(|_| EnvTrack::default()).collect();
-    // Segment ids start from the clock so a restarted actor never reuses a live id.
-    let seg0 = unix_ms() as u64 * 1000;
-    let mut chunkers: Vec<StreamChunker> = (0..n)
-        .map(|i| {
-            StreamChunker::new(
-                stream_id(cfg.stream_base(), i),
-                seg0,
-                h as u32,
-                w as u32,
-                cfg.chunk_len,
-            )
-        })
-        .collect();
-    for (i, c) in chunkers.iter_mut().enumerate() {
-        c.start_episode(venv.latest_frame(i));
-    }
-    let mut log = match &cfg.episodes_log {
-        Some(p) => {
-            let f = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(p)
-                .map_err(|source| ActorError::EpisodeLog {
-                    path: p.clone(),
-                    source,
-                })?;
-            Some((p.clone(), std::io::BufWriter::new(f)))
-        }
-        None => None,
-    };
-    let mut rng = Rng::new(cfg.seed ^ 0xAC70_0000 ^ cfg.actor_index as u64);
-    let nstep = cfg.n_step as usize;
-    let pull_every = match cfg.weight_sync {
-        WeightSync::Steps { every } => Some(every),
-        _ => None,
-    };
-    let mut next_pull = pull_every.unwrap_or(u64::MAX);
-    let mut steps: u64 = 0;
-    let mut actions = vec![0usize; n];
-    let mut q_taken = vec![0f32; n];
-    let mut ready: Vec<ReadyStep> = Vec::new();
-    let mut out: Vec<Chunk> = Vec::new();
-    let mut ep_versions = vec![version; n];
-
-    let send_all = |out: &mut Vec<Chunk>, chunks: &mpsc::Sender<Chunk>| -> bool {
-        for c in out.drain(..) {
-            // Blocks while the queue is full: backpressure from a slow replay server.
-            if chunks.blocking_send(c).is_err() {
-                return false;
-            }
-        }
-        true
-    };
-
-    let mut last_version_log = Instant::now();
-    let result: Result<(), ActorError> = 'run: loop {
-        if a.stop.load(Ordering::Relaxed) || cfg.max_steps.is_some_and(|m| steps >= m) {
+    let mut s = ActingState::new(&a)?;
+    let result = loop {
+        if a.stop.load(Ordering::Relaxed) || s.cfg.max_steps.is_some_and(|m| s.steps >= m) {
             break Ok(());
         }
-        if a.weights.has_changed().unwrap_or(false) {
-            let latest = a.weights.borrow_and_update().clone();
-            if let Some(s) = latest
-                && s.version != version
-            {
-                match policy.load_safetensors(&s.safetensors) {
-                    Ok(_) => {
-                        version = s.version;
-                        a.stats.weights_version.store(version, Ordering::Relaxed);
-                        ActorStats::add(&a.stats.weight_updates, 1);
-                        // Versions arrive many times a second: log one now and then so an
-                        // operator sees the actor follow the learner without a flood.
-                        if last_version_log.elapsed() >= VERSION_LOG_EVERY {
-                            last_version_log = Instant::now();
-                            tracing::info!(
-                                version,
-                                updates = a.stats.weight_updates.load(Ordering::Relaxed),
-                                "acting with newer weights"
-                            );
-                        } else {
-                            tracing::debug!(version, "weights updated");
-                        }
-                    }
-                    Err(e) => {
-                        ActorStats::add(&a.stats.weights_refused, 1);
-                        tracing::error!(error = %e, version = s.version, "cannot load weights, keeping version {version}");
-                    }
+        s.refresh_weights(&mut a);
+        s.request_pull(&a);
+        if let Err(e) = s.choose_actions(&a) {
+            break Err(e);
+        }
+        if !send_all(&mut s.out, &a.chunks) {
+            break Ok(());
+        }
+        let step = match s.venv.step(&s.actions) {
+            Ok(step) => step.clone(),
+            Err(e) => break Err(e.into()),
+        };
+        s.steps += s.cfg.num_envs as u64;
+        ActorStats::add(&a.stats.agent_steps, s.cfg.num_envs as u64);
+        if let Err(e) = s.record_steps(&step) {
+            break Err(e);
+        }
+        if let Err(e) = s.emit_ready_and_finish_episodes(&a, &step) {
+            break Err(e);
+        }
+        if !send_all(&mut s.out, &a.chunks) {
+            break Ok(());
+        }
+    };
+    // Hand over what is complete so far: partial chunks continue validly on the server.
+    for c in &mut s.chunkers {
+        c.flush(&mut s.out);
+    }
+    send_all(&mut s.out, &a.chunks);
+    result
+}
+
+/// Sends the finished chunks; false once the replay sender is gone (shutting down).
+fn send_all(out: &mut Vec<Chunk>, chunks: &mpsc::Sender<Chunk>) -> bool {
+    for c in out.drain(..) {
+        // Blocks while the queue is full: backpressure from a slow replay server.
+        if chunks.blocking_send(c).is_err() {
+            return false;
+        }
+    }
+    true
+}
+
+impl ActingState {
+    fn new(a: &Acting) -> Result<Self, ActorError> {
+        let cfg = a.cfg.clone();
+        tch::set_num_threads(cfg.torch_threads);
+        let policy = QPolicy::from_safetensors(&a.first.safetensors, Some(&a.model), Device::Cpu)?;
+        let version = a.first.version;
+        policy.seed_noise(cfg.seed ^ (cfg.actor_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        a.stats.weights_version.store(version, Ordering::Relaxed);
+        let n = cfg.num_envs;
+        let mut env_cfg = cfg.env.clone();
+        // Distinct episodes across actors: env j of actor i gets seed base + i * n + j.
+        env_cfg.seed = cfg.env.seed.wrapping_add((cfg.actor_index * n) as u64);
+        let venv = VecEnv::new(&a.rom, &env_cfg, n, cfg.env_threads)?;
+        let (h, w) = cfg.env.frame_hw();
+        // Segment ids start from the clock so a restarted actor never reuses a live id.
+        let seg0 = unix_ms() as u64 * 1000;
+        let mut chunkers: Vec<StreamChunker> = (0..n)
+            .map(|i| {
+                StreamChunker::new(
+                    stream_id(cfg.stream_base(), i),
+                    seg0,
+                    h as u32,
+                    w as u32,
+                    cfg.chunk_len,
+                )
+            })
+            .collect();
+        for (i, c) in chunkers.iter_mut().enumerate() {
+            c.start_episode(venv.latest_frame(i));
+        }
+        let pull_every = match cfg.weight_sync {
+            WeightSync::Steps { every } => Some(every),
+            _ => None,
+        };
+        Ok(Self {
+            noisy: matches!(cfg.exploration, Exploration::Noisy),
+            frame_len: venv.frame_len(),
+            num_actions: venv.action_count(),
+            tracks: (0..n).map(|_| EnvTrack::default()).collect(),
+            chunkers,
+            log: open_episode_log(&cfg)?,
+            rng: Rng::new(cfg.seed ^ 0xAC70_0000 ^ cfg.actor_index as u64),
+            pull_every,
+            next_pull: pull_every.unwrap_or(u64::MAX),
+            steps: 0,
+            actions: vec![0usize; n],
+            q_taken: vec![0f32; n],
+            ready: Vec::new(),
+            out: Vec::new(),
+            ep_versions: vec![version; n],
+            last_version_log: Instant::now(),
+            venv,
+            policy,
+            version,
+            cfg,
+        })
+    }
+
+    /// Swaps in the newest weights the watch channel holds, if any.
+    fn refresh_weights(&mut self, a: &mut Acting) {
+        if !a.weights.has_changed().unwrap_or(false) {
+            return;
+        }
+        let latest = a.weights.borrow_and_update().clone();
+        let Some(snap) = latest.filter(|s| s.version != self.version) else {
+            return;
+        };
+        match self.policy.load_safetensors(&snap.safetensors) {
+            Ok(_) => {
+                let version = snap.version;
+                self.version = version;
+                a.stats.weights_version.store(version, Ordering::Relaxed);
+                ActorStats::add(&a.stats.weight_updates, 1);
+                // Versions arrive many times a second: log one now and then so an operator
+                // sees the actor follow the learner without a flood.
+                if self.last_version_log.elapsed() >= VERSION_LOG_EVERY {
+                    self.last_version_log = Instant::now();
+                    tracing::info!(
+                        version,
+                        updates = a.stats.weight_updates.load(Ordering::Relaxed),
+                        "acting with newer weights"
+                    );
+                } else {
+                    tracing::debug!(version, "weights updated");
                 }
             }
+            Err(e) => {
+                ActorStats::add(&a.stats.weights_refused, 1);
+                let kept = self.version;
+                tracing::error!(error = %e, version = snap.version, "cannot load weights, keeping version {kept}");
+            }
         }
-        if steps >= next_pull {
+    }
+
+    /// Under step-counted weight sync, asks the puller for weights every `every` steps.
+    fn request_pull(&mut self, a: &Acting) {
+        if self.steps >= self.next_pull {
             // A full slot means a pull is already pending.
             let _ = a.pull.try_send(());
-            next_pull = steps + pull_every.unwrap_or(u64::MAX);
+            self.next_pull = self.steps + self.pull_every.unwrap_or(u64::MAX);
         }
+    }
 
-        let warm = steps < cfg.warmup_steps;
-        let need_q = cfg.priorities || !warm;
-        let q = if need_q {
-            let obs = venv.obs();
-            if noisy {
-                policy.act_noisy(obs, n)?
-            } else {
-                policy.act(obs, n)?
-            }
-        } else {
+    /// One batched forward pass, then each env's action (epsilon-greedy, or greedy under
+    /// noise); the same Q-values bootstrap the n-step priorities of steps waiting on them.
+    fn choose_actions(&mut self, a: &Acting) -> Result<(), ActorError> {
+        let (n, num_actions) = (self.cfg.num_envs, self.num_actions);
+        let warm = self.steps < self.cfg.warmup_steps;
+        let need_q = self.cfg.priorities || !warm;
+        let q = if !need_q {
             Vec::new()
+        } else if self.noisy {
+            self.policy.act_noisy(self.venv.obs(), n)?
+        } else {
+            self.policy.act(self.venv.obs(), n)?
         };
         for i in 0..n {
             let row = if need_q {
@@ -390,136 +483,178 @@ fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
             } else {
                 &[][..]
             };
-            if cfg.priorities && tracks[i].needs_bootstrap() {
-                tracks[i].set_bootstrap(max_row(row).1);
-                ready.clear();
-                tracks[i].pop_ready(true, nstep, cfg.gamma, &mut ready);
-                if let Err(e) =
-                    push_ready(&mut chunkers[i], &a.health, &a.stats, i, &ready, &mut out)
-                {
-                    break 'run Err(e.into());
-                }
+            if self.cfg.priorities && self.tracks[i].needs_bootstrap() {
+                self.tracks[i].set_bootstrap(max_row(row).1);
+                self.ready.clear();
+                self.tracks[i].pop_ready(
+                    true,
+                    self.cfg.n_step as usize,
+                    self.cfg.gamma,
+                    &mut self.ready,
+                );
+                push_ready(
+                    &mut self.chunkers[i],
+                    &a.health,
+                    &a.stats,
+                    i,
+                    &self.ready,
+                    &mut self.out,
+                )?;
             }
-            let eps = if noisy && !warm {
+            let eps = if self.noisy && !warm {
                 0.0
             } else {
-                cfg.epsilon(steps, i)
+                self.cfg.epsilon(self.steps, i)
             };
-            let act = if warm || rng.next_f64() < eps {
-                rng.below(num_actions)
+            let act = if warm || self.rng.next_f64() < eps {
+                self.rng.below(num_actions)
             } else {
                 max_row(row).0
             };
-            actions[i] = act;
-            q_taken[i] = row.get(act).copied().unwrap_or(0.0);
+            self.actions[i] = act;
+            self.q_taken[i] = row.get(act).copied().unwrap_or(0.0);
         }
-        if !send_all(&mut out, &a.chunks) {
-            break Ok(());
-        }
+        Ok(())
+    }
 
-        let step = match venv.step(&actions) {
-            Ok(s) => s.clone(),
-            Err(e) => break Err(e.into()),
-        };
-        steps += n as u64;
-        ActorStats::add(&a.stats.agent_steps, n as u64);
-
+    /// Appends each env's step to its n-step track; truncated episodes bootstrap from
+    /// their real last observation.
+    fn record_steps(&mut self, step: &warpzone_env::VecStep) -> Result<(), ActorError> {
         let mut truncated_obs: Vec<u8> = Vec::new();
         let mut truncated_envs: Vec<usize> = Vec::new();
-        for i in 0..n {
+        for i in 0..self.cfg.num_envs {
             let end = StepEnd::from_flags(step.terminated[i], step.truncated[i]);
             let frame = match &step.final_obs[i] {
-                Some(f) => f[f.len() - frame_len..].to_vec(),
-                None => venv.latest_frame(i).to_vec(),
+                Some(f) => f[f.len() - self.frame_len..].to_vec(),
+                None => self.venv.latest_frame(i).to_vec(),
             };
             if end == StepEnd::Truncated
-                && cfg.priorities
+                && self.cfg.priorities
                 && let Some(f) = &step.final_obs[i]
             {
                 truncated_obs.extend_from_slice(f);
                 truncated_envs.push(i);
             }
-            tracks[i].push(PendingStep {
-                action: actions[i] as u32,
+            self.tracks[i].push(PendingStep {
+                action: self.actions[i] as u32,
                 reward: step.rewards[i],
                 end,
                 frame,
-                q_taken: q_taken[i],
+                q_taken: self.q_taken[i],
                 v_next: None,
-                version,
+                version: self.version,
             });
         }
         if !truncated_envs.is_empty() {
             // Truncation bootstraps from the real last observation, which the next forward
             // pass never sees (the env has already reset).
-            let qt = policy.act(&truncated_obs, truncated_envs.len())?;
-            for (k, &i) in truncated_envs.iter().enumerate() {
-                tracks[i].set_bootstrap(max_row(&qt[k * num_actions..(k + 1) * num_actions]).1);
+            let qt = self.policy.act(&truncated_obs, truncated_envs.len())?;
+            let k = self.num_actions;
+            for (j, &i) in truncated_envs.iter().enumerate() {
+                self.tracks[i].set_bootstrap(max_row(&qt[j * k..(j + 1) * k]).1);
             }
         }
-        for i in 0..n {
-            ready.clear();
-            tracks[i].pop_ready(cfg.priorities, nstep, cfg.gamma, &mut ready);
-            if let Err(e) = push_ready(&mut chunkers[i], &a.health, &a.stats, i, &ready, &mut out) {
-                break 'run Err(e.into());
-            }
-            if let Some(ep) = step.episodes[i] {
-                chunkers[i].start_episode(venv.latest_frame(i));
-                ActorStats::add(&a.stats.episodes, 1);
-                let rec = EpisodeRecord {
-                    actor_id: cfg.actor_id(),
-                    env: i,
-                    unix_ms: unix_ms(),
-                    actor_step: steps,
-                    ret: f64::from(ep.ret),
-                    length: u64::from(ep.length),
-                    max_x: ep.max_x,
-                    flag: ep.flag,
-                    world: ep.world,
-                    stage: ep.stage,
-                    frames: ep.frames,
-                    policy_version: ep_versions[i],
-                    terminated: ep.terminated,
-                    truncated: ep.truncated,
-                };
-                ep_versions[i] = version;
-                tracing::debug!(
-                    env = i,
-                    ret = rec.ret,
-                    length = rec.length,
-                    max_x = rec.max_x,
-                    flag = rec.flag,
-                    policy_version = rec.policy_version,
-                    "episode finished"
-                );
-                if let Some((path, f)) = log.as_mut()
-                    && let Err(source) = serde_json::to_writer(&mut *f, &rec)
-                        .map_err(std::io::Error::from)
-                        .and_then(|_| {
-                            f.write_all(b"\n")?;
-                            f.flush()
-                        })
-                {
-                    break 'run Err(ActorError::EpisodeLog {
-                        path: path.clone(),
-                        source,
-                    });
-                }
-                if a.episodes.try_send(rec).is_err() {
-                    ActorStats::add(&a.stats.episodes_unreported, 1);
-                }
-            }
-        }
-        if !send_all(&mut out, &a.chunks) {
-            break Ok(());
-        }
-    };
-    // Hand over what is complete so far: partial chunks continue validly on the server.
-    for c in &mut chunkers {
-        c.flush(&mut out);
+        Ok(())
     }
-    send_all(&mut out, &a.chunks);
-    result
+
+    /// Moves completed n-step transitions into chunks and records finished episodes.
+    fn emit_ready_and_finish_episodes(
+        &mut self,
+        a: &Acting,
+        step: &warpzone_env::VecStep,
+    ) -> Result<(), ActorError> {
+        for i in 0..self.cfg.num_envs {
+            self.ready.clear();
+            self.tracks[i].pop_ready(
+                self.cfg.priorities,
+                self.cfg.n_step as usize,
+                self.cfg.gamma,
+                &mut self.ready,
+            );
+            push_ready(
+                &mut self.chunkers[i],
+                &a.health,
+                &a.stats,
+                i,
+                &self.ready,
+                &mut self.out,
+            )?;
+            if let Some(ep) = step.episodes[i] {
+                self.chunkers[i].start_episode(self.venv.latest_frame(i));
+                self.finish_episode(a, i, ep)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish_episode(
+        &mut self,
+        a: &Acting,
+        i: usize,
+        ep: warpzone_env::EpisodeStats,
+    ) -> Result<(), ActorError> {
+        ActorStats::add(&a.stats.episodes, 1);
+        let rec = EpisodeRecord {
+            actor_id: self.cfg.actor_id(),
+            env: i,
+            unix_ms: unix_ms(),
+            actor_step: self.steps,
+            ret: f64::from(ep.ret),
+            length: u64::from(ep.length),
+            max_x: ep.max_x,
+            flag: ep.flag,
+            world: ep.world,
+            stage: ep.stage,
+            frames: ep.frames,
+            policy_version: self.ep_versions[i],
+            terminated: ep.terminated,
+            truncated: ep.truncated,
+        };
+        self.ep_versions[i] = self.version;
+        tracing::debug!(
+            env = i,
+            ret = rec.ret,
+            length = rec.length,
+            max_x = rec.max_x,
+            flag = rec.flag,
+            policy_version = rec.policy_version,
+            "episode finished"
+        );
+        if let Some((path, f)) = self.log.as_mut()
+            && let Err(source) = serde_json::to_writer(&mut *f, &rec)
+                .map_err(std::io::Error::from)
+                .and_then(|_| {
+                    f.write_all(b"\n")?;
+                    f.flush()
+                })
+        {
+            return Err(ActorError::EpisodeLog {
+                path: path.clone(),
+                source,
+            });
+        }
+        if a.episodes.try_send(rec).is_err() {
+            ActorStats::add(&a.stats.episodes_unreported, 1);
+        }
+        Ok(())
+    }
+}
+
+fn open_episode_log(
+    cfg: &ActorConfig,
+) -> Result<Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>, ActorError> {
+    let Some(p) = &cfg.episodes_log else {
+        return Ok(None);
+    };
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(p)
+        .map_err(|source| ActorError::EpisodeLog {
+            path: p.clone(),
+            source,
+        })?;
+    Ok(Some((p.clone(), std::io::BufWriter::new(f))))
 }
 
 fn push_ready(

@@ -126,46 +126,11 @@ async fn one(
     let env = env_for(model);
     let actions = env.actions.build().map_err(|e| setup(&e))?.len();
     let mc = model_for(model, &env, actions);
-    let (h, w) = env.frame_hw();
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let mut replay_cfg = warpzone_replay::ReplayConfig {
-        capacity: 200_000,
-        byte_budget: 2_000_000_000,
-        ..Default::default()
-    };
-    replay_cfg.obs = ObsShape {
-        stack: env.stack,
-        height: h,
-        width: w,
-    };
-    let rl = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(|e| setup(&e))?;
-    let raddr = rl.local_addr().map_err(|e| setup(&e))?;
-    let mut s1 = stop_rx.clone();
-    let replay = tokio::spawn(warpzone_replay::server::serve(
-        replay_cfg.clone(),
-        rl,
-        async move {
-            let _ = s1.wait_for(|s| *s).await;
-        },
-    ));
-    let store = WeightStore::new();
-    store.publish(initial_weights(&mc).map_err(|e| setup(&e))?);
-    let svc = WeightService {
-        store,
-        stats: warpzone_policy::weights::StatsTracker::new(Arc::new(())),
-    };
-    let wl = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(|e| setup(&e))?;
-    let waddr = wl.local_addr().map_err(|e| setup(&e))?;
-    let mut s2 = stop_rx.clone();
-    let weights = tokio::spawn(warpzone_policy::weights::serve(wl, svc, async move {
-        let _ = s2.wait_for(|s| *s).await;
-    }));
-
+    let services = BenchServices::start(&env, &mc, stop_rx).await?;
+    let replay_cfg = &services.replay_cfg;
+    let (raddr, waddr) = (services.replay_addr, services.weights_addr);
     let cfg = ActorConfig {
         num_envs: opts.num_envs,
         env_threads: opts.env_threads,
@@ -186,13 +151,7 @@ async fn one(
         let warm = Duration::from_secs_f64(opts.warmup_s);
         tokio::spawn(async move {
             // Wait until the actor is stepping, then measure a window of wall time.
-            let mut tick = tokio::time::interval(Duration::from_millis(20));
-            loop {
-                tick.tick().await;
-                if ActorStats::get(&stats.agent_steps) > 0 {
-                    break;
-                }
-            }
+            until_stepping(&stats).await;
             tokio::time::sleep(warm).await;
             let (t0, n0) = (Instant::now(), ActorStats::get(&stats.agent_steps));
             (t0, n0)
@@ -201,13 +160,7 @@ async fn one(
     let shutdown = {
         let stats = stats.clone();
         async move {
-            let mut tick = tokio::time::interval(Duration::from_millis(20));
-            loop {
-                tick.tick().await;
-                if ActorStats::get(&stats.agent_steps) > 0 {
-                    break;
-                }
-            }
+            until_stepping(&stats).await;
             tokio::time::sleep(total).await;
         }
     };
@@ -221,8 +174,8 @@ async fn one(
     };
     let summary = crate::actor::run_actor_with(cfg, rom.clone(), stats.clone(), shutdown).await?;
     let _ = stop_tx.send(true);
-    let _ = replay.await;
-    let _ = weights.await;
+    let _ = services.replay.await;
+    let _ = services.weights.await;
     let (t0, n0) = watcher.await.map_err(|e| setup(&e))?;
     let (t1, n1) = measured_end
         .lock()
@@ -267,4 +220,80 @@ pub fn run(opts: &BenchOptions, rom: &Rom) -> Result<BenchReport, BenchError> {
         cores,
         results,
     })
+}
+
+/// The replay server and weight service an actor under test streams to, on loopback.
+struct BenchServices {
+    replay_cfg: warpzone_replay::ReplayConfig,
+    replay_addr: std::net::SocketAddr,
+    weights_addr: std::net::SocketAddr,
+    replay: tokio::task::JoinHandle<
+        Result<warpzone_replay::server::ServeSummary, warpzone_replay::server::ServerError>,
+    >,
+    weights: tokio::task::JoinHandle<Result<(), warpzone_policy::weights::WeightsError>>,
+}
+
+impl BenchServices {
+    async fn start(
+        env: &EnvConfig,
+        mc: &ModelConfig,
+        stop_rx: tokio::sync::watch::Receiver<bool>,
+    ) -> Result<Self, BenchError> {
+        let setup = |e: &dyn std::fmt::Display| BenchError::Setup(e.to_string());
+        let (h, w) = env.frame_hw();
+        let mut replay_cfg = warpzone_replay::ReplayConfig {
+            capacity: 200_000,
+            byte_budget: 2_000_000_000,
+            ..Default::default()
+        };
+        replay_cfg.obs = ObsShape {
+            stack: env.stack,
+            height: h,
+            width: w,
+        };
+        let rl = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(|e| setup(&e))?;
+        let raddr = rl.local_addr().map_err(|e| setup(&e))?;
+        let mut s1 = stop_rx.clone();
+        let replay = tokio::spawn(warpzone_replay::server::serve(
+            replay_cfg.clone(),
+            rl,
+            async move {
+                let _ = s1.wait_for(|s| *s).await;
+            },
+        ));
+        let store = WeightStore::new();
+        store.publish(initial_weights(&mc).map_err(|e| setup(&e))?);
+        let svc = WeightService {
+            store,
+            stats: warpzone_policy::weights::StatsTracker::new(Arc::new(())),
+        };
+        let wl = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(|e| setup(&e))?;
+        let waddr = wl.local_addr().map_err(|e| setup(&e))?;
+        let mut s2 = stop_rx.clone();
+        let weights = tokio::spawn(warpzone_policy::weights::serve(wl, svc, async move {
+            let _ = s2.wait_for(|s| *s).await;
+        }));
+        Ok(Self {
+            replay_cfg,
+            replay_addr: raddr,
+            weights_addr: waddr,
+            replay,
+            weights,
+        })
+    }
+}
+
+/// Resolves once the actor has taken its first step (setup and first weights are done).
+async fn until_stepping(stats: &ActorStats) {
+    let mut tick = tokio::time::interval(Duration::from_millis(20));
+    loop {
+        tick.tick().await;
+        if ActorStats::get(&stats.agent_steps) > 0 {
+            break;
+        }
+    }
 }

@@ -319,47 +319,11 @@ pub(crate) async fn replay_sender(
     let mut attempt = 0u32;
     let mut connected_once = false;
     loop {
-        let (_client, mut stream) = loop {
-            match connect_replay(&cfg, &expect).await {
-                Connect::Ok(c, st) => break (c, st),
-                Connect::Fatal(e) => {
-                    s.give_up();
-                    return Err(e);
-                }
-                Connect::Retry(why) => {
-                    if cfg.backoff.max_attempts.is_some_and(|m| attempt + 1 >= m) {
-                        s.give_up();
-                        return Err(NetError::ReplayUnavailable {
-                            addr,
-                            attempts: attempt + 1,
-                            last: why,
-                        });
-                    }
-                    let delay = cfg.backoff.delay(attempt);
-                    tracing::warn!(addr = %addr, attempt = attempt + 1, retry_in_ms = delay.as_millis() as u64, error = %why, "replay server unavailable, retrying");
-                    attempt += 1;
-                    // Keep draining while waiting: acting must not stall on an outage, and
-                    // what cannot be sent is counted, not silently lost.
-                    let sleep = tokio::time::sleep(delay);
-                    tokio::pin!(sleep);
-                    loop {
-                        tokio::select! {
-                            _ = &mut sleep => break,
-                            _ = stopped(&mut hard_stop) => {
-                                s.give_up();
-                                return Ok(());
-                            }
-                            c = rx.recv() => match c {
-                                Some(c) => s.drop_chunk(&c),
-                                None => {
-                                    s.give_up();
-                                    return Ok(());
-                                }
-                            },
-                        }
-                    }
-                }
-            }
+        let Some((_client, mut stream)) = s
+            .connect(&cfg, &expect, &mut attempt, &mut rx, &mut hard_stop)
+            .await?
+        else {
+            return Ok(());
         };
         if connected_once {
             ActorStats::add(&stats.reconnects, 1);
@@ -406,25 +370,7 @@ pub(crate) async fn replay_sender(
                 }
             };
             let Some(chunk) = next else {
-                // Graceful end: everything queued has been sent; wait for the acks.
-                let r = tokio::select! {
-                    r = stream.flush() => r,
-                    _ = stopped(&mut hard_stop) => {
-                        s.settle(&mut stream);
-                        s.give_up();
-                        return Ok(());
-                    }
-                };
-                s.settle(&mut stream);
-                match r {
-                    Ok(()) => {
-                        let _ = stream.finish().await;
-                    }
-                    Err(e) => {
-                        tracing::warn!(error = %e, "replay stream failed while flushing at shutdown");
-                    }
-                }
-                s.give_up();
+                s.finish(stream, &mut hard_stop).await;
                 return Ok(());
             };
             if s.dropping.contains(&chunk.stream_id) {
@@ -459,6 +405,91 @@ pub(crate) async fn replay_sender(
             s.reset_all();
         } else {
             tracing::warn!(addr = %addr, error = %broke, unacked = s.unacked.len(), "replay stream broke; reconnecting to resend what had no ack");
+        }
+    }
+}
+
+impl Sender<'_> {
+    /// Graceful end: everything queued has been sent; waits for the acks (until a hard
+    /// stop), then closes the stream.
+    async fn finish(
+        &mut self,
+        mut stream: Box<InsertStream>,
+        hard_stop: &mut watch::Receiver<bool>,
+    ) {
+        let r = tokio::select! {
+            r = stream.flush() => r,
+            _ = stopped(hard_stop) => {
+                self.settle(&mut stream);
+                self.give_up();
+                return;
+            }
+        };
+        self.settle(&mut stream);
+        match r {
+            Ok(()) => {
+                let _ = stream.finish().await;
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "replay stream failed while flushing at shutdown");
+            }
+        }
+        self.give_up();
+    }
+
+    /// Connects to the replay server, retrying with backoff; while waiting it keeps
+    /// draining `rx`, dropping (and counting) chunks, so acting never stalls on an outage.
+    /// `None`: stopped (hard stop, or acting finished) before a connection was made.
+    async fn connect(
+        &mut self,
+        cfg: &ActorConfig,
+        expect: &ReplayExpect,
+        attempt: &mut u32,
+        rx: &mut mpsc::Receiver<Chunk>,
+        hard_stop: &mut watch::Receiver<bool>,
+    ) -> Result<Option<(ReplayClient, Box<InsertStream>)>, NetError> {
+        let addr = &cfg.replay_addr;
+        loop {
+            match connect_replay(cfg, expect).await {
+                Connect::Ok(c, st) => return Ok(Some((c, st))),
+                Connect::Fatal(e) => {
+                    self.give_up();
+                    return Err(e);
+                }
+                Connect::Retry(why) => {
+                    if cfg.backoff.max_attempts.is_some_and(|m| *attempt + 1 >= m) {
+                        self.give_up();
+                        return Err(NetError::ReplayUnavailable {
+                            addr: addr.clone(),
+                            attempts: *attempt + 1,
+                            last: why,
+                        });
+                    }
+                    let delay = cfg.backoff.delay(*attempt);
+                    tracing::warn!(addr = %addr, attempt = *attempt + 1, retry_in_ms = delay.as_millis() as u64, error = %why, "replay server unavailable, retrying");
+                    *attempt += 1;
+                    // Keep draining while waiting: acting must not stall on an outage, and
+                    // what cannot be sent is counted, not silently lost.
+                    let sleep = tokio::time::sleep(delay);
+                    tokio::pin!(sleep);
+                    loop {
+                        tokio::select! {
+                            _ = &mut sleep => break,
+                            _ = stopped(hard_stop) => {
+                                self.give_up();
+                                return Ok(None);
+                            }
+                            c = rx.recv() => match c {
+                                Some(c) => self.drop_chunk(&c),
+                                None => {
+                                    self.give_up();
+                                    return Ok(None);
+                                }
+                            },
+                        }
+                    }
+                }
+            }
         }
     }
 }
