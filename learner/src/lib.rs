@@ -9,6 +9,7 @@
 //!
 //! It also owns the libtorch facts `warpzone doctor` reports.
 
+
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
