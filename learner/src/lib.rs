@@ -9,7 +9,6 @@
 //!
 //! It also owns the libtorch facts `warpzone doctor` reports.
 
-
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
