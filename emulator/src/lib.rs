@@ -11,6 +11,8 @@
 //! not bus accesses (indexed page-cross dummy reads are), the PPU's power-on register
 //! write lockout is not modelled, CLI/SEI/PLP interrupt latency is not modelled.
 
+#![warn(missing_docs)]
+
 pub mod cpu;
 pub mod mapper;
 pub mod nes;
@@ -18,6 +20,7 @@ pub mod palette;
 pub(crate) mod ppu;
 pub mod rom;
 pub mod snapshot;
+pub(crate) mod state;
 
 pub use cpu::{Bus, Cpu, CpuError};
 pub use mapper::{Cartridge, Mapper, MapperState, Nrom};

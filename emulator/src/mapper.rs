@@ -33,7 +33,10 @@ pub trait Mapper {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum MapperState {
     /// NROM; `chr_ram` is present only when the board has CHR RAM.
-    Nrom { chr_ram: Option<Box<[u8; 8192]>> },
+    Nrom {
+        /// The 8 KiB of CHR RAM; `None` on CHR ROM boards.
+        chr_ram: Option<Box<[u8; 8192]>>,
+    },
 }
 
 /// NROM (mapper 0): 16 or 32 KiB PRG (16 KiB mirrored), 8 KiB CHR ROM or CHR RAM.
@@ -124,6 +127,7 @@ impl Mapper for Nrom {
 /// All supported boards (static dispatch).
 #[derive(Debug, Clone)]
 pub enum Cartridge {
+    /// Mapper 0.
     Nrom(Nrom),
 }
 

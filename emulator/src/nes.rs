@@ -1,5 +1,7 @@
 //! The machine: wires CPU, PPU, RAM, controllers, OAM DMA, the APU register stubs and
-//! the cartridge together, and owns the run loops, event scheduling and interrupts.
+//! the cartridge together, and owns the run loops, event scheduling and interrupts. The
+//! state they share is `state::Core`, a plain value in a module of its own so that
+//! `snapshot` can encode it without depending on the machine.
 //!
 //! Clocking: the CPU cycle counter is the master clock. For CPU cycle number `i`
 //! (0-based) the PPU first runs its three dots `3i..3i+3` (as the peer does), so when a
@@ -18,83 +20,17 @@
 
 use crate::cpu::{Bus, Cpu, CpuError};
 use crate::mapper::{Cartridge, Mapper};
-use crate::ppu::{NONE, Ppu};
+use crate::ppu::NONE;
 use crate::rom::Rom;
-use crate::snapshot::Snapshot;
+use crate::snapshot::{Snapshot, SnapshotError};
+use crate::state::Core;
 
 /// Errors building a machine.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EmuError {
+    /// The ROM uses a mapper other than 0 (NROM); carries its iNES mapper number.
     #[error("unsupported mapper {0}: only mapper 0 (nrom) is implemented, use an nrom image")]
     UnsupportedMapper(u16),
-}
-
-/// Everything mutable except the cartridge: a plain value, cloned for snapshots.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct Core {
-    pub ram: [u8; 2048],
-    pub ppu: Ppu,
-    /// CPU cycles since power on.
-    pub cycles: u64,
-    /// Absolute cycle target of `run_cycles` (carries the overshoot).
-    pub target: u64,
-    /// CPU cycle index in which a not yet serviced NMI edge arrived (`NONE` if none).
-    pub nmi_cycle: u64,
-    /// The PPU must be caught up once `cycles` passes this (the predicted vblank cycle).
-    pub next_event: u64,
-    pub open_bus: u8,
-    pub pads: [u8; 2],
-    pub shift: [u8; 2],
-    pub strobe: bool,
-    pub render: bool,
-}
-
-impl Core {
-    fn new() -> Core {
-        let mut c = Core {
-            ram: [0; 2048],
-            ppu: Ppu::default(),
-            cycles: 0,
-            target: 0,
-            nmi_cycle: NONE,
-            next_event: 0,
-            open_bus: 0,
-            pads: [0; 2],
-            shift: [0; 2],
-            strobe: false,
-            render: true,
-        };
-        c.schedule();
-        c
-    }
-
-    /// Recomputes the cycle in which the next vblank dot will be processed.
-    #[inline]
-    pub(crate) fn schedule(&mut self) {
-        let dv = self.ppu.clock + self.ppu.dots_until_vblank();
-        self.next_event = dv / 3;
-    }
-
-    #[inline]
-    pub(crate) fn catch_up(&mut self, cart: &Cartridge) {
-        self.ppu.run_to(self.cycles * 3, cart, self.render);
-        if self.ppu.nmi_clock != NONE {
-            self.nmi_cycle = self.ppu.nmi_clock / 3;
-            self.ppu.nmi_clock = NONE;
-        }
-        self.schedule();
-    }
-
-    #[inline]
-    fn dma_read(&self, addr: u16, cart: &Cartridge) -> u8 {
-        if addr < 0x2000 {
-            self.ram[(addr & 0x7FF) as usize]
-        } else if addr >= 0x4020 {
-            cart.cpu_read(addr).unwrap_or(self.open_bus)
-        } else {
-            self.open_bus
-        }
-    }
 }
 
 struct BusView<'a> {
@@ -370,6 +306,7 @@ impl Nes {
     pub fn ram(&self) -> &[u8; 2048] {
         &self.core.ram
     }
+    /// CPU RAM ($0000-$07FF), writable: pokes take effect at the next CPU access.
     pub fn ram_mut(&mut self) -> &mut [u8; 2048] {
         &mut self.core.ram
     }
@@ -429,9 +366,9 @@ impl Nes {
     }
 
     /// Like [`Nes::restore`] but checks the snapshot was taken with this ROM.
-    pub fn try_restore(&mut self, s: &Snapshot) -> Result<(), crate::snapshot::SnapshotError> {
+    pub fn try_restore(&mut self, s: &Snapshot) -> Result<(), SnapshotError> {
         if s.rom_fingerprint != self.fingerprint {
-            return Err(crate::snapshot::SnapshotError::WrongRom {
+            return Err(SnapshotError::WrongRom {
                 expected: self.fingerprint,
                 found: s.rom_fingerprint,
             });

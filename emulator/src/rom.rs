@@ -21,18 +21,30 @@ pub enum Mirroring {
 /// Problems with an iNES image.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum RomError {
+    /// The image is shorter than the 16-byte header.
     #[error(
         "rom is {len} bytes, shorter than the 16-byte ines header; pass a complete .nes file (run scripts/setup.sh to fetch it)"
     )]
-    TooShort { len: usize },
+    TooShort {
+        /// Image length in bytes.
+        len: usize,
+    },
+    /// The first four bytes are not `NES\x1a`.
     #[error("rom does not start with the ines magic \"NES\\x1a\"; pass an ines (.nes) image")]
     BadMagic,
+    /// The header declares no PRG ROM banks.
     #[error("rom declares 0 banks of prg rom; the image is corrupt, re-fetch it")]
     NoPrg,
+    /// The file is shorter than the header, trainer, PRG and CHR it declares.
     #[error(
         "rom is truncated: header declares {expected} bytes (header, trainer, prg, chr) but the file has {actual}; re-fetch the image"
     )]
-    Truncated { expected: usize, actual: usize },
+    Truncated {
+        /// Bytes the header declares, header included.
+        expected: usize,
+        /// Bytes in the image.
+        actual: usize,
+    },
 }
 
 /// A parsed cartridge image. PRG and CHR data are reference counted so that machines and

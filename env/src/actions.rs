@@ -4,13 +4,21 @@ use crate::EnvError;
 
 /// Pad byte bits, as the peer's JoypadSpace maps button names.
 pub mod button {
+    /// D-pad right.
     pub const RIGHT: u8 = 0x80;
+    /// D-pad left.
     pub const LEFT: u8 = 0x40;
+    /// D-pad down.
     pub const DOWN: u8 = 0x20;
+    /// D-pad up.
     pub const UP: u8 = 0x10;
+    /// Start.
     pub const START: u8 = 0x08;
+    /// Select.
     pub const SELECT: u8 = 0x04;
+    /// B (dash / fireball in SMB).
     pub const B: u8 = 0x02;
+    /// A (jump in SMB).
     pub const A: u8 = 0x01;
 }
 
@@ -135,15 +143,19 @@ impl ActionSet {
         Ok(Self::from_table(name, table))
     }
 
+    /// The name the set was built with.
     pub fn name(&self) -> &str {
         &self.name
     }
+    /// Number of actions.
     pub fn len(&self) -> usize {
         self.pads.len()
     }
+    /// Whether the set has no actions (never true for a constructed set).
     pub fn is_empty(&self) -> bool {
         self.pads.is_empty()
     }
+    /// Pad byte of each action, indexed by action (`button` bits ORed).
     pub fn pads(&self) -> &[u8] {
         &self.pads
     }

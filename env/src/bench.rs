@@ -44,6 +44,7 @@ pub struct BenchReport {
     pub pipeline_frames_per_s: f64,
     /// Agent steps/s of the vectorised env on `cores` cores.
     pub agent_steps_per_s_all_cores: f64,
+    /// Cores the vectorised run used (all available when the option was 0).
     pub cores: usize,
     /// all-core rate / (one-core rate x cores).
     pub scaling: f64,

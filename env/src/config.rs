@@ -23,7 +23,9 @@ pub enum GameMode {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum ActionSpec {
+    /// A built-in set: `right-only`, `simple`, `complex`, `right-jump`, `neat-14`.
     Named(String),
+    /// One list of button names per action, e.g. `[["right"], ["right", "A"]]`.
     Custom(Vec<Vec<String>>),
 }
 
@@ -34,6 +36,7 @@ impl Default for ActionSpec {
 }
 
 impl ActionSpec {
+    /// The action set this names, or an error for an unknown set or button.
     pub fn build(&self) -> Result<ActionSet, EnvError> {
         match self {
             ActionSpec::Named(n) => ActionSet::named(n),

@@ -8,6 +8,8 @@
 //! - [`pipeline`]: the agent-facing env with wrappers from [`config::EnvConfig`];
 //! - [`vec_env`]: N envs stepped in parallel with one contiguous observation buffer.
 
+#![warn(missing_docs)]
+
 pub mod actions;
 pub mod bench;
 pub mod config;

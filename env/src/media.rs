@@ -3,17 +3,28 @@
 
 use warpzone_emu::palette::NTSC_RGB;
 
+/// Frame width in pixels.
 pub const WIDTH: u16 = 256;
+/// Frame height in pixels.
 pub const HEIGHT: u16 = 240;
 
+/// Why a frame could not be encoded.
 #[derive(Debug, thiserror::Error)]
 pub enum MediaError {
+    /// The GIF encoder failed (including writing to the output).
     #[error("gif: {0}")]
     Gif(#[from] gif::EncodingError),
+    /// The PNG encoder failed (including writing to the output).
     #[error("png: {0}")]
     Png(#[from] png::EncodingError),
+    /// A frame is not 256x240 palette indices.
     #[error("frame has {got} pixels, expected {expected} (256x240 palette indices)")]
-    FrameSize { got: usize, expected: usize },
+    FrameSize {
+        /// Pixels in the frame given.
+        got: usize,
+        /// Pixels in a frame, `WIDTH * HEIGHT`.
+        expected: usize,
+    },
 }
 
 fn check(frame: &[u8]) -> Result<(), MediaError> {

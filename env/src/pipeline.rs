@@ -6,7 +6,7 @@
 //! max-pool, the last two of every k; with tiles, none at all.
 
 use crate::actions::{ActionSet, button};
-use crate::config::{EnvConfig, GameMode, ObsKind, RewardKind};
+use crate::config::{EnvConfig, GameMode, ObsKind, RewardKind, ShapedReward};
 use crate::preprocess::{Preprocessor, SRC_H, SRC_W};
 use crate::ram::{self, Info, Stage};
 use crate::smb::{EnvState, SmbEnv};
@@ -21,35 +21,45 @@ pub struct EpisodeStats {
     pub ret: f32,
     /// Agent steps.
     pub length: u32,
+    /// Furthest `x_pos` reached, in level pixels.
     pub max_x: u32,
+    /// The flag (or axe) was reached on the last step.
     pub flag: bool,
+    /// World at the end of the episode, 1-based.
     pub world: u8,
+    /// Stage at the end of the episode, 1-based.
     pub stage: u8,
     /// NES frames emulated, hidden frames included.
     pub frames: u64,
+    /// The episode ended in a terminal state (see [`AgentStep::terminated`]).
     pub terminated: bool,
+    /// The episode was cut off (see [`AgentStep::truncated`]).
     pub truncated: bool,
 }
 
 /// What one agent step returns; the observation is [`MarioEnv::obs`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AgentStep {
+    /// The step's reward, of the configured [`RewardKind`], summed over the skipped frames.
     pub reward: f32,
     /// The episode ended for good (death, flag, game over): do not bootstrap.
     pub terminated: bool,
     /// The episode was cut off (time limit, stuck): bootstrap from the observation.
     pub truncated: bool,
+    /// The game's `info` after the step's last NES step.
     pub info: Info,
     /// Set on the step that ends an episode.
     pub episode: Option<EpisodeStats>,
 }
 
 impl AgentStep {
+    /// The episode is over (terminated or truncated): call `reset` next.
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
     }
 }
 
+/// Running totals of the episode in progress.
 struct Episode {
     ret: f32,
     length: u32,
@@ -74,6 +84,104 @@ impl Episode {
             stuck: 0,
         }
     }
+
+    /// Counts one agent step of `frames` NES frames ending in `info`; returns whether it
+    /// lost a life (the counter went down; 0xFF is one below 0).
+    #[inline]
+    fn count_step(&mut self, frames: u64, info: &Info) -> bool {
+        self.length += 1;
+        self.frames += frames;
+        let life_lost = info.life != self.lives && (info.life < self.lives || info.life == 0xFF);
+        self.lives = info.life;
+        life_lost
+    }
+
+    /// The shaped reward of a step; advances the stuck counter it is based on, so it is
+    /// called once per step, before [`Episode::record_progress`] moves `last_x`.
+    #[inline]
+    fn shaped_reward(
+        &mut self,
+        p: &ShapedReward,
+        pad: u8,
+        peer_reward: f32,
+        info: &Info,
+        died: bool,
+    ) -> f32 {
+        let mut dx = info.x_pos as i64 - self.last_x as i64;
+        if dx.abs() > 64 {
+            dx = 0; // a warp or a respawn, not movement
+        }
+        let mut r = 0.0f32;
+        if dx as f32 >= p.fast_dx {
+            r += p.fast_scale * dx as f32;
+        } else if dx > 0 {
+            r += p.slow_scale * dx as f32;
+        }
+        self.stuck = if dx > 0 { 0 } else { self.stuck + 1 };
+        if self.stuck >= p.stuck_after {
+            r += if pad & button::A != 0 {
+                p.jump_bonus
+            } else {
+                p.stuck_penalty
+            };
+        }
+        if info.flag_get {
+            r += p.flag_bonus + p.time_bonus * info.time as f32;
+        }
+        if died {
+            r += p.death_penalty;
+        }
+        if p.add_to_peer {
+            r += peer_reward;
+        }
+        r
+    }
+
+    /// Records where the step ended and what it earned.
+    #[inline]
+    fn record_progress(&mut self, info: &Info, reward: f32) {
+        self.last_x = info.x_pos;
+        if info.x_pos > self.max_x {
+            self.max_x = info.x_pos;
+            self.best_x_step = self.length;
+        }
+        self.ret += reward;
+    }
+
+    /// Whether the time limit or the stuck detection of `cfg` cuts the episode off now.
+    #[inline]
+    fn cut_off(&self, cfg: &EnvConfig) -> bool {
+        (cfg.max_episode_steps > 0 && self.length >= cfg.max_episode_steps)
+            || (cfg.stuck_steps > 0 && self.length - self.best_x_step >= cfg.stuck_steps)
+    }
+
+    fn stats(&self, info: &Info, terminated: bool, truncated: bool) -> EpisodeStats {
+        EpisodeStats {
+            ret: self.ret,
+            length: self.length,
+            max_x: self.max_x,
+            flag: info.flag_get,
+            world: info.world,
+            stage: info.stage,
+            frames: self.frames,
+            terminated,
+            truncated,
+        }
+    }
+}
+
+/// What the NES steps of one agent step produced.
+struct Played {
+    /// The peer's reward summed over the NES steps.
+    peer_reward: f32,
+    /// The game ended on the last of them.
+    done: bool,
+    /// The game's `info` after the last of them.
+    info: Info,
+    /// `prev_frame` holds the frame drawn before the last, to max-pool with.
+    have_prev: bool,
+    /// NES frames emulated, hidden frames included.
+    frames: u64,
 }
 
 /// One environment with its wrappers.
@@ -161,9 +269,11 @@ impl MarioEnv {
         Ok(env)
     }
 
+    /// The configuration the env was built with.
     pub fn config(&self) -> &EnvConfig {
         &self.cfg
     }
+    /// The action set that `step`'s action index selects from.
     pub fn actions(&self) -> &ActionSet {
         &self.actions
     }
@@ -180,12 +290,15 @@ impl MarioEnv {
     pub fn screen(&self) -> &[u8] {
         self.game().frame()
     }
+    /// The game's current `info`.
     pub fn info(&self) -> Info {
         self.game().info()
     }
+    /// The work RAM of the game being played.
     pub fn ram(&self) -> &ram::Ram {
         self.game().ram()
     }
+    /// The stage being played; `None` in full-game mode.
     pub fn stage(&self) -> Option<Stage> {
         self.stages[self.current]
     }
@@ -251,6 +364,40 @@ impl MarioEnv {
             return Err(EnvError::StepAfterDone);
         }
         let pad = self.actions.pad(action)?;
+        let played = self.play_frames(pad)?;
+        self.push_frame(played.have_prev && self.cfg.max_pool);
+
+        let info = played.info;
+        let ep = &mut self.episode;
+        let life_lost = ep.count_step(played.frames, &info);
+        let died = played.done && !info.flag_get || (self.cfg.one_life && life_lost);
+        let terminated = played.done || (self.cfg.one_life && life_lost);
+        let reward = match self.cfg.reward {
+            RewardKind::Peer => played.peer_reward,
+            RewardKind::Clipped => clipped_reward(played.peer_reward, info.flag_get, died),
+            RewardKind::Shaped => {
+                ep.shaped_reward(&self.cfg.shaped, pad, played.peer_reward, &info, died)
+            }
+        };
+        ep.record_progress(&info, reward);
+        let truncated = !terminated && ep.cut_off(&self.cfg);
+        let episode = (terminated || truncated).then_some(ep.stats(&info, terminated, truncated));
+        if episode.is_some() {
+            self.needs_reset = true;
+        }
+        Ok(AgentStep {
+            reward,
+            terminated,
+            truncated,
+            info,
+            episode,
+        })
+    }
+
+    /// Plays the step's `frame_skip` NES steps with `pad`, stopping early when the game
+    /// ends, and draws only the frames the observation is made of.
+    #[inline]
+    fn play_frames(&mut self, pad: u8) -> Result<Played, EnvError> {
         let k = self.cfg.frame_skip;
         let pixels = self.cfg.observation == ObsKind::Pixels;
         let render_from = if !pixels {
@@ -300,92 +447,26 @@ impl MarioEnv {
             }
         }
         self.saved_valid = false;
+        Ok(Played {
+            peer_reward,
+            done,
+            info,
+            have_prev,
+            frames,
+        })
+    }
+
+    /// Processes the screen (max-pooled with `prev_frame` when `pooled`) into the newest
+    /// frame of the stack, shifting the oldest out.
+    #[inline]
+    fn push_frame(&mut self, pooled: bool) {
         let n = self.cfg.frame_len();
         let mut frame = std::mem::take(&mut self.frame);
-        self.process(&mut frame, have_prev && self.cfg.max_pool);
+        self.process(&mut frame, pooled);
         let s = self.stack.len();
         self.stack.copy_within(n..s, 0);
         self.stack[s - n..].copy_from_slice(&frame);
         self.frame = frame;
-
-        let ep = &mut self.episode;
-        ep.length += 1;
-        ep.frames += frames;
-        let life_lost = info.life != ep.lives && (info.life < ep.lives || info.life == 0xFF);
-        ep.lives = info.life;
-        let died = done && !info.flag_get || (self.cfg.one_life && life_lost);
-        let terminated = done || (self.cfg.one_life && life_lost);
-        let reward = match self.cfg.reward {
-            RewardKind::Peer => peer_reward,
-            RewardKind::Clipped => clipped_reward(peer_reward, info.flag_get, died),
-            RewardKind::Shaped => {
-                let p = &self.cfg.shaped;
-                let mut dx = info.x_pos as i64 - ep.last_x as i64;
-                if dx.abs() > 64 {
-                    dx = 0; // a warp or a respawn, not movement
-                }
-                let mut r = 0.0f32;
-                if dx as f32 >= p.fast_dx {
-                    r += p.fast_scale * dx as f32;
-                } else if dx > 0 {
-                    r += p.slow_scale * dx as f32;
-                }
-                ep.stuck = if dx > 0 { 0 } else { ep.stuck + 1 };
-                if ep.stuck >= p.stuck_after {
-                    r += if pad & button::A != 0 {
-                        p.jump_bonus
-                    } else {
-                        p.stuck_penalty
-                    };
-                }
-                if info.flag_get {
-                    r += p.flag_bonus + p.time_bonus * info.time as f32;
-                }
-                if died {
-                    r += p.death_penalty;
-                }
-                if p.add_to_peer {
-                    r += peer_reward;
-                }
-                r
-            }
-        };
-        ep.last_x = info.x_pos;
-        if info.x_pos > ep.max_x {
-            ep.max_x = info.x_pos;
-            ep.best_x_step = ep.length;
-        }
-        ep.ret += reward;
-        let mut truncated = false;
-        if !terminated {
-            if self.cfg.max_episode_steps > 0 && ep.length >= self.cfg.max_episode_steps {
-                truncated = true;
-            }
-            if self.cfg.stuck_steps > 0 && ep.length - ep.best_x_step >= self.cfg.stuck_steps {
-                truncated = true;
-            }
-        }
-        let episode = (terminated || truncated).then_some(EpisodeStats {
-            ret: ep.ret,
-            length: ep.length,
-            max_x: ep.max_x,
-            flag: info.flag_get,
-            world: info.world,
-            stage: info.stage,
-            frames: ep.frames,
-            terminated,
-            truncated,
-        });
-        if episode.is_some() {
-            self.needs_reset = true;
-        }
-        Ok(AgentStep {
-            reward,
-            terminated,
-            truncated,
-            info,
-            episode,
-        })
     }
 }
 

@@ -5,8 +5,9 @@
 //! (MaxAndSkip, then grayscale) take the per-channel RGB maximum first; the two agree
 //! wherever a pixel did not change between the frames, which is nearly everywhere.
 
-/// NES frame size.
+/// NES frame width in pixels.
 pub const SRC_W: usize = 256;
+/// NES frame height in pixels.
 pub const SRC_H: usize = 240;
 
 /// Precomputed area-resize weights for one axis (cv2 INTER_AREA semantics for shrinking:
@@ -94,6 +95,7 @@ pub struct Preprocessor {
 }
 
 impl Preprocessor {
+    /// A resizer of the whole 256x240 frame to `width` x `height` output pixels.
     pub fn new(width: usize, height: usize) -> Self {
         Self::cropped(width, height, 0, 0)
     }
@@ -123,9 +125,11 @@ impl Preprocessor {
         }
     }
 
+    /// Output width in pixels.
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Output height in pixels.
     pub fn height(&self) -> usize {
         self.height
     }

@@ -6,17 +6,21 @@
 use crate::EnvError;
 use serde::{Deserialize, Serialize};
 
+/// The 2 KiB CPU work RAM ($0000-$07FF).
 pub type Ram = [u8; 2048];
 
 /// A stage: world 1..=8, stage 1..=4.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Stage {
+    /// World, 1..=8.
     pub world: u8,
+    /// Stage within the world, 1..=4.
     pub stage: u8,
 }
 
 impl Stage {
+    /// `world-stage`, or [`EnvError::UnknownStage`] outside 1..=8 / 1..=4.
     pub fn new(world: u8, stage: u8) -> Result<Self, EnvError> {
         if !(1..=8).contains(&world) || !(1..=4).contains(&stage) {
             return Err(EnvError::UnknownStage(format!("{world}-{stage}")));
@@ -76,12 +80,16 @@ impl std::fmt::Display for Stage {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Status {
+    /// Small Mario.
     Small,
+    /// Super (big) Mario.
     Tall,
+    /// Fire Mario.
     Fireball,
 }
 
 impl Status {
+    /// The peer's string: `small`, `tall` or `fireball`.
     pub fn as_str(&self) -> &'static str {
         match self {
             Status::Small => "small",
@@ -94,15 +102,25 @@ impl Status {
 /// The peer's `info` dict.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Info {
+    /// Coins collected, 0..=99.
     pub coins: u32,
+    /// Mario reached the flagpole or the end of the world ([`flag_get`]).
     pub flag_get: bool,
+    /// Lives byte ($075A): lives left besides the current one, 0xFF after the last is lost.
     pub life: u8,
+    /// Score as the six digits the game keeps.
     pub score: u32,
+    /// Stage within the world, 1-based.
     pub stage: u8,
+    /// Power-up state.
     pub status: Status,
+    /// In-game clock ([`time`]), counting down.
     pub time: u32,
+    /// World, 1-based.
     pub world: u8,
+    /// Mario's level x in pixels ([`x_pos`]).
     pub x_pos: u32,
+    /// Mario's height in the peer's units ([`y_pos`]).
     pub y_pos: u32,
 }
 
@@ -125,10 +143,13 @@ fn digits(ram: &Ram, addr: usize, len: usize) -> u32 {
     v.min(u32::MAX as u64) as u32
 }
 
+/// Mario's x in the level, in pixels: page ($6D) * 256 + x on the page ($86).
 pub fn x_pos(ram: &Ram) -> u32 {
     ram[0x6D] as u32 * 256 + ram[0x86] as u32
 }
 
+/// Mario's height as the peer reports it: 255 minus his screen y ($03B8), plus 255 while
+/// he is above the screen ($B5 = 0); larger is higher.
 pub fn y_pos(ram: &Ram) -> u32 {
     let y_pixel = ram[0x03B8] as u32;
     if ram[0xB5] < 1 {
@@ -138,26 +159,32 @@ pub fn y_pos(ram: &Ram) -> u32 {
     }
 }
 
+/// The in-game clock, three decimal digits at $07F8; 0 on the title screen.
 pub fn time(ram: &Ram) -> u32 {
     digits(ram, 0x07F8, 3)
 }
 
+/// The lives byte ($075A): lives left besides the current one, 0xFF once the game is over.
 pub fn life(ram: &Ram) -> u8 {
     ram[0x075A]
 }
 
+/// Mario's state byte ($000E): 0x06 dead, 0x08 normal play, 0x0B dying, others transitions.
 pub fn player_state(ram: &Ram) -> u8 {
     ram[0x000E]
 }
 
+/// Mario is dying (state 0x0B) or has fallen below the screen ($B5 > 1).
 pub fn is_dying(ram: &Ram) -> bool {
     player_state(ram) == 0x0B || ram[0xB5] > 1
 }
 
+/// Mario is dead (state 0x06).
 pub fn is_dead(ram: &Ram) -> bool {
     player_state(ram) == 0x06
 }
 
+/// The last life is lost (lives byte 0xFF).
 pub fn is_game_over(ram: &Ram) -> bool {
     life(ram) == 0xFF
 }
@@ -167,18 +194,23 @@ pub fn is_busy(ram: &Ram) -> bool {
     matches!(player_state(ram), 0x00..=0x05 | 0x07)
 }
 
+/// The world's last stage is cleared (game mode $0770 is 2).
 pub fn is_world_over(ram: &Ram) -> bool {
     ram[0x0770] == 2
 }
 
+/// The stage is cleared: a flagpole (0x31) or Bowser (0x2D) is among the enemy types
+/// ($16-$1A) and Mario's float state ($1D) is 3.
 pub fn is_stage_over(ram: &Ram) -> bool {
     ram[0x16..=0x1A].iter().any(|&t| t == 0x2D || t == 0x31) && ram[0x1D] == 3
 }
 
+/// The peer's `flag_get`: the world or the stage is over.
 pub fn flag_get(ram: &Ram) -> bool {
     is_world_over(ram) || is_stage_over(ram)
 }
 
+/// Mario's power-up state ($0756: 0 small, 1 tall, otherwise fireball).
 pub fn status(ram: &Ram) -> Status {
     match ram[0x0756] {
         0 => Status::Small,
@@ -187,6 +219,7 @@ pub fn status(ram: &Ram) -> Status {
     }
 }
 
+/// The whole `info` dict read from RAM.
 pub fn info(ram: &Ram) -> Info {
     Info {
         coins: digits(ram, 0x07ED, 2),

@@ -14,6 +14,7 @@ use warpzone_emu::{Nes, Rom, Snapshot};
 pub const CYCLES_PER_STEP: u64 = 29_781;
 /// Reward range of the peer.
 pub const REWARD_MIN: f32 = -15.0;
+/// Upper end of the peer's reward range.
 pub const REWARD_MAX: f32 = 15.0;
 /// Start-screen skip gives up after this many frames (a wrong ROM never starts the timer).
 const START_SKIP_LIMIT: u64 = 5_000;
@@ -28,6 +29,7 @@ pub struct StepOutcome {
     pub reward: f32,
     /// The peer's `done`: death, or flag in a stage env; game over in a full-game env.
     pub done: bool,
+    /// The peer's `info`, read before the hidden frames.
     pub info: Info,
     /// NES frames this step ran, hidden frames included.
     pub frames: u32,
@@ -230,15 +232,19 @@ impl SmbEnv {
         })
     }
 
+    /// The episode is over: `step` refuses until `reset`.
     pub fn is_done(&self) -> bool {
         self.done
     }
+    /// The stage this env plays; `None` for the full game.
     pub fn target(&self) -> Option<Stage> {
         self.target
     }
+    /// The game's work RAM now.
     pub fn ram(&self) -> &Ram {
         self.nes.ram()
     }
+    /// The peer's `info` for the current RAM.
     pub fn info(&self) -> Info {
         ram::info(self.nes.ram())
     }
@@ -250,6 +256,7 @@ impl SmbEnv {
     pub fn frames(&self) -> u64 {
         self.frames
     }
+    /// The emulator, positioned where the env is.
     pub fn nes(&self) -> &Nes {
         &self.nes
     }
@@ -278,6 +285,7 @@ impl SmbEnv {
         s.frames = self.frames;
     }
 
+    /// Restores a state from [`SmbEnv::save`]; it must come from an env on the same ROM (unchecked).
     pub fn load(&mut self, s: &EnvState) {
         self.nes.restore(&s.nes);
         self.time_last = s.time_last;

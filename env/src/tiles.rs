@@ -4,11 +4,17 @@
 
 use crate::ram::{self, Ram};
 
+/// Grid rows, 16 pixels each (row 0 is screen y 32..48).
 pub const ROWS: usize = 13;
+/// Grid columns, each 16 pixels wide, spanning the 256-pixel screen.
 pub const COLS: usize = 16;
+/// Cell value of empty space.
 pub const EMPTY: u8 = 0;
+/// Cell value of a non-empty metatile (ground, blocks, pipes: anything in the block buffer).
 pub const SOLID: u8 = 85;
+/// Cell value of an active enemy.
 pub const ENEMY: u8 = 170;
+/// Cell value of Mario.
 pub const MARIO: u8 = 255;
 
 /// Level x of the screen's left edge.

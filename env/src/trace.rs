@@ -14,25 +14,38 @@ use warpzone_emu::Rom;
 pub struct TraceOptions {
     /// `None` plays the full game.
     pub stage: Option<Stage>,
+    /// Maps each input line's action index to a pad byte.
     pub actions: ActionSet,
     /// NES steps per line of input; rewards sum and the last step's info is printed.
     pub frame_skip: u32,
 }
 
+/// Why a trace stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum TraceError {
+    /// An input line is not an action index.
     #[error(
         "input line {line}: '{text}' is not an action index (one non-negative integer per line)"
     )]
-    BadLine { line: usize, text: String },
+    BadLine {
+        /// 1-based input line number.
+        line: usize,
+        /// The line's text, trimmed.
+        text: String,
+    },
+    /// An input line's action index is not in the action set.
     #[error("input line {line}")]
     Action {
+        /// 1-based input line number.
         line: usize,
+        /// The action-set error.
         #[source]
         source: EnvError,
     },
+    /// Building or stepping the environment failed, or the options are invalid.
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// Reading the input or writing the output failed.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
 }

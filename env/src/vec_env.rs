@@ -194,10 +194,15 @@ impl Shared {
 /// Results of the last [`VecEnv::step`], one entry per env.
 #[derive(Debug, Clone, Default)]
 pub struct VecStep {
+    /// Each env's [`AgentStep::reward`](crate::AgentStep::reward); 0 where its step failed.
     pub rewards: Vec<f32>,
+    /// Each env's [`AgentStep::terminated`](crate::AgentStep::terminated).
     pub terminated: Vec<bool>,
+    /// Each env's [`AgentStep::truncated`](crate::AgentStep::truncated).
     pub truncated: Vec<bool>,
+    /// Each env's `info` after its step; `None` where its step failed.
     pub infos: Vec<Option<Info>>,
+    /// Statistics of the episodes that ended in this step, `None` elsewhere.
     pub episodes: Vec<Option<EpisodeStats>>,
     /// For envs whose episode just ended: the observation it ended on. `obs()` already
     /// holds the first observation of the next episode.
@@ -324,9 +329,11 @@ impl VecEnv {
         Ok(venv)
     }
 
+    /// Number of envs.
     pub fn len(&self) -> usize {
         self.n
     }
+    /// Whether there are no envs (never true: `new` refuses 0).
     pub fn is_empty(&self) -> bool {
         self.n == 0
     }
@@ -334,12 +341,15 @@ impl VecEnv {
     pub fn threads(&self) -> usize {
         self.helpers.len() + 1
     }
+    /// Number of actions in every env's action set.
     pub fn action_count(&self) -> usize {
         self.actions
     }
+    /// Bytes of one env's stacked observation.
     pub fn obs_len(&self) -> usize {
         self.obs_len
     }
+    /// Bytes of one processed frame (`obs_len() / stack`).
     pub fn frame_len(&self) -> usize {
         self.frame_len
     }
@@ -352,6 +362,7 @@ impl VecEnv {
         let end = (i + 1) * self.obs_len;
         &self.obs[end - self.frame_len..end]
     }
+    /// The results of the last [`VecEnv::step`] (empty before the first).
     pub fn last_step(&self) -> &VecStep {
         &self.last
     }
