@@ -12,22 +12,42 @@ use serde::{Deserialize, Serialize};
 pub enum Exploration {
     /// Epsilon decays linearly from `start` to `end` over `steps` after `warmup` steps.
     Linear {
+        /// Epsilon before and at the end of the warm-up.
         start: f64,
+        /// Epsilon once the decay is over.
         end: f64,
+        /// Length of the decay, in fleet agent steps (0 = `end` straight after warm-up).
         steps: u64,
+        /// Fleet agent steps at `start` before the decay begins.
         warmup: u64,
     },
     /// Epsilon multiplies by `decay` every step, floored at `min`.
-    Exponential { start: f64, decay: f64, min: f64 },
+    Exponential {
+        /// Epsilon at step 0.
+        start: f64,
+        /// Factor applied per fleet agent step, in (0, 1] for a decay.
+        decay: f64,
+        /// Floor epsilon never goes below.
+        min: f64,
+    },
     /// Ape-X: slot k of K uses base^(1 + alpha k / (K - 1)) from the first step.
-    ApeX { base: f64, alpha: f64 },
+    ApeX {
+        /// Largest epsilon, that of slot 0.
+        base: f64,
+        /// Spread exponent: the last slot gets `base^(1 + alpha)`.
+        alpha: f64,
+    },
     /// Linear from `start` over `steps` to each slot's Ape-X epsilon: every env explores
     /// fully at first and the fleet keeps Ape-X's spread (some envs near greedy, some at
     /// `base`) afterwards.
     AnnealedApeX {
+        /// Epsilon of every slot at step 0.
         start: f64,
+        /// Length of the anneal, in fleet agent steps.
         steps: u64,
+        /// Ape-X `base` the slots anneal to.
         base: f64,
+        /// Ape-X `alpha` the slots anneal to.
         alpha: f64,
     },
     /// Noisy nets explore: actors act greedily under noise drawn afresh for each env at

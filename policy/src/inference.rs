@@ -96,10 +96,12 @@ impl QPolicy {
         Ok(version)
     }
 
+    /// The shape of the network.
     pub fn config(&self) -> &ModelConfig {
         self.net.config()
     }
 
+    /// Version of the loaded weights (0 for fresh ones).
     pub fn version(&self) -> u64 {
         self.version
     }
@@ -109,6 +111,7 @@ impl QPolicy {
         *self.rng.borrow_mut() = Rng(seed);
     }
 
+    /// Device the network runs on.
     pub fn device(&self) -> Device {
         self.vs.device()
     }

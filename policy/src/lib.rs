@@ -15,6 +15,8 @@
 //! net.load_state_dict(state)                 # a module with the same layer names
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod exploration;
 pub mod inference;
 pub mod model;

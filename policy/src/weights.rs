@@ -22,25 +22,35 @@ use crate::model::{ModelConfig, ModelError};
 /// 128-filter seed net about 13 MB; tonic's 4 MB default would refuse both.
 pub const MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
 
+/// Why a weight-service call, or serving it, failed.
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
+    /// The client could not connect to the weight service.
     #[error(
         "cannot reach the weight service at {addr}: {source}; check the learner is running and --learner-addr"
     )]
     Connect {
+        /// Address dialled.
         addr: String,
+        /// The transport error.
         source: tonic::transport::Error,
     },
+    /// The service answered the RPC with an error status.
     #[error("weight service refused the request: {0}")]
     Rpc(#[from] Status),
+    /// The service has no weights published yet.
     #[error("no weights published yet: the learner publishes version 0 at start, retry shortly")]
     NotPublished,
+    /// A reply could not be used (e.g. its model config does not parse); carries why.
     #[error("weight service sent an unusable reply: {0}")]
     BadReply(String),
+    /// The weights could not be turned into a model.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The server failed to bind or serve.
     #[error("weight service failed: {0}")]
     Serve(#[from] tonic::transport::Error),
+    /// TLS or token setup failed.
     #[error("transport security: {0}")]
     Security(#[from] warpzone_proto::net::NetError),
 }
@@ -48,16 +58,23 @@ pub enum WeightsError {
 /// One published version.
 #[derive(Debug, Clone)]
 pub struct WeightsSnapshot {
+    /// Weights version; a later publish has a higher one (0 = the learner's initial weights).
     pub version: u64,
+    /// Learner updates (gradient steps) done when the version was published.
     pub updates: u64,
+    /// The model config the weights are for.
     pub model_config: ModelConfig,
+    /// `model_config` as JSON, as sent on the wire.
     pub model_config_json: String,
     /// safetensors file bytes (cheap to clone).
     pub safetensors: Bytes,
+    /// When the version was published, in Unix milliseconds.
     pub published_unix_ms: i64,
 }
 
 impl WeightsSnapshot {
+    /// A snapshot stamped with the current time; `model_config_json` is derived from
+    /// `model_config`.
     pub fn new(
         version: u64,
         updates: u64,
@@ -124,6 +141,7 @@ impl Default for WeightStore {
 }
 
 impl WeightStore {
+    /// An empty store: nothing published, not closed.
     pub fn new() -> Self {
         Self {
             tx: Arc::new(tokio::sync::watch::channel(None).0),
@@ -149,10 +167,12 @@ impl WeightStore {
         self.tx.send_replace(Some(Arc::new(s)));
     }
 
+    /// The latest published version, if any.
     pub fn latest(&self) -> Option<Arc<WeightsSnapshot>> {
         self.tx.borrow().clone()
     }
 
+    /// A receiver that sees every later publish (only the newest value is kept).
     pub fn subscribe(&self) -> tokio::sync::watch::Receiver<Option<Arc<WeightsSnapshot>>> {
         self.tx.subscribe()
     }
@@ -161,6 +181,7 @@ impl WeightStore {
 /// Mean and count of recent evaluation episodes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EvalSummary {
+    /// Mean return of the recent evaluation episodes (last 10); `-inf` before any arrived.
     pub mean: f64,
     /// Evaluation episodes received so far (grows monotonically).
     pub count: u64,
@@ -196,6 +217,7 @@ const RECENT_EPISODES: usize = 100;
 const RECENT_EVALS: usize = 10;
 
 impl StatsTracker {
+    /// An empty tracker that reports to `sink`.
     pub fn new(sink: Arc<dyn EpisodeSink>) -> Self {
         Self {
             inner: Arc::default(),
@@ -207,6 +229,8 @@ impl StatsTracker {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Adds actors' finished episodes (non-finite returns are dropped) and reports the
+    /// recent means to the sink.
     pub fn record(&self, episodes: &[pb::ActorEpisode]) {
         let mut g = self.lock();
         for e in episodes.iter().filter(|e| e.episode_return.is_finite()) {
@@ -234,6 +258,7 @@ impl StatsTracker {
             .episodes(episodes.len() as u64, mean(&g.returns), mean(&g.evals));
     }
 
+    /// Mean over the last 10 evaluation episodes and the count so far.
     pub fn eval_summary(&self) -> EvalSummary {
         let g = self.lock();
         let mean = if g.evals.is_empty() {
@@ -251,7 +276,9 @@ impl StatsTracker {
 /// The service implementation.
 #[derive(Debug, Clone)]
 pub struct WeightService {
+    /// Where the learner publishes weights; what the RPCs serve.
     pub store: WeightStore,
+    /// Episode statistics the stats RPC records.
     pub stats: StatsTracker,
 }
 

@@ -8,53 +8,100 @@ use warpzone_proto::v1;
 
 use crate::frames::{self, FrameError};
 
+/// Why a [`CompressedBatch`] from the server could not be decoded.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum BatchError {
+    /// A per-transition field has the wrong number of entries.
     #[error(
         "batch has {got} entries in {field} but {want} were expected; the server sent a malformed batch"
     )]
     Length {
+        /// Name of the offending field (`"obs_frames"`, `"actions"`, ...).
         field: &'static str,
+        /// Entries the field has.
         got: usize,
+        /// Entries expected: transitions, times `stack` for the frame-index fields.
         want: usize,
     },
+    /// A stack refers to a frame index past the batch's frames.
     #[error(
         "batch refers to frame {index} but carries only {frames} frames; the server sent a malformed batch"
     )]
-    FrameIndex { index: u32, frames: usize },
+    FrameIndex {
+        /// The frame index referred to.
+        index: u32,
+        /// Frames the batch carries.
+        frames: usize,
+    },
+    /// `frame_ends` decrease somewhere or point past the end of `frame_data`.
     #[error(
         "batch frame ends are not increasing within its {len} bytes of frame data; the server sent a malformed batch"
     )]
-    FrameEnds { len: usize },
+    FrameEnds {
+        /// Length of `frame_data`, in bytes.
+        len: usize,
+    },
+    /// A frame does not decompress to one H x W frame.
     #[error("batch frame {index}: {source}")]
-    Frame { index: usize, source: FrameError },
+    Frame {
+        /// Index of the frame in the batch's distinct frames.
+        index: usize,
+        /// What is wrong with the frame.
+        source: FrameError,
+    },
+    /// A decoding thread panicked (a bug).
     #[error("a batch decoder thread panicked; this is a bug in warpzone-replay")]
     DecoderPanicked,
+    /// The obs shape has a zero dimension, more than 64 frames per stack, or frames above
+    /// 2^24 bytes.
     #[error("batch obs shape {stack}x{height}x{width} is empty or too large")]
-    Shape { stack: u32, height: u32, width: u32 },
+    Shape {
+        /// Frames per stack.
+        stack: u32,
+        /// Frame height, in pixels.
+        height: u32,
+        /// Frame width, in pixels.
+        width: u32,
+    },
 }
 
+/// A sampled batch on the wire: each distinct frame lz4-compressed once, stacks as frame
+/// indices. Row-major like [`SampledBatch`]: transition `i`'s stack is
+/// `obs_frames[i * stack..(i + 1) * stack]`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CompressedBatch {
+    /// Shape of each stacked observation; `None` only in a `Default` (empty) batch.
     pub shape: Option<ObsShape>,
+    /// Replay item keys, for priority updates.
     pub keys: Vec<u64>,
     /// The distinct lz4 frames, back to back; frame `i` ends at `frame_ends[i]`.
     pub frame_data: Bytes,
+    /// End offset in `frame_data` of each distinct frame, in bytes; non-decreasing.
     pub frame_ends: Vec<u32>,
+    /// Frame indices of each transition's observation stack, `stack` per transition.
     pub obs_frames: Vec<u32>,
+    /// Frame indices of each transition's bootstrap (next) observation stack, `stack` per
+    /// transition.
     pub next_obs_frames: Vec<u32>,
+    /// Action index taken at each transition's first step.
     pub actions: Vec<u32>,
+    /// n-step discounted return of each transition.
     pub returns: Vec<f32>,
+    /// gamma^k for bootstrapping from the next observation; 0 when the episode terminated.
     pub discounts: Vec<f32>,
+    /// Importance-sampling weights, normalised so the largest is 1.
     pub weights: Vec<f32>,
+    /// Policy version each transition was acted with.
     pub policy_versions: Vec<u64>,
 }
 
 impl CompressedBatch {
+    /// Number of transitions.
     pub fn len(&self) -> usize {
         self.keys.len()
     }
 
+    /// Whether the batch holds no transitions.
     pub fn is_empty(&self) -> bool {
         self.keys.is_empty()
     }
@@ -89,6 +136,7 @@ impl CompressedBatch {
         Ok(())
     }
 
+    /// Converts into the protobuf message (an unset shape becomes 0x0x0).
     pub fn into_proto(self) -> v1::SampleResponse {
         let s = self.shape.unwrap_or(ObsShape {
             stack: 0,
@@ -112,6 +160,7 @@ impl CompressedBatch {
         }
     }
 
+    /// Takes the protobuf message as is; [`CompressedBatch::decode`] validates it.
     pub fn from_proto(p: v1::SampleResponse) -> Self {
         CompressedBatch {
             shape: Some(ObsShape {

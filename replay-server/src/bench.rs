@@ -22,6 +22,8 @@ use crate::rate_limiter::RateLimiterConfig;
 use crate::selector::SelectorKind;
 use warpzone_common::rng::Rng;
 
+/// Settings of one replay benchmark run: a server, inserting actors and a sampling learner
+/// in one process.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BenchOptions {
@@ -35,12 +37,15 @@ pub struct BenchOptions {
     pub chunk_steps: usize,
     /// Table capacity in transitions.
     pub capacity: usize,
+    /// n of the n-step returns the server builds.
     pub n_step: u32,
+    /// Frames per observation stack.
     pub stack: usize,
     /// Batches kept ready for the learner.
     pub prefetch: usize,
     /// Send a priority update for every sampled batch, as a learner would.
     pub update_priorities: bool,
+    /// How the server's table picks samples.
     pub selector: SelectorKind,
     /// Couple inserts and samples with this samples-per-insert ratio (a replay ratio, as a
     /// DQN learner sets); `None` runs both flat out behind Reverb's MinSize limiter, where the
@@ -62,7 +67,9 @@ pub struct BenchOptions {
 /// 84x84 uint8 frames for the bench's actors, and what they are ("game", "synthetic").
 #[derive(Debug, Clone, PartialEq)]
 pub struct FramePool {
+    /// Where the frames come from: `"game"` or `"synthetic"`.
     pub kind: String,
+    /// The frames, each 84 x 84 bytes, row-major.
     pub frames: Arc<Vec<Vec<u8>>>,
 }
 
@@ -101,6 +108,7 @@ impl Default for BenchOptions {
     }
 }
 
+/// What a benchmark run measured.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BenchReport {
     /// Transitions inserted per second.
@@ -113,13 +121,21 @@ pub struct BenchReport {
     pub projected_gb_per_million: f64,
     /// Raw frame bytes over compressed frame bytes, as sent by the actors.
     pub frame_compression_ratio: f64,
+    /// Measured time, in seconds.
     pub duration_s: f64,
+    /// Inserting actor clients.
     pub actors: usize,
+    /// Transitions per sampled batch.
     pub batch_size: usize,
+    /// Transitions in the table at the end.
     pub size: u64,
+    /// Time inserts spent blocked on the rate limiter during the measurement, in seconds.
     pub insert_blocked_s: f64,
+    /// Time samples spent blocked on the rate limiter during the measurement, in seconds.
     pub sample_blocked_s: f64,
+    /// The samples-per-insert ratio the run held, if any.
     pub samples_per_insert: Option<f64>,
+    /// Whether batch buffers were recycled.
     pub recycle: bool,
     /// What the actors sent: "game" (frames recorded from the emulator) or "synthetic".
     pub frames: String,
@@ -132,14 +148,21 @@ pub struct BenchReport {
 /// a second of the same load just before the checkpoint, so the difference is its stall.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StallReport {
+    /// How long the checkpoint took to write, in seconds.
     pub checkpoint_s: f64,
+    /// Items the checkpoint holds.
     pub items: u64,
+    /// Size of the checkpoint file, in bytes.
     pub bytes: u64,
     /// The longest the checkpoint held the table locked at once (server side).
     pub max_lock_ms: f64,
+    /// Longest gap between an actor's acknowledged inserts while the checkpoint ran, in ms.
     pub max_insert_gap_ms: f64,
+    /// Longest gap between the learner's batches while the checkpoint ran, in ms.
     pub max_sample_gap_ms: f64,
+    /// Longest gap between an actor's acknowledged inserts in the reference second, in ms.
     pub reference_max_insert_gap_ms: f64,
+    /// Longest gap between the learner's batches in the reference second, in ms.
     pub reference_max_sample_gap_ms: f64,
 }
 

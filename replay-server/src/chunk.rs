@@ -13,53 +13,113 @@ use warpzone_proto::v1;
 
 use crate::frames::{self, FrameError};
 
+/// Why a chunk was rejected: by the decoder for bytes from the network, or by
+/// [`Chunk::set_reset_frame`] / [`Chunk::push_step`] while an actor builds one.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ChunkError {
+    /// The bytes are not a protobuf `ReplayChunk`; carries prost's message.
     #[error("chunk is not a valid protobuf ReplayChunk: {0}")]
     Decode(String),
+    /// The frame dtype is not `FRAME_DTYPE_UINT8`; carries the dtype sent.
     #[error(
         "frames must be uint8 (FRAME_DTYPE_UINT8), got dtype {0}; convert frames to uint8 grey-scale"
     )]
     WrongDtype(i32),
+    /// The chunk's frame shape differs from the server's configured one.
     #[error(
         "frames are {got_h}x{got_w} but the server stores {want_h}x{want_w}; resize frames to the configured obs shape"
     )]
     WrongShape {
+        /// Frame height the chunk declares, in pixels.
         got_h: u32,
+        /// Frame width the chunk declares, in pixels.
         got_w: u32,
+        /// Frame height the server stores, in pixels.
         want_h: u32,
+        /// Frame width the server stores, in pixels.
         want_w: u32,
     },
+    /// The chunk has no steps.
     #[error("chunk has no steps; send at least one step per chunk")]
     Empty,
+    /// The chunk has more steps than [`ChunkLimits::max_steps`].
     #[error("chunk has {got} steps, above the limit of {max}; send smaller chunks")]
-    TooManySteps { got: usize, max: usize },
+    TooManySteps {
+        /// Steps in the chunk.
+        got: usize,
+        /// The server's limit, in steps.
+        max: usize,
+    },
+    /// A per-step field has a different number of entries than `actions`.
     #[error("chunk field {field} has {got} entries but there are {steps} steps; send one per step")]
     LengthMismatch {
+        /// Name of the offending field (`"frames"`, `"rewards"`, ...).
         field: &'static str,
+        /// Entries that field has.
         got: usize,
+        /// Steps in the chunk (the length of `actions`).
         steps: usize,
     },
+    /// A reset frame is missing on a chunk with `first_step == 0`, or present on a later one.
     #[error("the first chunk of an episode (first_step 0) must carry the reset frame, and only it; got first_step {first_step} with{} a reset frame", if *.has_reset { "" } else { "out" })]
-    ResetFrame { first_step: u64, has_reset: bool },
+    ResetFrame {
+        /// The chunk's first step.
+        first_step: u64,
+        /// Whether the chunk carried a reset frame.
+        has_reset: bool,
+    },
+    /// A step other than the chunk's last is terminated or truncated.
     #[error(
         "step {step} ends the episode but more steps follow in the same chunk; start a new episode with a new chunk"
     )]
-    StepsAfterEnd { step: u64 },
+    StepsAfterEnd {
+        /// Episode step index of the step that ends the episode.
+        step: u64,
+    },
+    /// A reward is NaN or infinite.
     #[error("reward of step {step} is {value}; rewards must be finite")]
-    BadReward { step: u64, value: f32 },
+    BadReward {
+        /// Episode step index of the step.
+        step: u64,
+        /// The reward sent.
+        value: f32,
+    },
+    /// An initial priority is NaN, infinite or negative.
     #[error("initial priority of step {step} is {value}; priorities must be finite and >= 0")]
-    BadPriority { step: u64, value: f32 },
+    BadPriority {
+        /// Episode step index of the step.
+        step: u64,
+        /// The priority sent.
+        value: f32,
+    },
+    /// A step's frame does not decompress to H x W bytes.
     #[error("frame of step {step}: {source}")]
-    Frame { step: u64, source: FrameError },
+    Frame {
+        /// Episode step index of the step.
+        step: u64,
+        /// What is wrong with the frame.
+        source: FrameError,
+    },
+    /// The reset frame does not decompress to H x W bytes.
     #[error("reset frame: {0}")]
     ResetFrameData(FrameError),
+    /// `first_step` plus the number of steps overflows `u64`; carries `first_step`.
     #[error("first_step {0} plus the chunk's steps overflows u64")]
     StepOverflow(u64),
+    /// A raw frame passed to [`Chunk::set_reset_frame`] or [`Chunk::push_step`] is not
+    /// `h * w` bytes.
     #[error(
         "frame has {got} bytes but the chunk is {h}x{w}; pass one uint8 frame of height x width"
     )]
-    RawFrameSize { got: usize, h: u32, w: u32 },
+    RawFrameSize {
+        /// Bytes passed.
+        got: usize,
+        /// The chunk's frame height, in pixels.
+        h: u32,
+        /// The chunk's frame width, in pixels.
+        w: u32,
+    },
+    /// Some steps of a chunk have an initial priority and others do not.
     #[error("either every step of a chunk has an initial priority or none has")]
     MixedPriorities,
 }
@@ -67,39 +127,57 @@ pub enum ChunkError {
 /// What the server accepts; the decoder enforces it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ChunkLimits {
+    /// Frame height, in pixels.
     pub height: u32,
+    /// Frame width, in pixels.
     pub width: u32,
+    /// Most steps one chunk may carry.
     pub max_steps: usize,
 }
 
 /// One step as an actor records it.
 #[derive(Debug, Clone, Copy)]
 pub struct Step<'a> {
+    /// Action taken, as an index into the env's action set.
     pub action: u32,
+    /// Reward received for the step.
     pub reward: f32,
     /// The raw uint8 H x W frame observed after the step.
     pub next_frame: &'a [u8],
+    /// Whether the episode reached a terminal state at the step (no bootstrapping past it).
     pub terminated: bool,
+    /// Whether the episode was cut off at the step without reaching a terminal state.
     pub truncated: bool,
     /// Initial priority of the transition starting at this step (Ape-X style), if any.
     pub priority: Option<f32>,
 }
 
+/// A chunk as stored and sent: compressed frames plus per-step columns, one entry per step.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Chunk {
+    /// Id of the env stream the steps come from.
     pub stream_id: u64,
+    /// Episode of the stream the steps belong to.
     pub episode_id: u64,
+    /// Episode step index of the chunk's first step (0 = the episode's first chunk).
     pub first_step: u64,
+    /// Frame height, in pixels.
     pub height: u32,
+    /// Frame width, in pixels.
     pub width: u32,
     /// lz4 block of the reset frame; `Some` exactly when `first_step == 0`.
     pub reset_frame: Option<Bytes>,
     /// lz4 block of the frame after each step.
     pub frames: Vec<Bytes>,
+    /// Action of each step.
     pub actions: Vec<u32>,
+    /// Reward of each step.
     pub rewards: Vec<f32>,
+    /// Whether each step terminated the episode; only the last may be `true`.
     pub terminated: Vec<bool>,
+    /// Whether each step truncated the episode; only the last may be `true`.
     pub truncated: Vec<bool>,
+    /// Version of the policy weights that chose the actions.
     pub policy_version: u64,
     /// Initial priorities, one per step, or `None` (the server then uses its max priority).
     pub priorities: Option<Vec<f32>>,
@@ -126,10 +204,12 @@ impl Chunk {
         }
     }
 
+    /// Number of steps.
     pub fn len(&self) -> usize {
         self.actions.len()
     }
 
+    /// Whether the chunk has no steps.
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
@@ -237,6 +317,7 @@ impl Chunk {
         h.finalize()
     }
 
+    /// Converts into the protobuf message, unchecked (`None` fields become empty).
     pub fn into_proto(self) -> v1::ReplayChunk {
         v1::ReplayChunk {
             stream_id: self.stream_id,

@@ -23,21 +23,30 @@ use crate::table::{InsertAck, UpdateOutcome};
 
 const MAX_DECODED_BYTES: usize = 256 << 20;
 
+/// Why a replay client call failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
+    /// The server address does not parse; carries it.
     #[error("invalid replay server address {0:?}; use host:port or http(s)://host:port")]
     Address(String),
+    /// The connection to the server could not be made.
     #[error("cannot connect to the replay server at {addr}: {source}")]
     Connect {
+        /// Address dialled.
         addr: String,
+        /// The transport error.
         source: tonic::transport::Error,
     },
+    /// The server answered with an error status.
     #[error("replay server answered {:?}: {}", .0.code(), .0.message())]
     Status(#[from] tonic::Status),
+    /// A sampled batch from the server failed to decode.
     #[error("replay server sent a bad batch: {0}")]
     Batch(#[from] BatchError),
+    /// The server ended the stream without an error status, or the stream was already closed.
     #[error("the replay server closed the stream")]
     Closed,
+    /// A batch-decoding task failed (panicked); carries why.
     #[error("batch decoding failed: {0}")]
     Worker(String),
 }
@@ -54,6 +63,8 @@ impl ClientError {
 
 type Inner = Grpc<InterceptedService<Channel, ClientHeaders>>;
 
+/// A connection to the replay server, cheap to clone; for actors (inserts) and the learner
+/// (samples, priority updates).
 #[derive(Debug, Clone)]
 pub struct ReplayClient {
     inner: Inner,
@@ -164,6 +175,7 @@ impl ReplayClient {
         Ok(SampleStream { rx, task, recycler })
     }
 
+    /// Sets the priorities of sampled items, one per key; keys no longer stored are skipped.
     pub async fn update_priorities(
         &self,
         keys: &[u64],
@@ -185,6 +197,7 @@ impl ReplayClient {
         })
     }
 
+    /// The server's table counters and settings.
     pub async fn info(&self) -> Result<v1::InfoResponse, ClientError> {
         Ok(self
             .inner
@@ -218,6 +231,8 @@ pub struct InsertStream {
 }
 
 impl InsertStream {
+    /// Sends a chunk, first waiting for acks while `max_in_flight` chunks are unacknowledged;
+    /// fails with the server's status if it ended the call.
     pub async fn send(&mut self, chunk: Chunk) -> Result<(), ClientError> {
         while self.in_flight >= self.max_in_flight {
             self.recv_ack().await?;

@@ -9,6 +9,7 @@ use warpzone_common::batch::ObsShape;
 use crate::rate_limiter::{RateLimiterConfig, RateLimiterError};
 use crate::selector::SelectorKind;
 
+/// The replay server's settings; [`ReplayConfig::validate`] checks them.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
@@ -35,6 +36,7 @@ pub struct ReplayConfig {
     pub gamma: f64,
     /// Stack depth and frame size of observations; chunks with other frame sizes are refused.
     pub obs: ObsShape,
+    /// Where and how often the table is checkpointed.
     pub checkpoint: CheckpointConfig,
     /// Where to serve Prometheus `/metrics`; none serves no metrics.
     pub metrics_addr: Option<SocketAddr>,
@@ -46,6 +48,7 @@ pub struct ReplayConfig {
     pub seed: u64,
 }
 
+/// Replay checkpoint settings (`checkpoint` in the replay config).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CheckpointConfig {
@@ -93,37 +96,59 @@ impl Default for ReplayConfig {
     }
 }
 
+/// Why a [`ReplayConfig`] is invalid.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ConfigError {
+    /// `capacity` is 0.
     #[error("capacity must be at least 1")]
     Capacity,
+    /// `byte_budget` is 0.
     #[error("byte_budget must be at least 1")]
     ByteBudget,
+    /// `alpha` is negative or not finite.
     #[error("alpha must be a finite number >= 0, got {0}")]
     Alpha(f64),
+    /// `priority_epsilon` is not a finite number above 0.
     #[error("priority_epsilon must be a finite number > 0 (1e-3 is usual), got {0}")]
     PriorityEpsilon(f64),
+    /// `gamma` is outside [0, 1].
     #[error("gamma must be in [0, 1], got {0}")]
     Gamma(f64),
+    /// `n_step` is outside 1..=64.
     #[error("n_step must be in 1..=64, got {0}")]
     NStep(u32),
+    /// `obs` has a stack outside 1..=16 or a height or width outside 1..=1024.
     #[error("obs must have stack in 1..=16 and height, width in 1..=1024, got {0:?}")]
     Obs(ObsShape),
+    /// `rate_limiter.min_size` exceeds `capacity`, so sampling could never start.
     #[error(
         "rate_limiter.min_size {min_size} exceeds capacity {capacity}, so sampling could never start; lower min_size"
     )]
-    MinSize { min_size: u64, capacity: usize },
+    MinSize {
+        /// The configured `rate_limiter.min_size`, in items.
+        min_size: u64,
+        /// The configured `capacity`, in items.
+        capacity: usize,
+    },
+    /// The rate limiter's settings are invalid.
     #[error(transparent)]
     RateLimiter(#[from] RateLimiterError),
+    /// `checkpoint.period_s` is set without `checkpoint.dir`.
     #[error("checkpoint.period_s is set but checkpoint.dir is not; set a folder for checkpoints")]
     PeriodWithoutDir,
+    /// `max_message_bytes` is below 1 MiB.
     #[error("max_message_bytes {got} is below 1 MiB; one chunk of frames needs more")]
-    MessageSize { got: usize },
+    MessageSize {
+        /// The configured `max_message_bytes`.
+        got: usize,
+    },
+    /// `max_chunk_steps` is outside 1..=65536.
     #[error("max_chunk_steps must be in 1..=65536, got {0}")]
     ChunkSteps(usize),
 }
 
 impl ReplayConfig {
+    /// Checks every field's range and the rules between fields.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.capacity == 0 {
             return Err(ConfigError::Capacity);

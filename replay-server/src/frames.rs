@@ -10,16 +10,29 @@ use crate::ids::IdMap;
 /// and `Bytes` header), so the byte budget tracks real memory rather than payload alone.
 pub const FRAME_OVERHEAD_BYTES: usize = 64;
 
+/// Why a compressed frame is unusable.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum FrameError {
+    /// The bytes are not an lz4 block that decompresses within `expected` bytes.
     #[error(
         "frame is not a valid lz4 block of {expected} bytes: {reason}; compress each uint8 HxW frame with lz4 block compression"
     )]
-    Corrupt { expected: usize, reason: String },
+    Corrupt {
+        /// Frame size, height x width bytes.
+        expected: usize,
+        /// lz4's error.
+        reason: String,
+    },
+    /// The block decompresses, but not to height x width bytes.
     #[error(
         "frame decompresses to {got} bytes but height x width is {expected}; send frames of the configured size"
     )]
-    WrongSize { expected: usize, got: usize },
+    WrongSize {
+        /// Frame size, height x width bytes.
+        expected: usize,
+        /// Bytes the block decompresses to.
+        got: usize,
+    },
 }
 
 /// Compresses one raw frame as an lz4 block without a size prefix (the size is H x W), with
@@ -347,6 +360,7 @@ struct Slot {
     refs: u32,
 }
 
+/// Reference-counted compressed frames keyed by u64 ids, shared by items and open streams.
 #[derive(Debug, Default)]
 pub struct FrameStore {
     slots: IdMap<Slot>,
@@ -373,6 +387,7 @@ impl FrameStore {
         self.next_id = self.next_id.max(id + 1);
     }
 
+    /// Adds one reference to frame `id` (no-op for an unknown id).
     pub fn retain(&mut self, id: u64) {
         if let Some(s) = self.slots.get_mut(&id) {
             s.refs += 1;
@@ -405,18 +420,22 @@ impl FrameStore {
         self.bytes -= freed;
     }
 
+    /// The compressed frame `id`, if stored.
     pub fn get(&self, id: u64) -> Option<&Bytes> {
         self.slots.get(&id).map(|s| &s.data)
     }
 
+    /// Whether frame `id` is stored.
     pub fn contains(&self, id: u64) -> bool {
         self.slots.contains_key(&id)
     }
 
+    /// Number of frames stored.
     pub fn len(&self) -> usize {
         self.slots.len()
     }
 
+    /// Whether no frame is stored.
     pub fn is_empty(&self) -> bool {
         self.slots.is_empty()
     }
@@ -426,6 +445,7 @@ impl FrameStore {
         self.bytes
     }
 
+    /// The id the next pushed frame gets; every id issued so far is below it.
     pub fn next_id(&self) -> u64 {
         self.next_id
     }

@@ -32,13 +32,17 @@ impl Hasher for IdHasher {
     }
 }
 
+/// A `HashMap` keyed by server-issued ids, hashed with [`IdHasher`].
 pub type IdMap<V> = HashMap<u64, V, BuildHasherDefault<IdHasher>>;
+/// A `HashSet` of server-issued ids, hashed with [`IdHasher`].
 pub type IdSet = HashSet<u64, BuildHasherDefault<IdHasher>>;
 
+/// An empty [`IdMap`] with room for `n` entries.
 pub fn map_with_capacity<V>(n: usize) -> IdMap<V> {
     IdMap::with_capacity_and_hasher(n, BuildHasherDefault::default())
 }
 
+/// An empty [`IdSet`] with room for `n` entries.
 pub fn set_with_capacity(n: usize) -> IdSet {
     IdSet::with_capacity_and_hasher(n, BuildHasherDefault::default())
 }

@@ -6,6 +6,8 @@
 //! use; [`bench`](mod@bench) measures both ends. n-step returns are built on the server (see
 //! [`table`]).
 
+#![warn(missing_docs)]
+
 pub mod batch;
 pub mod bench;
 pub mod checkpoint;

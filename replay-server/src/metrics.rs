@@ -8,7 +8,9 @@ use crate::table::TableInfo;
 /// Rates over the last second, kept by the server's metrics ticker.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Rates {
+    /// Items inserted per second.
     pub inserts_per_s: f64,
+    /// Items sampled per second.
     pub samples_per_s: f64,
 }
 

@@ -7,6 +7,7 @@
 //! is Reverb's `MinSize` limiter. Waiting (with timeouts and cancellation) is the table's job;
 //! this module only decides and counts.
 
+/// Settings of the rate limiter (`rate_limiter` in the replay config).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RateLimiterConfig {
@@ -29,18 +30,27 @@ impl Default for RateLimiterConfig {
     }
 }
 
+/// Why a [`RateLimiterConfig`] is invalid.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum RateLimiterError {
+    /// `samples_per_insert` is not finite or not above 0; carries it.
     #[error("rate_limiter.samples_per_insert must be a finite number > 0, got {0}")]
     BadRatio(f64),
+    /// `error_buffer` is below `max(1, samples_per_insert)`, which can deadlock the limiter.
     #[error(
         "rate_limiter.error_buffer {buffer} is below max(1, samples_per_insert) = {needed}; \
          raise it or the limiter deadlocks"
     )]
-    BufferTooSmall { buffer: f64, needed: f64 },
+    BufferTooSmall {
+        /// The configured error buffer, in samples.
+        buffer: f64,
+        /// The smallest valid buffer, `max(1, samples_per_insert)`.
+        needed: f64,
+    },
 }
 
 impl RateLimiterConfig {
+    /// Checks the ratio is finite and > 0 and the error buffer at least `max(1, ratio)`.
     pub fn validate(&self) -> Result<(), RateLimiterError> {
         if let Some(spi) = self.samples_per_insert {
             if !spi.is_finite() || spi <= 0.0 {
@@ -58,6 +68,8 @@ impl RateLimiterConfig {
     }
 }
 
+/// The limiter: its settings plus counts of inserts, deletes and samples since the table
+/// started (or since the counts restored from a checkpoint).
 #[derive(Debug, Clone)]
 pub struct RateLimiter {
     config: RateLimiterConfig,
@@ -69,12 +81,16 @@ pub struct RateLimiter {
 /// The limiter's counters, persisted in checkpoints.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RateLimiterCounts {
+    /// Items inserted.
     pub inserts: u64,
+    /// Items removed (evicted or sampled out).
     pub deletes: u64,
+    /// Items sampled, counting each item of a batch.
     pub samples: u64,
 }
 
 impl RateLimiter {
+    /// A limiter with all counts at 0.
     pub fn new(config: RateLimiterConfig) -> Self {
         RateLimiter {
             config,
@@ -84,10 +100,12 @@ impl RateLimiter {
         }
     }
 
+    /// The limiter's settings.
     pub fn config(&self) -> &RateLimiterConfig {
         &self.config
     }
 
+    /// The current counts, for checkpoints.
     pub fn counts(&self) -> RateLimiterCounts {
         RateLimiterCounts {
             inserts: self.inserts,
@@ -96,12 +114,14 @@ impl RateLimiter {
         }
     }
 
+    /// Sets the counts to those of a restored checkpoint.
     pub fn restore(&mut self, c: RateLimiterCounts) {
         self.inserts = c.inserts;
         self.deletes = c.deletes;
         self.samples = c.samples;
     }
 
+    /// Items held: inserts minus deletes.
     pub fn size(&self) -> u64 {
         self.inserts.saturating_sub(self.deletes)
     }
@@ -121,6 +141,7 @@ impl RateLimiter {
         })
     }
 
+    /// Whether `n` more inserts may go ahead now (always, until the table reaches `min_size`).
     pub fn can_insert(&self, n: u64) -> bool {
         // Until the table could be sampled at all, inserts never wait (as in Reverb).
         if self.size() + n <= self.config.min_size {
@@ -135,6 +156,7 @@ impl RateLimiter {
         }
     }
 
+    /// Whether `n` more samples may go ahead now (never below `min_size` items, nor below 1).
     pub fn can_sample(&self, n: u64) -> bool {
         if self.size() < self.config.min_size.max(1) {
             return false;
@@ -145,14 +167,17 @@ impl RateLimiter {
         }
     }
 
+    /// Counts one insert.
     pub fn on_insert(&mut self) {
         self.inserts += 1;
     }
 
+    /// Counts one removed item.
     pub fn on_delete(&mut self) {
         self.deletes += 1;
     }
 
+    /// Counts one sampled item.
     pub fn on_sample(&mut self) {
         self.samples += 1;
     }

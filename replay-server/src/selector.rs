@@ -8,15 +8,21 @@ use crate::ids::IdMap;
 use crate::sumtree::SumTree;
 use warpzone_common::rng::Rng;
 
+/// How a table picks the items it samples (config value: `"prioritized"`, `"uniform"`,
+/// `"fifo"`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SelectorKind {
+    /// In proportion to `(priority + epsilon)^alpha` (prioritised experience replay).
     Prioritized,
+    /// Every item equally likely, priorities ignored.
     Uniform,
+    /// Always the oldest item (lowest key), priorities ignored.
     Fifo,
 }
 
 impl SelectorKind {
+    /// The lowercase name the config and metrics use.
     pub fn name(self) -> &'static str {
         match self {
             SelectorKind::Prioritized => "prioritized",
@@ -26,14 +32,19 @@ impl SelectorKind {
     }
 }
 
+/// Why a selector operation failed.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SelectorError {
+    /// A key is inserted that the selector already holds.
     #[error("key {0} is already in the selector; keys must be unique")]
     DuplicateKey(u64),
+    /// A key is updated or removed that the selector does not hold.
     #[error("key {0} is not in the selector; it was never inserted or has been removed")]
     UnknownKey(u64),
+    /// A priority is negative or not finite.
     #[error("priority {0} is not a finite non-negative number; send priorities >= 0")]
     BadPriority(f64),
+    /// A sample is asked of an empty selector, or of a prioritised one whose weights are all 0.
     #[error("nothing to sample: the selector is empty or every priority is zero")]
     Empty,
 }
@@ -41,18 +52,26 @@ pub enum SelectorError {
 /// One pick: the key and the probability it had of being picked.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pick {
+    /// The picked item's key.
     pub key: u64,
+    /// Probability the pick had, in (0, 1]; 1 for FIFO.
     pub probability: f64,
 }
 
+/// A selector of any [`SelectorKind`]; the table holds one.
 #[derive(Debug)]
 pub enum Selector {
+    /// See [`SelectorKind::Prioritized`].
     Prioritized(Prioritized),
+    /// See [`SelectorKind::Uniform`].
     Uniform(Uniform),
+    /// See [`SelectorKind::Fifo`].
     Fifo(Fifo),
 }
 
 impl Selector {
+    /// An empty selector of `kind`; `alpha` is used only by the prioritised one, `capacity`
+    /// sizes its sum-tree up front (it grows past that if needed).
     pub fn new(kind: SelectorKind, alpha: f64, capacity: usize) -> Self {
         match kind {
             SelectorKind::Prioritized => Selector::Prioritized(Prioritized::new(alpha, capacity)),
@@ -70,6 +89,7 @@ impl Selector {
         self
     }
 
+    /// Number of items held.
     pub fn len(&self) -> usize {
         match self {
             Selector::Prioritized(s) => s.len(),
@@ -78,10 +98,12 @@ impl Selector {
         }
     }
 
+    /// Whether no item is held.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    /// Adds `key` with `priority` (>= 0, finite); fails on a key already held.
     pub fn insert(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
         check_priority(priority)?;
         match self {
@@ -97,6 +119,7 @@ impl Selector {
         }
     }
 
+    /// Sets `key`'s priority (>= 0, finite); a no-op apart from the checks for uniform and FIFO.
     pub fn update(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
         check_priority(priority)?;
         match self {
@@ -118,6 +141,7 @@ impl Selector {
         }
     }
 
+    /// Removes `key`; fails if it is not held.
     pub fn remove(&mut self, key: u64) -> Result<(), SelectorError> {
         match self {
             Selector::Prioritized(s) => s.remove(key),
@@ -132,6 +156,7 @@ impl Selector {
         }
     }
 
+    /// Picks one item; fails with [`SelectorError::Empty`] when nothing can be picked.
     pub fn sample(&self, rng: &mut Rng) -> Result<Pick, SelectorError> {
         match self {
             Selector::Prioritized(s) => s.sample(rng),
@@ -176,6 +201,8 @@ pub struct Prioritized {
 }
 
 impl Prioritized {
+    /// An empty prioritised selector with exponent `alpha`, its tree sized for `capacity` items
+    /// (at most 2^20 up front; it grows on demand).
     pub fn new(alpha: f64, capacity: usize) -> Self {
         Prioritized {
             alpha,
@@ -186,10 +213,12 @@ impl Prioritized {
         }
     }
 
+    /// Number of items held.
     pub fn len(&self) -> usize {
         self.key_at.len()
     }
 
+    /// Whether no item is held.
     pub fn is_empty(&self) -> bool {
         self.key_at.is_empty()
     }
@@ -208,6 +237,7 @@ impl Prioritized {
         }
     }
 
+    /// Adds `key` with `priority`; fails on a key already held.
     pub fn insert(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
         if self.slot_of.contains_key(&key) {
             return Err(SelectorError::DuplicateKey(key));
@@ -225,6 +255,7 @@ impl Prioritized {
         Ok(())
     }
 
+    /// Sets `key`'s priority; fails if it is not held.
     pub fn update(&mut self, key: u64, priority: f64) -> Result<(), SelectorError> {
         let slot = *self
             .slot_of
@@ -236,6 +267,7 @@ impl Prioritized {
             .map_err(|_| SelectorError::BadPriority(priority))
     }
 
+    /// Removes `key`, moving the last slot into its place; fails if it is not held.
     pub fn remove(&mut self, key: u64) -> Result<(), SelectorError> {
         let slot = self
             .slot_of
@@ -259,6 +291,7 @@ impl Prioritized {
         Ok(())
     }
 
+    /// Picks one item in proportion to its weight; fails when the total weight is 0.
     pub fn sample(&self, rng: &mut Rng) -> Result<Pick, SelectorError> {
         let total = self.tree.total();
         let slot = self.tree.find(rng.next_f64()).ok_or(SelectorError::Empty)?;
@@ -276,6 +309,7 @@ impl Prioritized {
     }
 }
 
+/// Uniform selection: keys in a dense array, removal by swap with the last.
 #[derive(Debug, Default)]
 pub struct Uniform {
     keys: Vec<u64>,

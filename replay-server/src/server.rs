@@ -32,18 +32,25 @@ const SNAPSHOT_SLICE: usize = 4096;
 /// Everything that can go wrong serving a request; mapped to a `Status` in one place.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
+    /// An inserted chunk failed decoding or validation.
     #[error(transparent)]
     Chunk(#[from] ChunkError),
+    /// The table refused the request.
     #[error(transparent)]
     Table(#[from] TableError),
+    /// Writing a requested checkpoint failed.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// An insert request carries no chunk.
     #[error("insert request has no chunk; set InsertRequest.chunk")]
     MissingChunk,
+    /// A checkpoint is requested but `checkpoint.dir` is not set.
     #[error("checkpoints are disabled; set checkpoint.dir in the replay config")]
     NoCheckpointDir,
+    /// The server is shutting down; inserts still in flight get this.
     #[error("the server is shutting down")]
     ShuttingDown,
+    /// A blocking task or thread failed (panicked, could not start or died); carries why.
     #[error("a worker task failed: {0}")]
     Worker(String),
 }
@@ -79,21 +86,30 @@ impl From<ServiceError> for Status {
 /// Why the server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
+    /// The replay config is invalid.
     #[error("invalid replay config: {0}")]
     Config(#[from] ConfigError),
+    /// The checkpoint to restore could not be read.
     #[error("cannot restore the replay checkpoint: {0}")]
     Restore(#[from] CheckpointError),
+    /// The table refused the restored snapshot.
     #[error("cannot load the checkpoint into the table: {0}")]
     Load(#[from] TableError),
+    /// The Prometheus metrics address could not be bound.
     #[error("cannot bind the metrics address {addr}: {source}")]
     MetricsBind {
+        /// The address configured in `metrics_addr`.
         addr: std::net::SocketAddr,
+        /// The bind error.
         source: std::io::Error,
     },
+    /// The gRPC server failed to bind or serve.
     #[error("gRPC transport failed: {0}")]
     Transport(#[from] tonic::transport::Error),
+    /// TLS or token setup failed.
     #[error("transport security: {0}")]
     Security(#[from] warpzone_proto::net::NetError),
+    /// A startup task (checkpoint restore) failed or panicked; carries why.
     #[error("a startup task failed: {0}")]
     Worker(String),
 }
@@ -101,9 +117,11 @@ pub enum ServerError {
 /// What a server run did, returned when it stops.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServeSummary {
+    /// Items restored from the checkpoint at start.
     pub restored_items: u64,
     /// Open streams restored from the checkpoint at start.
     pub restored_streams: u64,
+    /// The checkpoint written at shutdown; `None` when checkpoints are disabled or it failed.
     pub final_checkpoint: Option<Written>,
 }
 
@@ -171,6 +189,7 @@ impl Shared {
     }
 }
 
+/// The gRPC replay service: a handle to the shared table, checkpointing and metrics.
 #[derive(Clone)]
 pub struct ReplayService {
     shared: Arc<Shared>,

@@ -4,14 +4,23 @@
 //! Repeated incremental updates accumulate rounding error in the internal nodes, so the tree
 //! rebuilds all sums from the leaves every `rebuild_every` updates (drift control).
 
+/// Why a sum-tree update was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SumTreeError {
+    /// The slot is at or past the tree's capacity.
     #[error("slot {slot} is outside the sum-tree's {capacity} slots; grow the tree first")]
-    SlotOutOfRange { slot: usize, capacity: usize },
+    SlotOutOfRange {
+        /// The slot passed.
+        slot: usize,
+        /// Slots the tree has.
+        capacity: usize,
+    },
+    /// The weight is negative or not finite; carries it.
     #[error("weight {0} is not a finite non-negative number; pass a value >= 0")]
     BadWeight(f64),
 }
 
+/// Weights in dense slots `0..capacity()`, with their running sums.
 #[derive(Debug, Clone)]
 pub struct SumTree {
     /// Number of leaves, a power of two.
@@ -23,6 +32,7 @@ pub struct SumTree {
 }
 
 impl SumTree {
+    /// A tree of all-zero weights with `capacity` rounded up to a power of two slots.
     pub fn new(capacity: usize) -> Self {
         let leaves = capacity.max(1).next_power_of_two();
         SumTree {
@@ -33,14 +43,17 @@ impl SumTree {
         }
     }
 
+    /// Number of slots (a power of two).
     pub fn capacity(&self) -> usize {
         self.leaves
     }
 
+    /// Sum of all weights.
     pub fn total(&self) -> f64 {
         self.nodes[1]
     }
 
+    /// Weight of `slot`; 0 for a slot past the capacity.
     pub fn get(&self, slot: usize) -> f64 {
         self.nodes.get(self.leaves + slot).copied().unwrap_or(0.0)
     }
@@ -57,6 +70,7 @@ impl SumTree {
         *self = next;
     }
 
+    /// Sets the weight of `slot` (finite, >= 0) and updates the sums above it.
     pub fn set(&mut self, slot: usize, weight: f64) -> Result<(), SumTreeError> {
         if slot >= self.leaves {
             return Err(SumTreeError::SlotOutOfRange {

@@ -3,6 +3,8 @@
 //! the `/metrics` HTTP endpoint that serves the rendered text lives with the other network
 //! code in `warpzone-proto`.
 
+#![warn(missing_docs)]
+
 pub mod prometheus;
 pub mod tensorboard;
 

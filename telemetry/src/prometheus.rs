@@ -8,9 +8,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub struct Gauge(AtomicU64);
 
 impl Gauge {
+    /// Sets the gauge to `v`.
     pub fn set(&self, v: f64) {
         self.0.store(v.to_bits(), Ordering::Relaxed);
     }
+    /// The gauge's current value (0 until first set).
     pub fn get(&self) -> f64 {
         f64::from_bits(self.0.load(Ordering::Relaxed))
     }
@@ -21,9 +23,11 @@ impl Gauge {
 pub struct Counter(AtomicU64);
 
 impl Counter {
+    /// Adds `n` to the counter.
     pub fn add(&self, n: u64) {
         self.0.fetch_add(n, Ordering::Relaxed);
     }
+    /// The counter's current value.
     pub fn get(&self) -> u64 {
         self.0.load(Ordering::Relaxed)
     }

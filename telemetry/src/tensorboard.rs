@@ -5,17 +5,25 @@ use std::fs::File;
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
+/// Why writing or reading an event file failed.
 #[derive(Debug, thiserror::Error)]
 pub enum TensorboardError {
+    /// Opening, writing, flushing or reading the file failed.
     #[error("event file i/o failed on {path}: {source}")]
     Io {
+        /// The event file.
         path: PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// A record of the file is malformed (truncated, bad CRC, undecodable event).
     #[error("event file {path} is corrupt at byte {offset}: {problem}")]
     Corrupt {
+        /// The event file.
         path: PathBuf,
+        /// Byte offset in the file where the problem was found.
         offset: usize,
+        /// What is wrong.
         problem: String,
     },
 }
@@ -38,13 +46,16 @@ pub fn masked_crc32c(data: &[u8]) -> u32 {
 /// `tensorflow.Event` (the fields TensorBoard needs for scalars).
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct Event {
+    /// When the event was written, in Unix seconds.
     #[prost(double, tag = "1")]
     pub wall_time: f64,
+    /// Training step the event belongs to.
     #[prost(int64, tag = "2")]
     pub step: i64,
     /// `oneof what`: only one of these is set per event.
     #[prost(string, optional, tag = "3")]
     pub file_version: Option<String>,
+    /// The scalars, for a summary event.
     #[prost(message, optional, tag = "5")]
     pub summary: Option<Summary>,
 }
@@ -52,6 +63,7 @@ pub struct Event {
 /// `tensorflow.Summary`.
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct Summary {
+    /// One entry per scalar.
     #[prost(message, repeated, tag = "1")]
     pub value: Vec<SummaryValue>,
 }
@@ -59,8 +71,10 @@ pub struct Summary {
 /// `tensorflow.Summary.Value` with a scalar.
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct SummaryValue {
+    /// The scalar's name (its TensorBoard tag).
     #[prost(string, tag = "1")]
     pub tag: String,
+    /// The scalar's value.
     #[prost(float, optional, tag = "2")]
     pub simple_value: Option<f32>,
 }
@@ -73,6 +87,7 @@ pub struct EventWriter {
 }
 
 impl EventWriter {
+    /// Creates `dir` if needed and a new event file in it, starting with the file-version event.
     pub fn create(dir: &Path) -> Result<Self, TensorboardError> {
         let err = |path: &Path| {
             let path = path.to_owned();
@@ -102,6 +117,7 @@ impl EventWriter {
         Ok(w)
     }
 
+    /// The event file being written.
     pub fn path(&self) -> &Path {
         &self.path
     }
@@ -143,6 +159,7 @@ impl EventWriter {
         })
     }
 
+    /// Flushes buffered records to the file.
     pub fn flush(&mut self) -> Result<(), TensorboardError> {
         self.out.flush().map_err(|e| self.io(e))
     }

@@ -12,8 +12,11 @@ use super::ModelError;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ConvLayer {
+    /// Output channels (filters).
     pub channels: usize,
+    /// Kernel side, in pixels.
     pub kernel: usize,
+    /// Stride, in pixels.
     pub stride: usize,
 }
 
@@ -23,12 +26,16 @@ pub struct ConvLayer {
 pub enum Torso {
     /// Conv layers on `[stack, height, width]` frames, then flatten.
     Conv {
+        /// Conv layers, input first.
         layers: Vec<ConvLayer>,
+        /// Factor the uint8 input is multiplied by first (1/255 maps it to [0, 1]).
         input_scale: f32,
     },
     /// Fully connected ReLU layers on the flattened observation (the tiles grid).
     Mlp {
+        /// Units of each hidden layer, input first; empty passes the input through.
         hidden: Vec<usize>,
+        /// Factor the uint8 input is multiplied by first.
         input_scale: f32,
     },
 }
@@ -45,8 +52,11 @@ pub struct NoisyConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct C51Config {
+    /// Number of support points.
     pub atoms: usize,
+    /// Lowest support point (return).
     pub v_min: f32,
+    /// Highest support point (return).
     pub v_max: f32,
 }
 
@@ -80,9 +90,13 @@ pub struct HeadConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
+    /// Shape of one stacked uint8 observation.
     pub obs: ObsShape,
+    /// Number of discrete actions (Q outputs).
     pub num_actions: usize,
+    /// Feature extractor.
     pub torso: Torso,
+    /// Output head.
     pub head: HeadConfig,
 }
 
@@ -169,6 +183,9 @@ impl ModelConfig {
         }
     }
 
+    /// Checks the network can be built: a non-empty obs, at least one action, no 0-unit MLP
+    /// layer, conv layers that fit the frame, a positive noisy `sigma0`, and at least 2 C51
+    /// atoms with `v_min < v_max`; [`ModelError::Invalid`] says what is wrong.
     pub fn validate(&self) -> Result<(), ModelError> {
         if self.obs.is_empty() {
             return Err(ModelError::Invalid(

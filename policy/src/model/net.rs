@@ -17,9 +17,13 @@ fn noise_transform(x: &Tensor) -> Tensor {
 /// A factorised Gaussian noisy linear layer.
 #[derive(Debug)]
 pub struct NoisyLinear {
+    /// Mean of the weights, `[out, in]` (PyTorch name `weight_mu`).
     pub weight_mu: Tensor,
+    /// Noise scale of the weights, `[out, in]`.
     pub weight_sigma: Tensor,
+    /// Mean of the bias, `[out]`.
     pub bias_mu: Tensor,
+    /// Noise scale of the bias, `[out]`.
     pub bias_sigma: Tensor,
     // (eps_in, eps_out); interior mutability so a forward pass can stay `&self` while
     // the owner resamples noise once per update (both the obs and next-obs passes of an
@@ -28,6 +32,8 @@ pub struct NoisyLinear {
 }
 
 impl NoisyLinear {
+    /// A layer from `in_dim` to `out_dim` under `p`: means uniform in ±1/sqrt(in_dim), sigmas
+    /// `sigma0 / sqrt(in_dim)`, noise zero until reset.
     pub fn new(p: nn::Path, in_dim: i64, out_dim: i64, sigma0: f64) -> Self {
         let bound = 1.0 / (in_dim as f64).sqrt();
         let sigma = sigma0 / (in_dim as f64).sqrt();
@@ -99,6 +105,8 @@ impl NoisyLinear {
         (w, b)
     }
 
+    /// Applies the layer to `x` (`[batch, in]`): with `noise`, under the current noise (per
+    /// input when it was drawn per input), otherwise with the mean weights only.
     pub fn forward(&self, x: &Tensor, noise: bool) -> Tensor {
         let per_sample = noise && self.eps.borrow().0.dim() == 2;
         if per_sample {
@@ -224,6 +232,7 @@ pub struct QNetwork {
 }
 
 impl QNetwork {
+    /// Builds the network's parameters under `root` after validating `config`.
     pub fn new(root: &nn::Path, config: &ModelConfig) -> Result<Self, ModelError> {
         config.validate()?;
         let features = config.feature_dim()?;
@@ -295,6 +304,7 @@ impl QNetwork {
         })
     }
 
+    /// The shape the network was built from.
     pub fn config(&self) -> &ModelConfig {
         &self.config
     }

@@ -18,7 +18,9 @@ pub const META_VERSION: &str = "warpzone.version";
 /// A float32 tensor copied to host memory: what crosses threads instead of a Tensor.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HostTensor {
+    /// Parameter name, PyTorch style (`torso.conv0.weight`).
     pub name: String,
+    /// Dimensions, outermost first (row-major).
     pub shape: Vec<usize>,
     /// Little-endian float32 bytes.
     pub data: Vec<u8>,

@@ -40,11 +40,15 @@ pub const FILE_NAME: &str = "replay.ckpt";
 /// Summary of a written checkpoint.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Written {
+    /// The checkpoint file.
     pub path: PathBuf,
+    /// Items written.
     pub items: u64,
+    /// Frames written.
     pub frames: u64,
     /// Open streams the checkpoint holds.
     pub streams: u64,
+    /// Size of the file, in bytes.
     pub bytes: u64,
 }
 

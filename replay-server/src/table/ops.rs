@@ -22,6 +22,8 @@ use crate::ids::IdMap;
 use crate::rate_limiter::RateLimiter;
 use crate::selector::{Selector, SelectorKind};
 
+/// The replay table: items, their frames, the selector and the rate limiter behind one
+/// lock, with condition variables for inserts and samples that wait on the limiter.
 #[derive(Debug)]
 pub struct Table {
     pub(super) settings: Settings,
@@ -40,6 +42,7 @@ enum Waiter {
 }
 
 impl Table {
+    /// An empty table with `config`'s settings (the config is assumed validated).
     pub fn new(config: &ReplayConfig) -> Self {
         let settings = Settings {
             capacity: config.capacity,
@@ -83,14 +86,17 @@ impl Table {
         (batch_size * per).saturating_add(batch_size * per / 8)
     }
 
+    /// Shape of the stacked observations the table stores.
     pub fn shape(&self) -> ObsShape {
         self.settings.shape
     }
 
+    /// How samples pick items.
     pub fn selector_kind(&self) -> SelectorKind {
         self.settings.selector
     }
 
+    /// n of the n-step returns (at least 1) and their discount.
     pub fn n_step_gamma(&self) -> (usize, f64) {
         (self.settings.n_step, self.settings.gamma)
     }
@@ -109,6 +115,7 @@ impl Table {
         self.sample_cv.notify_all();
     }
 
+    /// Whether [`Table::close`] was called.
     pub fn is_closed(&self) -> bool {
         self.closed.load(Ordering::SeqCst)
     }
@@ -456,6 +463,7 @@ impl Table {
         Ok(out)
     }
 
+    /// The table's counters and gauges right now.
     pub fn info(&self) -> TableInfo {
         let g = self.lock();
         let size = g.items.len() as u64;
@@ -489,6 +497,7 @@ impl Table {
         }
     }
 
+    /// Counts one checkpoint written (for [`TableInfo::checkpoints_total`]).
     pub fn note_checkpoint(&self) {
         self.lock().stats.checkpoints_total += 1;
     }

@@ -22,12 +22,17 @@ const SNAPSHOT_HOLD: Duration = Duration::from_millis(2);
 /// A table's contents, collected for a checkpoint or read back from one.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Snapshot {
+    /// Shape of a stacked observation; `None` for a snapshot of a table that never stored one.
     pub shape: Option<ObsShape>,
+    /// The key the table issues next.
     pub next_key: u64,
+    /// The rate limiter's counters.
     pub counts: RateLimiterCounts,
+    /// Largest priority seen, the default for items inserted without one.
     pub max_priority: f64,
     /// Every frame an item or an open stream's window refers to.
     pub frames: Vec<(u64, Bytes)>,
+    /// Every stored item.
     pub items: Vec<SnapshotItem>,
     /// Open episodes, by stream id.
     pub streams: Vec<SnapshotStream>,
@@ -38,7 +43,9 @@ pub struct Snapshot {
 /// An open episode of one stream, as a snapshot holds it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SnapshotStream {
+    /// The stream's id.
     pub stream_id: u64,
+    /// The open episode's id.
     pub episode_id: u64,
     /// The step the stream's next chunk must start at.
     pub next_step: u64,
@@ -55,7 +62,9 @@ pub struct SnapshotStream {
 /// The last chunks one stream stored, oldest first.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SnapshotRecent {
+    /// The stream's id.
     pub stream_id: u64,
+    /// The stream's last chunks (at most `RECENT_CHUNKS`), oldest first.
     pub chunks: Vec<ChunkRecord>,
 }
 
@@ -120,21 +129,34 @@ impl SnapshotStream {
     }
 }
 
+/// One stored item (an n-step transition), as a snapshot holds it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SnapshotItem {
+    /// The item's key.
     pub key: u64,
+    /// Frame ids of positions `t + 1 - stack ..= t + m`: obs is the first `stack`, next obs the
+    /// last `stack`.
     pub frames: Vec<u64>,
+    /// Action index taken at step `t`.
     pub action: u32,
+    /// n-step discounted return.
     pub ret: f32,
+    /// gamma^m for bootstrapping from next obs; 0 when the episode terminated.
     pub discount: f32,
+    /// Policy version the action was taken with.
     pub policy_version: u64,
+    /// Current priority (before the selector's exponent).
     pub priority: f64,
+    /// How often the item has been sampled.
     pub times_sampled: u32,
 }
 
+/// What restoring a snapshot put back into the table.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RestoreReport {
+    /// Items restored (after eviction down to capacity and byte budget).
     pub items: u64,
+    /// Frames the snapshot carried.
     pub frames: u64,
     /// Items dropped because they referenced frames the snapshot lacks or did not fit.
     pub skipped: u64,

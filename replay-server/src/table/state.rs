@@ -52,8 +52,11 @@ pub(super) struct Stream {
 /// A chunk a stream had stored, kept to recognise an exact resend of it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ChunkRecord {
+    /// The chunk's episode id.
     pub episode_id: u64,
+    /// The chunk's first step.
     pub first_step: u64,
+    /// Steps the chunk carried.
     pub steps: u64,
     /// [`Chunk::fingerprint`](crate::chunk::Chunk::fingerprint) of the chunk.
     pub fingerprint: u32,
@@ -62,11 +65,17 @@ pub struct ChunkRecord {
 /// A step an open stream holds back for its n-step return (in the table and in snapshots).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SnapshotPending {
+    /// The step's index in its episode.
     pub t: u64,
+    /// Action index taken at the step.
     pub action: u32,
+    /// Reward received for the step.
     pub reward: f32,
+    /// Whether and how the episode ended at the step.
     pub end: StepEnd,
+    /// Policy version the action was taken with.
     pub policy_version: u64,
+    /// The actor's initial priority for the transition starting at the step, if any.
     pub priority: Option<f32>,
 }
 
