@@ -29,25 +29,37 @@ use crate::stats::{ActorStats, ActorSummary, EpisodeRecord};
 use crate::transitions::{EnvTrack, PendingStep, ReadyStep, StreamChunker};
 use warpzone_common::rng::Rng;
 
+/// Why an actor run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
+    /// The config is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The replay server or the learner could not be used (unreachable, or storing or
+    /// serving something this actor cannot work with).
     #[error(transparent)]
     Net(#[from] NetError),
+    /// An env (or its action set) could not be built or stepped.
     #[error("environment: {0}")]
     Env(#[from] warpzone_env::EnvError),
+    /// The policy network could not be built from the weights or run.
     #[error("policy: {0}")]
     Model(#[from] ModelError),
+    /// A step could not be packed into a replay chunk.
     #[error("building a chunk failed: {0}")]
     Chunk(#[from] ChunkError),
+    /// The `episodes_log` file could not be opened or written.
     #[error("cannot write the episode log {path}: {source}")]
     EpisodeLog {
+        /// The file.
         path: std::path::PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// The OS refused to start the acting thread.
     #[error("cannot start the acting thread: {0}")]
     Spawn(std::io::Error),
+    /// The acting thread or the network sender task panicked.
     #[error("the acting thread panicked: see the log above")]
     Panicked,
 }
@@ -464,6 +476,26 @@ impl ActingState {
         }
     }
 
+    /// Moves env `i`'s completed n-step transitions (with priorities when `priorities`)
+    /// into its chunker; full chunks land in `out`.
+    fn emit_ready(&mut self, a: &Acting, i: usize, priorities: bool) -> Result<(), ChunkError> {
+        self.ready.clear();
+        self.tracks[i].pop_ready(
+            priorities,
+            self.cfg.n_step as usize,
+            self.cfg.gamma,
+            &mut self.ready,
+        );
+        push_ready(
+            &mut self.chunkers[i],
+            &a.health,
+            &a.stats,
+            i,
+            &self.ready,
+            &mut self.out,
+        )
+    }
+
     /// One batched forward pass, then each env's action (epsilon-greedy, or greedy under
     /// noise); the same Q-values bootstrap the n-step priorities of steps waiting on them.
     fn choose_actions(&mut self, a: &Acting) -> Result<(), ActorError> {
@@ -485,21 +517,7 @@ impl ActingState {
             };
             if self.cfg.priorities && self.tracks[i].needs_bootstrap() {
                 self.tracks[i].set_bootstrap(max_row(row).1);
-                self.ready.clear();
-                self.tracks[i].pop_ready(
-                    true,
-                    self.cfg.n_step as usize,
-                    self.cfg.gamma,
-                    &mut self.ready,
-                );
-                push_ready(
-                    &mut self.chunkers[i],
-                    &a.health,
-                    &a.stats,
-                    i,
-                    &self.ready,
-                    &mut self.out,
-                )?;
+                self.emit_ready(a, i, true)?;
             }
             let eps = if self.noisy && !warm {
                 0.0
@@ -564,21 +582,7 @@ impl ActingState {
         step: &warpzone_env::VecStep,
     ) -> Result<(), ActorError> {
         for i in 0..self.cfg.num_envs {
-            self.ready.clear();
-            self.tracks[i].pop_ready(
-                self.cfg.priorities,
-                self.cfg.n_step as usize,
-                self.cfg.gamma,
-                &mut self.ready,
-            );
-            push_ready(
-                &mut self.chunkers[i],
-                &a.health,
-                &a.stats,
-                i,
-                &self.ready,
-                &mut self.out,
-            )?;
+            self.emit_ready(a, i, self.cfg.priorities)?;
             if let Some(ep) = step.episodes[i] {
                 self.chunkers[i].start_episode(self.venv.latest_frame(i));
                 self.finish_episode(a, i, ep)?;

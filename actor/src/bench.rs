@@ -20,10 +20,13 @@ use warpzone_policy::weights::{WeightService, WeightStore, WeightsSnapshot};
 use crate::config::{ActorConfig, WeightSync};
 use crate::stats::ActorStats;
 
+/// Why the bench failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
+    /// Building the env, model, runtime or in-process services failed.
     #[error("bench setup failed: {0}")]
     Setup(String),
+    /// The actor under test failed.
     #[error("actor failed during the bench: {0}")]
     Actor(#[from] crate::actor::ActorError),
 }
@@ -38,16 +41,21 @@ pub enum BenchModel {
     TilesMlp,
 }
 
+/// What `warpzone bench actor` measures and for how long.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BenchOptions {
     /// Models to measure, in order; the report's headline is the first.
     pub models: Vec<BenchModel>,
+    /// Vectorised envs of the actor under test.
     pub num_envs: usize,
+    /// Threads stepping the envs.
     pub env_threads: usize,
+    /// libtorch intra-op threads for inference.
     pub torch_threads: i32,
     /// Measured seconds per model (after `warmup_s`).
     pub seconds: f64,
+    /// Seconds of unmeasured warm-up per model, after the first agent step.
     pub warmup_s: f64,
 }
 
@@ -64,25 +72,37 @@ impl Default for BenchOptions {
     }
 }
 
+/// One model's measurement.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BenchResult {
+    /// The network acted with.
     pub model: BenchModel,
+    /// Vectorised envs of the actor.
     pub num_envs: usize,
+    /// Agent steps in the measured window, all envs together.
     pub agent_steps: u64,
+    /// Length of the measured window, in seconds.
     pub seconds: f64,
     /// All cores together.
     pub agent_steps_per_s_total: f64,
+    /// Agent steps per second per core.
     pub agent_steps_per_s: f64,
+    /// NES frames per second, all cores together (`agent_steps_per_s_total * frame_skip`).
     pub frames_per_s: f64,
+    /// Steps the replay server acknowledged over the whole run (warm-up included).
     pub steps_acked: u64,
+    /// Replay items created over the whole run (warm-up included).
     pub items_acked: u64,
 }
 
+/// What `warpzone bench actor` reports.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BenchReport {
     /// Agent steps/s per core of the first model (the Nature CNN by default).
     pub agent_steps_per_s: f64,
+    /// Cores used: the process's CPU affinity (`available_parallelism`).
     pub cores: usize,
+    /// One result per model, in `BenchOptions::models` order.
     pub results: Vec<BenchResult>,
 }
 
@@ -264,7 +284,7 @@ impl BenchServices {
             },
         ));
         let store = WeightStore::new();
-        store.publish(initial_weights(&mc).map_err(|e| setup(&e))?);
+        store.publish(initial_weights(mc).map_err(|e| setup(&e))?);
         let svc = WeightService {
             store,
             stats: warpzone_policy::weights::StatsTracker::new(Arc::new(())),

@@ -10,13 +10,18 @@ use warpzone_env::config::ObsKind;
 use warpzone_policy::Exploration;
 use warpzone_policy::model::ModelConfig;
 
+/// Why an actor config was refused.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ConfigError {
+    /// A field has an invalid value, or the TOML does not parse (`field` is then `config`).
     #[error("invalid actor config: {field} {problem}")]
     Invalid {
+        /// The offending field, dotted (`weight_sync.every`).
         field: &'static str,
+        /// What is wrong with it.
         problem: String,
     },
+    /// The env config is invalid (its error, as text).
     #[error("invalid actor config: env: {0}")]
     Env(String),
 }
@@ -34,9 +39,15 @@ fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
 pub enum WeightSync {
     /// Poll every `every` agent steps of this actor (all envs together). Ape-X pulls every
     /// 400 frames, i.e. 100 agent steps at frame skip 4.
-    Steps { every: u64 },
+    Steps {
+        /// Agent steps between polls (at least 1).
+        every: u64,
+    },
     /// Poll every `every` seconds.
-    Seconds { every: f64 },
+    Seconds {
+        /// Seconds between polls (positive).
+        every: f64,
+    },
     /// Subscribe to the learner's watch stream: every published version is pushed.
     Watch,
 }
@@ -51,7 +62,9 @@ impl Default for WeightSync {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Backoff {
+    /// First retry delay, in ms (at least 1).
     pub initial_ms: u64,
+    /// Longest delay, in ms (a value below `initial_ms` counts as `initial_ms`).
     pub max_ms: u64,
     /// Give up after this many consecutive failed attempts (`None`: retry until shut down).
     pub max_attempts: Option<u32>,

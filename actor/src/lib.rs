@@ -6,10 +6,12 @@
 //!   reported back.
 //! - [`eval`]: greedy evaluation against a learner, a checkpoint or the random baseline,
 //!   with a JSON / Markdown / PNG / GIF report and a continuous mode.
-//! - [`bench`]: agent steps/s per core of the whole actor, streaming included.
+//! - [`bench`](mod@bench): agent steps/s per core of the whole actor, streaming included.
 //!
 //! Layout: [`config`], [`transitions`] (n-step priorities, chunking; sans I/O), [`net`]
 //! (tokio tasks), [`actor`] (the acting thread and `run_actor`), [`stats`].
+
+#![warn(missing_docs)]
 
 pub mod actor;
 pub mod bench;

@@ -16,35 +16,56 @@ use warpzone_replay::client::{ClientError, InsertStream, ReplayClient};
 use crate::config::{ActorConfig, Backoff, WeightSync};
 use crate::stats::{ActorStats, EpisodeRecord};
 
+/// Why the actor's network side gave up.
 #[derive(Debug, thiserror::Error)]
 pub enum NetError {
+    /// The replay server stores another obs shape or n-step / gamma than this actor produces.
     #[error("replay server at {addr} stores {server}, but this actor produces {actor}; {fix}")]
     ReplayMismatch {
+        /// The replay server's address.
         addr: String,
+        /// What the server stores (obs shape, or n-step and gamma).
         server: String,
+        /// What this actor produces, in the same terms.
         actor: String,
+        /// How to make them agree.
         fix: &'static str,
     },
+    /// The replay server could not be reached within `Backoff::max_attempts` attempts.
     #[error("gave up on the replay server at {addr} after {attempts} attempts: {last}")]
     ReplayUnavailable {
+        /// The replay server's address.
         addr: String,
+        /// Consecutive attempts made.
         attempts: u32,
+        /// The last attempt's error.
         last: String,
     },
+    /// The learner could not be reached (or published no weights) within
+    /// `Backoff::max_attempts` attempts.
     #[error("gave up on the learner at {addr} after {attempts} attempts: {last}")]
     LearnerUnavailable {
+        /// The learner's address.
         addr: String,
+        /// Consecutive attempts made.
         attempts: u32,
+        /// The last attempt's error.
         last: String,
     },
+    /// Weights are for another model than the configured model config, or the env's obs shape
+    /// and action count, call for.
     #[error(
         "the learner at {addr} serves weights for model {got}, but this actor needs {expected}; start the actor with the learner's env and model config"
     )]
     ModelMismatch {
+        /// Where the weights came from: the learner's address, or a checkpoint path (eval).
         addr: String,
+        /// The model config (JSON) or obs shape and action count the actor needs.
         expected: String,
+        /// The weights' model, in the same terms.
         got: String,
     },
+    /// Shutdown was requested before the first connection to the learner was made.
     #[error("shut down before the connection was made")]
     Shutdown,
 }
@@ -65,10 +86,15 @@ async fn backoff_sleep(backoff: &Backoff, attempt: u32, stop: &mut watch::Receiv
 /// What the actor expects the replay server to store.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReplayExpect {
+    /// Frames per stacked observation.
     pub stack: u32,
+    /// Frame height, in pixels.
     pub height: u32,
+    /// Frame width, in pixels.
     pub width: u32,
+    /// Steps of the n-step return.
     pub n_step: u32,
+    /// Discount factor per agent step.
     pub gamma: f64,
 }
 
@@ -76,11 +102,14 @@ pub struct ReplayExpect {
 /// to restart the stream's segment (the server's view of the stream is unknown).
 #[derive(Debug)]
 pub struct StreamHealth {
+    /// One flag per env, indexed by env: set, the stream's segment must restart.
     pub restart: Vec<AtomicBool>,
+    /// Stream id of env 0; env `i` streams as `stream_base + i`.
     pub stream_base: u64,
 }
 
 impl StreamHealth {
+    /// Flags for `envs` envs, none set; `stream_base` is env 0's stream id.
     pub fn new(envs: usize, stream_base: u64) -> Self {
         Self {
             restart: (0..envs).map(|_| AtomicBool::new(false)).collect(),

@@ -4,8 +4,10 @@
 
 use std::io::Write;
 
+/// Why a chart could not be drawn.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
+    /// PNG encoding or writing failed.
     #[error("png: {0}")]
     Png(#[from] png::EncodingError),
 }
@@ -234,6 +236,7 @@ pub fn series_colour(i: usize) -> [u8; 3] {
 /// One series of a [`band_chart`]: a line through `y` over a shaded band from `lo` to `hi`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct BandSeries {
+    /// Legend name (characters the 3x5 font lacks are drawn blank).
     pub label: String,
     /// (x, y, lo, hi); points with a non-finite value are skipped.
     pub points: Vec<(f64, f64, f64, f64)>,

@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub struct ActorStats {
     /// Agent steps taken, all envs together.
     pub agent_steps: AtomicU64,
+    /// Episodes finished, all envs together.
     pub episodes: AtomicU64,
     /// Chunks handed to the replay server's insert stream, each counted once (sending one
     /// again after a reconnection counts in `resent_chunks`). Every one of them is either
@@ -53,12 +54,14 @@ pub struct ActorStats {
     pub weight_updates: AtomicU64,
     /// Weights refused (another model config) or failing to load.
     pub weights_refused: AtomicU64,
+    /// Episodes the learner acknowledged in a report.
     pub episodes_reported: AtomicU64,
     /// Episode reports dropped (stats queue full or the learner unreachable too long).
     pub episodes_unreported: AtomicU64,
 }
 
 impl ActorStats {
+    /// Reads a counter (relaxed).
     pub fn get(c: &AtomicU64) -> u64 {
         c.load(Ordering::Relaxed)
     }
@@ -71,33 +74,55 @@ impl ActorStats {
 /// What a finished actor run did.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ActorSummary {
+    /// The actor's id (`ActorConfig::actor_id`).
     pub actor_id: String,
+    /// Agent steps taken, all envs together.
     pub agent_steps: u64,
+    /// Episodes finished.
     pub episodes: u64,
+    /// Wall-clock run time, in seconds.
     pub seconds: f64,
+    /// `agent_steps / seconds` (0 when `seconds` is 0).
     pub agent_steps_per_s: f64,
+    /// See [`ActorStats::chunks_sent`].
     pub chunks_sent: u64,
+    /// See [`ActorStats::chunks_acked`].
     pub chunks_acked: u64,
+    /// See [`ActorStats::steps_acked`].
     pub steps_acked: u64,
+    /// See [`ActorStats::items_acked`].
     pub items_acked: u64,
+    /// See [`ActorStats::dropped_steps`].
     pub dropped_steps: u64,
+    /// See [`ActorStats::unconfirmed_steps`].
     pub unconfirmed_steps: u64,
+    /// See [`ActorStats::abandoned_steps`].
     pub abandoned_steps: u64,
+    /// See [`ActorStats::resent_chunks`] (0 in summaries written before it existed).
     #[serde(default)]
     pub resent_chunks: u64,
+    /// See [`ActorStats::duplicate_acks`] (0 in summaries written before it existed).
     #[serde(default)]
     pub duplicate_acks: u64,
+    /// See [`ActorStats::segment_resets`] (0 in summaries written before it existed).
     #[serde(default)]
     pub segment_resets: u64,
+    /// See [`ActorStats::reconnects`].
     pub reconnects: u64,
+    /// Version of the weights acted with at the end.
     pub weights_version: u64,
+    /// See [`ActorStats::weight_updates`].
     pub weight_updates: u64,
+    /// See [`ActorStats::weights_refused`].
     pub weights_refused: u64,
+    /// See [`ActorStats::episodes_reported`].
     pub episodes_reported: u64,
+    /// See [`ActorStats::episodes_unreported`].
     pub episodes_unreported: u64,
 }
 
 impl ActorSummary {
+    /// Snapshots `s` after a run of `seconds` seconds.
     pub fn from_stats(actor_id: String, s: &ActorStats, seconds: f64) -> Self {
         let g = ActorStats::get;
         let steps = g(&s.agent_steps);
@@ -134,20 +159,33 @@ impl ActorSummary {
 /// One finished episode as the actor records it (a line of `episodes_log`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRecord {
+    /// The actor's id.
     pub actor_id: String,
+    /// Index of the env within the actor's vectorised envs.
     pub env: usize,
+    /// Wall-clock time the episode ended, in ms since the Unix epoch.
     pub unix_ms: i64,
     /// Agent steps of the actor when the episode ended.
     pub actor_step: u64,
+    /// Sum of the agent's (configured) rewards; `return` in JSON.
     #[serde(rename = "return")]
     pub ret: f64,
+    /// Length in agent steps.
     pub length: u64,
+    /// Furthest `x_pos` reached, in level pixels.
     pub max_x: u32,
+    /// The flag (or axe) was reached on the last step.
     pub flag: bool,
+    /// World at the end of the episode, 1-based.
     pub world: u8,
+    /// Stage at the end of the episode, 1-based.
     pub stage: u8,
+    /// NES frames emulated, hidden frames included.
     pub frames: u64,
+    /// Weights version the actor acted with when the episode started.
     pub policy_version: u64,
+    /// The episode ended in a terminal state (death, flag, game over).
     pub terminated: bool,
+    /// The episode was cut off (time limit, stuck).
     pub truncated: bool,
 }

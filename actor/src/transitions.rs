@@ -16,8 +16,11 @@ use warpzone_replay::chunk::{Chunk, ChunkError, Step};
 /// One agent step waiting for its n-step priority.
 #[derive(Debug, Clone)]
 pub struct PendingStep {
+    /// Index of the action taken in the env's action set.
     pub action: u32,
+    /// The step's reward.
     pub reward: f32,
+    /// How the step left its episode.
     pub end: StepEnd,
     /// The frame observed after the step (on the final step, the real last frame).
     pub frame: Vec<u8>,
@@ -25,17 +28,24 @@ pub struct PendingStep {
     pub q_taken: f32,
     /// max_a Q(s_{t+1}, a), once the next observation has been through the network.
     pub v_next: Option<f32>,
+    /// Weights version of the policy that acted.
     pub version: u64,
 }
 
 /// A step ready for a chunk.
 #[derive(Debug, Clone)]
 pub struct ReadyStep {
+    /// Index of the action taken in the env's action set.
     pub action: u32,
+    /// The step's reward.
     pub reward: f32,
+    /// How the step left its episode.
     pub end: StepEnd,
+    /// The frame observed after the step.
     pub frame: Vec<u8>,
+    /// Ape-X initial priority (`None`: priorities off, the server uses its max).
     pub priority: Option<f32>,
+    /// Weights version of the policy that acted.
     pub version: u64,
 }
 
@@ -46,10 +56,12 @@ pub struct EnvTrack {
 }
 
 impl EnvTrack {
+    /// Steps held.
     pub fn len(&self) -> usize {
         self.pending.len()
     }
 
+    /// No steps are held.
     pub fn is_empty(&self) -> bool {
         self.pending.is_empty()
     }
@@ -71,6 +83,7 @@ impl EnvTrack {
         }
     }
 
+    /// Appends the env's newest step (its `v_next` may follow via [`EnvTrack::set_bootstrap`]).
     pub fn push(&mut self, step: PendingStep) {
         self.pending.push_back(step);
     }
@@ -119,6 +132,7 @@ impl EnvTrack {
 /// Builds the chunks of one env stream.
 #[derive(Debug)]
 pub struct StreamChunker {
+    /// Stream id of the env (see [`crate::stream_id`]).
     pub stream_id: u64,
     /// Episode id sent to the server: one per segment (an env episode, or what is left of
     /// it after a reconnection).
@@ -133,6 +147,8 @@ pub struct StreamChunker {
 }
 
 impl StreamChunker {
+    /// A chunker for `stream_id` whose first segment id is `first_segment`; frames are
+    /// `height` x `width` bytes, chunks at most `chunk_len` steps (at least 1).
     pub fn new(
         stream_id: u64,
         first_segment: u64,
@@ -152,6 +168,7 @@ impl StreamChunker {
         }
     }
 
+    /// Id of the current segment (the episode id sent to the server).
     pub fn segment(&self) -> u64 {
         self.segment
     }

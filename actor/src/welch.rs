@@ -4,11 +4,15 @@
 /// Result of comparing sample a against sample b.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WelchResult {
+    /// Welch's t statistic of `mean(a) - mean(b)`: ±inf with no spread and different means,
+    /// NaN where `p_value` is.
     pub t: f64,
+    /// Welch–Satterthwaite degrees of freedom; NaN where `p_value` is.
     pub df: f64,
     /// Two-sided p-value; NaN when undefined (fewer than two samples on a side, or both
     /// variances zero with equal means).
     pub p_value: f64,
+    /// `mean(a) - mean(b)`.
     pub mean_diff: f64,
 }
 
@@ -26,6 +30,7 @@ pub fn mean_std(x: &[f64]) -> (f64, f64) {
     (m, v.sqrt())
 }
 
+/// Welch's unequal-variances t-test of `a` against `b` (two-sided).
 pub fn welch(a: &[f64], b: &[f64]) -> WelchResult {
     let (ma, sa) = mean_std(a);
     let (mb, sb) = mean_std(b);

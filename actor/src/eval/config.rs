@@ -23,9 +23,17 @@ fn invalid(field: &'static str, problem: impl Into<String>) -> EvalError {
 pub enum PolicySource {
     /// A running learner's weight service (`http://host:port`); `version` waits for that
     /// version (the learner serves only its latest).
-    Learner { addr: String, version: Option<u64> },
+    Learner {
+        /// The weight service's address.
+        addr: String,
+        /// Weights version to evaluate (`None`: the latest).
+        version: Option<u64>,
+    },
     /// Exported weights or a learner checkpoint (`ckpt-*.safetensors`, `best.safetensors`).
-    Checkpoint { path: PathBuf },
+    Checkpoint {
+        /// The weights or checkpoint file.
+        path: PathBuf,
+    },
     /// Uniformly random actions: the baseline.
     Random,
 }
@@ -38,8 +46,10 @@ pub enum Baseline {
     Random,
     /// A previous report's per-episode returns.
     Report {
+        /// The earlier `report.json`.
         path: PathBuf,
     },
+    /// No baseline: no t-test.
     None,
 }
 
@@ -47,6 +57,7 @@ pub enum Baseline {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Continuous {
+    /// Evaluate every Nth new version (1: each; at least 1).
     pub every_nth: u64,
     /// TensorBoard event files of the evaluation scalars (`eval/*`, step = weights version).
     pub tensorboard_dir: Option<PathBuf>,
@@ -74,9 +85,11 @@ pub struct CurveSources {
     pub tensorboard_dir: Option<PathBuf>,
 }
 
+/// The evaluator's config: policy, episodes, stages, baseline and outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
+    /// Where the evaluated policy comes from.
     pub policy: PolicySource,
     /// Episodes M.
     pub episodes: usize,
@@ -87,8 +100,11 @@ pub struct EvalConfig {
     pub epsilon: f64,
     /// Envs played side by side, acted for with one batched forward pass.
     pub num_envs: usize,
+    /// Torch intra-op CPU threads for the forward pass (at least 1).
     pub torch_threads: i32,
+    /// The env; its stage (or stages) are played when `stages` is empty.
     pub env: EnvConfig,
+    /// What the returns are compared with (Welch's t-test).
     pub baseline: Baseline,
     /// Report folder; `None` writes no files.
     pub out_dir: Option<PathBuf>,
@@ -96,13 +112,17 @@ pub struct EvalConfig {
     pub record: bool,
     /// Most frames per GIF (longer episodes are subsampled).
     pub gif_max_frames: usize,
+    /// Training curves to plot into the report.
     pub curves: CurveSources,
     /// Send the episodes to the learner as evaluation episodes (best-checkpoint selection).
     pub report_to_learner: bool,
+    /// Continuous mode (needs the learner as policy); `None` evaluates once.
     pub continuous: Option<Continuous>,
     /// Expected model; other weights are refused.
     pub model: Option<ModelConfig>,
+    /// Retry backoff for the learner connection.
     pub backoff: Backoff,
+    /// Seed of the exploration and random-agent action RNG (env seeds come from `env.seed`).
     pub seed: u64,
 }
 
@@ -139,6 +159,7 @@ pub fn parse_stages(s: &str) -> Result<Vec<Stage>, EvalError> {
 }
 
 impl EvalConfig {
+    /// Checks the config (episodes, epsilon, thread and env counts, continuous mode, env).
     pub fn validate(&self) -> Result<(), EvalError> {
         if self.episodes == 0 {
             return Err(invalid("episodes", "is 0, must be at least 1"));

@@ -15,9 +15,13 @@ use super::report::{BaselineSummary, EvalReport, write_file};
 /// Best evaluation so far (continuous mode), written as `best.json` next to `best.safetensors`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BestRecord {
+    /// Weights version evaluated.
     pub version: u64,
+    /// Its mean episode return.
     pub reward_mean: f64,
+    /// Its win rate (episodes reaching the flag), in [0, 1].
     pub win_rate: f64,
+    /// Its report folder (`<out_dir>/vNNNNNN`).
     pub report_dir: String,
 }
 

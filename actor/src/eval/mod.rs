@@ -11,10 +11,10 @@
 //! fresh env (the game is deterministic from a stage's start), so no screens are kept while
 //! evaluating.
 //!
-//! Layout: [`config`] (what to evaluate and how), [`play`] (episodes with a fixed policy),
-//! [`report`] (summaries, baseline and the files written), [`curves`] (training curves
-//! read from the other components' files), `job` (one evaluation of fixed weights),
-//! `learner` (weights from and episodes to a running learner), `continuous` (one
+//! Layout: [`config`] (what to evaluate and how), [`play`](mod@play) (episodes with a
+//! fixed policy), [`report`] (summaries, baseline and the files written), `curves`
+//! (training curves read from the other components' files), `job` (one evaluation of fixed
+//! weights), `learner` (weights from and episodes to a running learner), `continuous` (one
 //! evaluation per new version, keeping the best).
 
 mod continuous;
@@ -45,48 +45,86 @@ pub use report::{BaselineSummary, EvalReport, MeanStd};
 use job::{Job, check, run_blocking};
 use learner::{learner_weights, report_eval_episodes};
 
+/// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    /// A config field has an invalid value (see [`EvalConfig::validate`]).
     #[error("invalid eval config: {field} {problem}")]
     Invalid {
+        /// The offending field.
         field: &'static str,
+        /// What is wrong with it.
         problem: String,
     },
+    /// An env could not be built or stepped.
     #[error("environment: {0}")]
     Env(#[from] warpzone_env::EnvError),
+    /// The learner could not be reached, or its weights do not fit the config.
     #[error(transparent)]
     Net(#[from] NetError),
+    /// Fetching or watching the learner's weights failed.
     #[error("weights: {0}")]
     Weights(#[from] WeightsError),
+    /// The policy network could not be built or run.
     #[error("policy: {0}")]
     Model(#[from] ModelError),
+    /// A checkpoint or baseline report could not be read.
     #[error("cannot read {path}: {source}")]
     Read {
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// A report file or folder (or the TensorBoard dir) could not be written.
     #[error("cannot write {path}: {source}")]
     Write {
+        /// The file or folder.
         path: PathBuf,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// A checkpoint file holds neither exported weights nor a learner checkpoint.
     #[error("{path} is neither exported weights nor a learner checkpoint: {problem}")]
-    BadCheckpoint { path: PathBuf, problem: String },
+    BadCheckpoint {
+        /// The file.
+        path: PathBuf,
+        /// Why it does not load.
+        problem: String,
+    },
+    /// A baseline report file is not a JSON eval report.
     #[error("baseline report {path} does not parse: {problem}")]
-    BadBaseline { path: PathBuf, problem: String },
+    BadBaseline {
+        /// The file.
+        path: PathBuf,
+        /// Why it does not parse.
+        problem: String,
+    },
+    /// The learner is already past the requested weights version (it serves only its latest).
     #[error(
         "the learner is at version {latest}, which is past the requested version {wanted}; the learner serves only its latest weights, evaluate a checkpoint file for older ones"
     )]
-    VersionGone { wanted: u64, latest: u64 },
+    VersionGone {
+        /// The requested version.
+        wanted: u64,
+        /// The learner's latest version.
+        latest: u64,
+    },
+    /// A PNG, GIF or report JSON could not be encoded.
     #[error("media: {0}")]
     Media(String),
+    /// The blocking evaluation thread panicked.
     #[error("the evaluation thread panicked")]
     Panicked,
+    /// `shutdown` resolved before the evaluation finished (in continuous mode, before
+    /// `max_evaluations` were done).
     #[error("shut down before the evaluation finished")]
     Shutdown,
 }
 
-/// returns the last report.
+/// Runs the evaluation `config` describes: one of fixed weights, or in continuous mode one
+/// per new learner version until `max_evaluations`, returning the last report. `shutdown`
+/// stops it with [`EvalError::Shutdown`].
 pub async fn run_eval(
     config: EvalConfig,
     rom: Rom,

@@ -20,17 +20,25 @@ use super::config::EvalConfig;
 pub struct EpisodeResult {
     /// `W-S`, or `full-game`.
     pub stage: String,
+    /// Sum of the agent's (configured) rewards; `return` in JSON.
     #[serde(rename = "return")]
     pub ret: f64,
+    /// Length in agent steps.
     pub steps: u64,
+    /// x position at the end, in level pixels.
     pub final_x: u32,
+    /// Furthest x position reached, in level pixels.
     pub max_x: u32,
+    /// The flag (or axe) was reached.
     pub flag: bool,
+    /// NES frames emulated, hidden frames included.
     pub frames: u64,
     /// Final x position per NES frame.
     pub speed: f64,
+    /// Actions taken, by index in the env's action set (not serialized; replayed for GIFs).
     #[serde(skip)]
     pub actions: Vec<u8>,
+    /// The stage played (`None`: the full game; not serialized).
     #[serde(skip)]
     pub stage_value: Option<Stage>,
 }

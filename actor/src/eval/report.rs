@@ -18,7 +18,9 @@ use crate::welch::{WelchResult, mean_std};
 /// Mean and standard deviation of one statistic.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MeanStd {
+    /// Mean (NaN with no samples).
     pub mean: f64,
+    /// Sample standard deviation (n - 1; 0 with one sample, NaN with none).
     pub std: f64,
 }
 
@@ -29,33 +31,53 @@ impl MeanStd {
     }
 }
 
+/// The baseline a policy's returns are compared with: the random agent, or an earlier report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BaselineSummary {
+    /// What it is: `random agent`, or `report <path>`.
     pub source: String,
+    /// Episodes played.
     pub episodes: usize,
+    /// Episode returns' mean and standard deviation.
     pub reward: MeanStd,
+    /// Each episode's return.
     pub returns: Vec<f64>,
 }
 
 /// What `warpzone eval` reports (the seeds' statistics plus a significance test).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
+    /// What was evaluated: `random`, `checkpoint <path>` or `learner <addr>`.
     pub policy: String,
+    /// Weights version evaluated (`None`: the random agent).
     pub version: Option<u64>,
+    /// The model config, as JSON (`None`: the random agent).
     pub model: Option<String>,
+    /// Episodes played.
     pub episodes: usize,
+    /// Stages played, `W-S` or `full-game`, in the order episodes cycle through them.
     pub stages: Vec<String>,
+    /// Probability of a uniformly random action at each step.
     pub epsilon: f64,
+    /// Episode returns.
     pub reward: MeanStd,
+    /// Agent steps, all episodes together.
     pub total_steps: u64,
+    /// x position at the end of the episode, in level pixels.
     pub final_x: MeanStd,
+    /// Furthest x position reached per episode, in level pixels.
     pub max_x: MeanStd,
+    /// Episodes that reached the flag (or axe).
     pub flags: usize,
+    /// `flags / episodes`, in [0, 1].
     pub win_rate: f64,
     /// Mean final x position per NES frame.
     pub speed: MeanStd,
+    /// Times each action was chosen, by index in the env's action set.
     pub action_histogram: Vec<u64>,
+    /// Each episode, in the order they were started.
     pub per_episode: Vec<EpisodeResult>,
+    /// The baseline compared with (`None`: none).
     pub baseline: Option<BaselineSummary>,
     /// Welch's t-test of this policy's returns against the baseline's.
     pub welch: Option<WelchResult>,
@@ -63,6 +85,7 @@ pub struct EvalReport {
     pub files: Vec<String>,
     /// Where the training curves came from.
     pub curves_source: Vec<String>,
+    /// When the report was made, in ms since the Unix epoch.
     pub created_unix_ms: i64,
 }
 
