@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 # The 6502's opcode dispatch is a table by nature (one arm per opcode), so it is not counted.
-TABLE_FNS = {("emulator/src/cpu.rs", "step")}
+TABLE_FNS = {("emu/src/cpu.rs", "step")}
 
 
 def crates():
