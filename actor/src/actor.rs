@@ -106,7 +106,6 @@ pub async fn run_actor_with(
     let model = snap.model_config.clone();
     tracing::info!(parent: &span, version = snap.version, model = %model.to_json(), "first weights received");
 
-    let expect = replay_expect(&config);
     let health = Arc::new(StreamHealth::new(
         config.num_envs,
         stream_id(config.stream_base(), 0),
@@ -114,14 +113,13 @@ pub async fn run_actor_with(
     let (chunk_tx, chunk_rx) = mpsc::channel::<Chunk>(config.queue_chunks);
     let (ep_tx, ep_rx) = mpsc::channel::<EpisodeRecord>(1024);
     let (pull_tx, pull_rx) = mpsc::channel::<()>(1);
-    let first_version = snap.version;
     let (w_tx, w_rx) = watch::channel::<Option<Arc<WeightsSnapshot>>>(None);
     let (hard_tx, hard_rx) = watch::channel(false);
 
     let sender = tokio::spawn(
         net::replay_sender(
             config.clone(),
-            expect,
+            replay_expect(&config),
             chunk_rx,
             health.clone(),
             stats.clone(),
@@ -134,7 +132,7 @@ pub async fn run_actor_with(
             config.clone(),
             client.clone(),
             model.clone(),
-            first_version,
+            snap.version,
             w_tx,
             pull_rx,
             stats.clone(),
