@@ -12,23 +12,35 @@ use crate::config::{ConfigError, LearnerConfig, resolve_device};
 use crate::memory::SyntheticSource;
 use crate::trainer::{HostBatch, TrainError, Trainer};
 
+/// Why the benchmark could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
+    /// The preset is unknown or invalid, or the device is unavailable.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// Building the trainer or an update failed.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// The synthetic batch failed validation against the preset's model.
     #[error("synthetic batch refused: {0}")]
     Batch(#[from] crate::trainer::BatchError),
+    /// The PyTorch peer did not start, failed, or printed no `updates_per_s` JSON line.
     #[error("could not run the pytorch peer {script}: {problem}; pass --no-peer to skip it")]
-    Peer { script: PathBuf, problem: String },
+    Peer {
+        /// The peer script that was run.
+        script: PathBuf,
+        /// What went wrong (with the peer's stderr when it exited with failure).
+        problem: String,
+    },
 }
 
+/// What `warpzone bench learner` measures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BenchOptions {
     /// `cpu`, `cuda`, `cuda:N` or `auto`.
     pub device: String,
+    /// Transitions per update (0 counts as 1).
     pub batch: usize,
     /// Timed seconds (after warm-up), unless `updates` is set.
     pub seconds: f64,
@@ -69,13 +81,21 @@ impl Default for BenchOptions {
 /// Result; serialises with `updates_per_s` first.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BenchReport {
+    /// Timed updates per second.
     pub updates_per_s: f64,
+    /// Transitions trained on per second (`updates_per_s` times the batch size).
     pub samples_per_s: f64,
+    /// Timed updates run (warm-up excluded).
     pub updates: u64,
+    /// Wall-clock seconds the timed updates took.
     pub seconds: f64,
+    /// Device it ran on, libtorch's name lower-cased (`cpu`, `cuda(0)`).
     pub device: String,
+    /// Transitions per update.
     pub batch: usize,
+    /// libtorch intra-op threads used.
     pub threads: i32,
+    /// Learner preset benchmarked.
     pub preset: String,
     /// The PyTorch peer's updates/s measured in the same run, if it ran.
     pub peer_updates_per_s: Option<f64>,
@@ -89,6 +109,7 @@ pub fn default_peer_python() -> Option<PathBuf> {
     p.exists().then_some(p)
 }
 
+/// `scripts/bench/learner_peer.py` in the workspace this crate was built from.
 pub fn default_peer_script() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/bench/learner_peer.py")
 }

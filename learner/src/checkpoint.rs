@@ -15,21 +15,40 @@ use crate::config::LearnerConfig;
 use crate::trainer::{TrainError, Trainer};
 use warpzone_policy::model::{HostTensor, ModelError, encode_safetensors};
 
+/// Why writing, listing, reading or restoring a checkpoint failed.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
+    /// Reading, writing, renaming or listing a file or directory failed.
     #[error("checkpoint i/o failed on {path}: {source}")]
     Io {
+        /// The file or directory involved.
         path: PathBuf,
+        /// The underlying error.
         source: std::io::Error,
     },
+    /// The bytes are not a safetensors file with parseable checkpoint metadata, or the
+    /// metadata does not serialise.
     #[error("{path} is not a warpzone checkpoint: {problem}")]
-    Format { path: PathBuf, problem: String },
+    Format {
+        /// The checkpoint file (empty when encoding).
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The checkpoint's model config differs from the trainer's.
     #[error(
         "checkpoint {path} was written for a different model: {problem}; resume with the config it was written with or start a fresh run directory"
     )]
-    Mismatch { path: PathBuf, problem: String },
+    Mismatch {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// Both model configs, as JSON.
+        problem: String,
+    },
+    /// Encoding the tensors or the weights file failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// Capturing the trainer's state, or loading it back, failed.
     #[error(transparent)]
     Train(#[from] TrainError),
 }
@@ -54,24 +73,33 @@ pub const RNG_SCHEME: &str =
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CheckpointMeta {
+    /// Gradient updates done when the checkpoint was captured.
     pub updates: u64,
+    /// Optimizer steps taken (Adam's bias-correction count).
     pub adam_steps: u64,
     /// Last published weights version.
     pub weights_version: u64,
     /// Transitions sampled so far.
     pub samples: u64,
+    /// The run seed (`config.seed`).
     pub seed: u64,
+    /// How the learner's randomness is derived ([`RNG_SCHEME`] when written).
     pub rng: String,
     /// Mean evaluation return when this checkpoint was written, if known.
     pub eval_return: Option<f64>,
+    /// When the state was captured, in milliseconds since the Unix epoch.
     pub created_unix_ms: i64,
+    /// The full learner config of the run.
     pub config: LearnerConfig,
 }
 
 /// Tensors plus metadata: what the training thread hands the checkpoint writer.
 #[derive(Debug, Clone)]
 pub struct CheckpointData {
+    /// Online (`online.`), target (`target.`) and Adam moment (`adam.m.`, `adam.v.`)
+    /// tensors, on the host.
     pub tensors: Vec<HostTensor>,
+    /// Counters and config stored in the file's metadata.
     pub meta: CheckpointMeta,
 }
 
@@ -100,6 +128,7 @@ impl CheckpointData {
         })
     }
 
+    /// Serialises to safetensors bytes, the metadata as JSON under [`META_CHECKPOINT`].
     pub fn encode(&self) -> Result<Vec<u8>, CheckpointError> {
         let mut m = HashMap::new();
         let json = serde_json::to_string(&self.meta).map_err(|e| CheckpointError::Format {
@@ -182,6 +211,8 @@ pub struct CheckpointDir {
 }
 
 impl CheckpointDir {
+    /// The directory `dir`, keeping the newest `keep_last` periodic checkpoints (at
+    /// least 1); touches no files.
     pub fn new(dir: impl Into<PathBuf>, keep_last: usize) -> Self {
         Self {
             dir: dir.into(),
@@ -189,6 +220,7 @@ impl CheckpointDir {
         }
     }
 
+    /// The directory.
     pub fn path(&self) -> &Path {
         &self.dir
     }
@@ -221,10 +253,12 @@ impl CheckpointDir {
         Ok(out)
     }
 
+    /// The periodic checkpoint with the most updates, if any.
     pub fn latest(&self) -> Result<Option<PathBuf>, CheckpointError> {
         Ok(self.list()?.pop().map(|(_, p)| p))
     }
 
+    /// Where `best.safetensors` lives (whether or not it exists).
     pub fn best_path(&self) -> PathBuf {
         self.dir.join("best.safetensors")
     }

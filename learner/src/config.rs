@@ -12,17 +12,33 @@ use warpzone_common::batch::ObsShape;
 use warpzone_policy::Exploration;
 use warpzone_policy::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 
+/// Why a learner config could not be built, parsed or used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// [`LearnerConfig::preset`] got a name not in [`PRESETS`].
     #[error("unknown learner preset {name:?}: use one of {known}")]
-    UnknownPreset { name: String, known: String },
+    UnknownPreset {
+        /// The name asked for.
+        name: String,
+        /// The known presets, comma-separated.
+        known: String,
+    },
+    /// A field is out of range, or the TOML does not parse (field `config`).
     #[error("invalid learner config: {field} {problem}")]
     Invalid {
+        /// Dotted path of the offending field, e.g. `algo.gamma`.
         field: &'static str,
+        /// What is wrong and what is allowed.
         problem: String,
     },
+    /// The device spec does not parse, or names a CUDA device this machine lacks.
     #[error("invalid device {spec:?}: {problem}")]
-    Device { spec: String, problem: String },
+    Device {
+        /// The spec as given.
+        spec: String,
+        /// What is wrong and how to fix it.
+        problem: String,
+    },
 }
 
 fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
@@ -88,11 +104,13 @@ pub enum LossKind {
     Mse,
 }
 
+/// Targets and losses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlgoConfig {
     /// Double Q-learning: the online net picks the next action, the target net scores it.
     pub double: bool,
+    /// Loss on the TD error (non-distributional heads only).
     pub loss: LossKind,
     /// Discount; the replay server applies it when it builds n-step returns.
     pub gamma: f32,
@@ -120,12 +138,15 @@ impl Default for AlgoConfig {
     }
 }
 
+/// Adam, gradient clipping and the learning-rate schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OptimizerConfig {
     /// Adam learning rate.
     pub lr: f64,
+    /// Adam decay rate of the first-moment (gradient mean) estimate, in [0, 1).
     pub beta1: f64,
+    /// Adam decay rate of the second-moment (squared gradient) estimate, in [0, 1).
     pub beta2: f64,
     /// Adam epsilon (Rainbow uses 1.5e-4, PyTorch's default is 1e-8).
     pub eps: f64,
@@ -172,9 +193,15 @@ impl OptimizerConfig {
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TargetSync {
     /// Copy the online weights every `every` updates.
-    Hard { every: u64 },
+    Hard {
+        /// Updates between copies (at least 1).
+        every: u64,
+    },
     /// target = (1 - tau) target + tau online after every update.
-    Polyak { tau: f64 },
+    Polyak {
+        /// Weight of the online network in each blend, in (0, 1].
+        tau: f64,
+    },
 }
 
 impl Default for TargetSync {
@@ -183,9 +210,11 @@ impl Default for TargetSync {
     }
 }
 
+/// Batch size, prefetching and the replay settings the learner asks for.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
+    /// Transitions per sampled batch, i.e. per update.
     pub batch_size: usize,
     /// Batches the sampler threads keep ready ahead of the training thread.
     pub prefetch: usize,
@@ -197,6 +226,7 @@ pub struct ReplayConfig {
     pub prioritized: bool,
     /// Importance-sampling exponent beta at the start, annealed to `beta_end`.
     pub beta_start: f64,
+    /// Importance-sampling exponent beta after `beta_anneal_updates` updates, in [0, 1].
     pub beta_end: f64,
     /// Updates over which beta anneals linearly.
     pub beta_anneal_updates: u64,
@@ -227,6 +257,7 @@ impl ReplayConfig {
     }
 }
 
+/// Periodic checkpoints and resume.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CheckpointConfig {
@@ -257,6 +288,7 @@ impl Default for CheckpointConfig {
     }
 }
 
+/// Progress logging: TensorBoard event files and how often scalars are read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MetricsConfig {
@@ -571,8 +603,11 @@ fn toml_like(text: &str) -> Result<LearnerConfig, ConfigError> {
 /// Where the learner runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeviceSpec {
+    /// CUDA device 0 when libtorch sees one, otherwise the CPU.
     Auto,
+    /// The CPU.
     Cpu,
+    /// The CUDA device with this index.
     Cuda(usize),
 }
 

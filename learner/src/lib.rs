@@ -4,10 +4,13 @@
 //! Layout: [`targets`] (the learning math as plain tensor functions), [`optim`] (Adam
 //! with checkpointable state), [`trainer`] (one update), [`pipeline`] (sampler threads,
 //! training thread, publisher), [`checkpoint`], [`metrics`] (the learner's Prometheus
-//! metrics), [`bench`]. Networks, weights files and the weight service it hosts come from
-//! `warpzone-policy`, shared with actors; TensorBoard files from `warpzone-telemetry`.
+//! metrics), [`bench`](mod@bench). Networks, weights files and the weight service it hosts
+//! come from `warpzone-policy`, shared with actors; TensorBoard files from
+//! `warpzone-telemetry`.
 //!
 //! It also owns the libtorch facts `warpzone doctor` reports.
+
+#![warn(missing_docs)]
 
 pub mod bench;
 pub mod checkpoint;
@@ -35,9 +38,13 @@ pub const LIBTORCH_VERSION: &str = env!("WARPZONE_LIBTORCH_VERSION");
 /// What libtorch reports about the devices it can use.
 #[derive(Debug, Clone)]
 pub struct TorchInfo {
+    /// libtorch can use CUDA.
     pub cuda_available: bool,
+    /// CUDA devices visible to libtorch.
     pub cuda_devices: i64,
+    /// cuDNN is available to libtorch.
     pub cudnn_available: bool,
+    /// libtorch intra-op threads currently set.
     pub threads: i32,
 }
 

@@ -64,10 +64,12 @@ impl MemoryReplay {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Transitions stored (at most the capacity).
     pub fn len(&self) -> usize {
         self.lock().items.len()
     }
 
+    /// Whether no transition is stored.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -179,6 +181,7 @@ pub struct NStepBuilder {
 }
 
 impl NStepBuilder {
+    /// `n`-step returns (`n` raised to 1) discounted by `gamma`.
     pub fn new(n: usize, gamma: f32) -> Self {
         Self {
             n: n.max(1),
@@ -229,8 +232,11 @@ impl NStepBuilder {
 /// [`BatchSource`] + [`PrioritySink`] over a [`MemoryReplay`].
 #[derive(Debug, Clone)]
 pub struct MemorySource {
+    /// The replay sampled and updated; shared, so clones see the same items.
     pub replay: MemoryReplay,
+    /// Transitions per batch.
     pub batch_size: usize,
+    /// Importance-sampling exponent of every sample (fixed, not annealed).
     pub beta: f64,
 }
 
@@ -265,16 +271,22 @@ impl ReplayConnector for MemorySource {
 /// consume the same number of batches see the same data. Priorities are discarded.
 #[derive(Debug, Clone)]
 pub struct SyntheticSource {
+    /// Observation shape of every batch.
     pub shape: ObsShape,
+    /// Actions are drawn uniformly from `0..num_actions`.
     pub num_actions: usize,
+    /// Transitions per batch.
     pub batch_size: usize,
+    /// Seed of the data; batch i depends on (seed, i) only.
     pub seed: u64,
+    /// Index of the batch `next_batch` returns next.
     pub next_index: u64,
     /// Stop after this many batches (`None`: endless).
     pub limit: Option<u64>,
 }
 
 impl SyntheticSource {
+    /// An endless source starting at batch 0.
     pub fn new(shape: ObsShape, num_actions: usize, batch_size: usize, seed: u64) -> Self {
         Self {
             shape,

@@ -5,22 +5,38 @@ use warpzone_telemetry::prometheus::{Counter, Gauge};
 /// Learner metrics shared by its threads; rendered in Prometheus text format.
 #[derive(Debug, Default)]
 pub struct Metrics {
+    /// Gradient updates done, including those restored from a checkpoint.
     pub updates: Counter,
+    /// Transitions sampled from replay and trained on.
     pub samples: Counter,
+    /// Batches refused as malformed (see [`crate::trainer::BatchError`]).
     pub bad_batches: Counter,
+    /// Priority updates dropped because the sender's queue was full.
     pub priority_updates_dropped: Counter,
+    /// Episodes reported by actors.
     pub episodes: Counter,
-    /// Seconds the training thread spent waiting for a batch (0 when replay keeps up).
+    /// Microseconds the training thread spent waiting for a batch (0 when replay keeps
+    /// up); rendered in seconds.
     pub batch_wait_us: Counter,
+    /// Loss of the last logged update.
     pub loss: Gauge,
+    /// Mean online Q-value of the last logged batch.
     pub mean_q: Gauge,
+    /// Mean priority (|TD| or C51 KL) of the last logged batch.
     pub td_error: Gauge,
+    /// Gradient norm of the last logged update, before clipping (0 when clipping is off).
     pub grad_norm: Gauge,
+    /// Updates per second over the last log interval.
     pub updates_per_s: Gauge,
+    /// Transitions sampled per second over the last log interval.
     pub samples_per_s: Gauge,
+    /// Mean weights versions between acting and learning, over the last logged batch.
     pub policy_lag: Gauge,
+    /// Latest published weights version.
     pub weights_version: Gauge,
+    /// Mean return of recently reported actor episodes.
     pub episode_return: Gauge,
+    /// Mean return of recent evaluation episodes.
     pub eval_return: Gauge,
 }
 

@@ -6,10 +6,14 @@ use tch::{Kind, Tensor, nn};
 
 use crate::config::OptimizerConfig;
 
+/// Why an optimizer step or restore failed.
 #[derive(Debug, thiserror::Error)]
 pub enum OptimError {
+    /// A libtorch operation failed.
     #[error("libtorch failed in the optimizer: {0}")]
     Torch(#[from] tch::TchError),
+    /// A checkpoint lacks the named moment buffer (it was written for a different
+    /// network).
     #[error("checkpoint lacks optimizer tensor {0:?}: it was written for a different network")]
     Missing(String),
 }
@@ -114,6 +118,7 @@ impl Adam {
         Ok(())
     }
 
+    /// Optimizer steps taken (the bias-correction count).
     pub fn step_count(&self) -> u64 {
         self.step
     }

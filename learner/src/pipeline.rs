@@ -3,6 +3,11 @@
 //! model and only ever takes ready batches from a bounded prefetch queue; a priority
 //! thread sends priorities back; a publisher thread encodes weights; a writer thread
 //! writes checkpoints. Bounded crossbeam channels connect them.
+//!
+//! [`train`] reads top to bottom as the training thread's steps: `start` (trainer,
+//! resume, threads, version 0), then per update `next_batch`, `update`, `log_progress`,
+//! `publish_weights` and `maybe_checkpoint`, and `finish` (last weights and checkpoint,
+//! joins, [`RunSummary`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -16,9 +21,9 @@ use warpzone_common::batch::SampledBatch;
 use crate::checkpoint::{CheckpointData, CheckpointDir, CheckpointError};
 use crate::config::LearnerConfig;
 use crate::metrics::Metrics;
-use crate::trainer::{HostBatch, TrainError, Trainer};
+use crate::trainer::{HostBatch, StepOutput, TrainError, Trainer};
 use warpzone_policy::model::{HostTensor, encode_weights};
-use warpzone_policy::weights::{StatsTracker, WeightStore, WeightsSnapshot};
+use warpzone_policy::weights::{EvalSummary, StatsTracker, WeightStore, WeightsSnapshot};
 use warpzone_telemetry::EventWriter;
 
 /// Why a batch source or priority sink failed.
@@ -44,30 +49,42 @@ pub trait BatchSource: Send {
 
 /// Where priorities go.
 pub trait PrioritySink: Send {
+    /// Sets the priorities of the items `keys` names, in the same order.
     fn update_priorities(&mut self, keys: &[u64], priorities: &[f32]) -> Result<(), SourceError>;
 }
 
 /// Creates sources and sinks for the learner's threads (one replay connection each).
 pub trait ReplayConnector: Send + Sync {
+    /// The batch source of sampler thread `sampler`.
     fn batch_source(&self, sampler: usize) -> Result<Box<dyn BatchSource>, SourceError>;
+    /// The priority thread's sink.
     fn priority_sink(&self) -> Result<Box<dyn PrioritySink>, SourceError>;
 }
 
+/// Why a training run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
+    /// Building the trainer, an update, or exporting the starting weights failed.
     #[error(transparent)]
     Train(#[from] TrainError),
+    /// Resuming or capturing a checkpoint failed.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    /// The replay connector could not open a batch source or priority sink.
     #[error(transparent)]
     Source(#[from] SourceError),
+    /// The TensorBoard event file could not be created.
     #[error(transparent)]
     Metrics(#[from] warpzone_telemetry::TensorboardError),
+    /// The operating system refused a thread.
     #[error("could not start learner thread {name}: {source}")]
     Spawn {
+        /// Which thread.
         name: &'static str,
+        /// Why it could not start.
         source: std::io::Error,
     },
+    /// A helper thread panicked before it finished.
     #[error("learner thread {0} panicked")]
     Panicked(&'static str),
 }
@@ -75,22 +92,31 @@ pub enum PipelineError {
 /// What a finished run reports.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct RunSummary {
+    /// Updates done, counting those before a resume.
     pub updates: u64,
+    /// Samples trained on, counting those before a resume.
     pub samples: u64,
+    /// The last weights version handed to the publisher.
     pub weights_version: u64,
+    /// The update count of the checkpoint the run resumed from; `None` for a fresh run.
     pub resumed_from: Option<u64>,
 }
 
 /// Shared state between the training loop and the services.
 #[derive(Debug, Clone)]
 pub struct Shared {
+    /// The learner's Prometheus metrics.
     pub metrics: Arc<Metrics>,
+    /// The latest published weights, which the weight service serves.
     pub weights: WeightStore,
+    /// Episode statistics from actors, which also pick the best checkpoint.
     pub stats: StatsTracker,
+    /// Set to stop the run; the training and sampler threads poll it.
     pub stop: Arc<AtomicBool>,
 }
 
 impl Shared {
+    /// Fresh metrics, no weights yet, not stopped.
     pub fn new() -> Self {
         let metrics = Arc::new(Metrics::default());
         Self {
@@ -217,285 +243,441 @@ pub fn train(
     shared: Shared,
 ) -> Result<RunSummary, PipelineError> {
     let _span = tracing::info_span!("learner", preset = %config.name).entered();
-    let mut trainer = Trainer::new(config)?;
-    let device = trainer.device();
-    let pin = device.is_cuda();
+    let mut run = TrainingThread::start(config, &*connector, shared)?;
+    let ended = run.run_updates()?;
+    run.finish(ended)
+}
 
-    let ckpt_dir = config
-        .checkpoint
-        .dir
-        .as_ref()
-        .map(|d| CheckpointDir::new(d, config.checkpoint.keep_last));
-    let mut version = 0u64;
-    let mut samples = 0u64;
-    let mut resumed_from = None;
-    if let Some(dir) = &ckpt_dir
-        && config.checkpoint.resume
-        && let Some(meta) = dir.resume(&mut trainer)?
-    {
-        version = meta.weights_version;
-        samples = meta.samples;
-        resumed_from = Some(meta.updates);
-    }
-    shared.metrics.updates.add(trainer.updates());
+/// The channel ends and join handles the training thread holds on its helper threads.
+struct Workers {
+    batches: Receiver<HostBatch>,
+    priorities: Sender<(Vec<u64>, Vec<f32>)>,
+    priority_thread: Option<JoinHandle<()>>,
+    publish: Sender<Publish>,
+    publisher_thread: JoinHandle<()>,
+    checkpoints: Sender<(CheckpointData, bool)>,
+    checkpoint_thread: Option<JoinHandle<()>>,
+}
 
-    let beta = Arc::new(AtomicU64::new(
-        config.replay.beta_at(trainer.updates()).to_bits(),
-    ));
-    let (batch_tx, batch_rx) = bounded::<HostBatch>(config.replay.prefetch);
-    for i in 0..config.replay.samplers {
-        let src = connector.batch_source(i)?;
-        let (tx, cfg, beta, shared) = (
-            batch_tx.clone(),
-            config.clone(),
-            beta.clone(),
-            shared.clone(),
-        );
-        // Samplers may block inside the network client; they exit when the queue closes.
-        spawn("sampler", move || {
-            sampler_loop(src, tx, cfg, pin, beta, shared)
-        })?;
-    }
-    drop(batch_tx);
-    let (prio_tx, prio_rx) = bounded::<(Vec<u64>, Vec<f32>)>(64);
-    let prio_thread = if config.replay.prioritized {
-        let sink = connector.priority_sink()?;
-        Some(spawn("priorities", move || priority_loop(sink, prio_rx))?)
-    } else {
-        None
-    };
-    let (pub_tx, pub_rx) = bounded::<Publish>(1);
-    let pub_thread = {
-        let (cfg, shared) = (config.clone(), shared.clone());
-        spawn("publisher", move || publisher_loop(pub_rx, cfg, shared))?
-    };
-    let (ck_tx, ck_rx) = bounded::<(CheckpointData, bool)>(2);
-    let ck_thread = match &ckpt_dir {
-        Some(dir) => {
-            let dir = dir.clone();
-            Some(spawn("checkpoints", move || writer_loop(ck_rx, dir))?)
+impl Workers {
+    fn spawn(
+        config: &LearnerConfig,
+        connector: &dyn ReplayConnector,
+        shared: &Shared,
+        pin: bool,
+        beta: &Arc<AtomicU64>,
+        ckpt_dir: Option<&CheckpointDir>,
+    ) -> Result<Self, PipelineError> {
+        let (batch_tx, batches) = bounded::<HostBatch>(config.replay.prefetch);
+        for i in 0..config.replay.samplers {
+            let src = connector.batch_source(i)?;
+            let (tx, cfg, beta, shared) = (
+                batch_tx.clone(),
+                config.clone(),
+                beta.clone(),
+                shared.clone(),
+            );
+            // Samplers may block inside the network client; they exit when the queue closes.
+            spawn("sampler", move || {
+                sampler_loop(src, tx, cfg, pin, beta, shared)
+            })?;
         }
-        None => None,
-    };
-    let mut events = match &config.metrics.log_dir {
-        Some(d) => Some(EventWriter::create(d)?),
-        None => None,
-    };
+        drop(batch_tx);
+        let (priorities, prio_rx) = bounded::<(Vec<u64>, Vec<f32>)>(64);
+        let priority_thread = if config.replay.prioritized {
+            let sink = connector.priority_sink()?;
+            Some(spawn("priorities", move || priority_loop(sink, prio_rx))?)
+        } else {
+            None
+        };
+        let (publish, pub_rx) = bounded::<Publish>(1);
+        let publisher_thread = {
+            let (cfg, shared) = (config.clone(), shared.clone());
+            spawn("publisher", move || publisher_loop(pub_rx, cfg, shared))?
+        };
+        let (checkpoints, ck_rx) = bounded::<(CheckpointData, bool)>(2);
+        let checkpoint_thread = match ckpt_dir {
+            Some(dir) => {
+                let dir = dir.clone();
+                Some(spawn("checkpoints", move || writer_loop(ck_rx, dir))?)
+            }
+            None => None,
+        };
+        Ok(Self {
+            batches,
+            priorities,
+            priority_thread,
+            publish,
+            publisher_thread,
+            checkpoints,
+            checkpoint_thread,
+        })
+    }
 
-    // Version 0 (or the resumed version) is available before the first update.
-    let _ = pub_tx.send(Publish {
-        tensors: trainer.export_online()?,
-        version,
-        updates: trainer.updates(),
-    });
-
-    let mut pending: Option<(Vec<u64>, tch::Tensor)> = None;
-    let mut last_log = (Instant::now(), trainer.updates(), samples);
-    let mut last_ckpt = Instant::now();
-    let mut best_eval = f64::NEG_INFINITY;
-    let mut seen_evals = 0u64;
-    let send_prios = |keys: Vec<u64>, t: tch::Tensor| {
-        let v = t.to_device(Device::Cpu).to_kind(Kind::Float);
-        match Vec::<f32>::try_from(&v) {
-            Ok(p) => match prio_tx.try_send((keys, p)) {
-                Ok(()) => {}
-                // Never block the training thread on the network: a dropped update only
-                // leaves an old priority in place.
-                Err(TrySendError::Full(_)) => shared.metrics.priority_updates_dropped.add(1),
-                Err(TrySendError::Disconnected(_)) => {}
-            },
-            Err(e) => tracing::warn!(error = %e, "reading priorities failed"),
+    /// Closing every channel lets each thread finish what it was sent and exit; the
+    /// samplers are not joined, as they may be blocked inside the network client.
+    fn close_and_join(self) -> Result<(), PipelineError> {
+        let Self {
+            batches,
+            priorities,
+            priority_thread,
+            publish,
+            publisher_thread,
+            checkpoints,
+            checkpoint_thread,
+        } = self;
+        drop(batches);
+        drop(publish);
+        drop(checkpoints);
+        drop(priorities);
+        for (name, h) in [
+            ("publisher", Some(publisher_thread)),
+            ("checkpoints", checkpoint_thread),
+            ("priorities", priority_thread),
+        ] {
+            if let Some(h) = h
+                && h.join().is_err()
+            {
+                return Err(PipelineError::Panicked(name));
+            }
         }
-    };
+        Ok(())
+    }
+}
 
-    let result: Result<(), PipelineError> = loop {
-        if shared.stop.load(Ordering::Relaxed)
-            || config.max_updates.is_some_and(|m| trainer.updates() >= m)
+/// How the update loop ended, when it did not abandon the run.
+enum Ended {
+    /// Stopped, `max_updates` reached, or every sampler finished.
+    Stopped,
+    /// An update failed; the threads are still drained and joined before it is reported.
+    UpdateFailed(PipelineError),
+}
+
+/// The training thread's state: the model, the counters a checkpoint records, and the
+/// bookkeeping behind logging, priorities and checkpoint timing.
+struct TrainingThread<'a> {
+    config: &'a LearnerConfig,
+    shared: Shared,
+    trainer: Trainer,
+    device: Device,
+    pin: bool,
+    /// The newest weights version handed to the publisher.
+    version: u64,
+    samples: u64,
+    resumed_from: Option<u64>,
+    beta: Arc<AtomicU64>,
+    workers: Workers,
+    events: Option<EventWriter>,
+    /// The previous update's keys and (device) priorities, read one update late.
+    pending: Option<(Vec<u64>, tch::Tensor)>,
+    /// When the last progress was logged, with the update and sample counts then.
+    last_log: (Instant, u64, u64),
+    last_ckpt: Instant,
+    best_eval: f64,
+    seen_evals: u64,
+}
+
+impl<'a> TrainingThread<'a> {
+    /// Builds the trainer (resuming it when configured), starts the helper threads and
+    /// publishes the starting weights.
+    fn start(
+        config: &'a LearnerConfig,
+        connector: &dyn ReplayConnector,
+        shared: Shared,
+    ) -> Result<Self, PipelineError> {
+        let mut trainer = Trainer::new(config)?;
+        let device = trainer.device();
+        let pin = device.is_cuda();
+
+        let ckpt_dir = config
+            .checkpoint
+            .dir
+            .as_ref()
+            .map(|d| CheckpointDir::new(d, config.checkpoint.keep_last));
+        let mut version = 0u64;
+        let mut samples = 0u64;
+        let mut resumed_from = None;
+        if let Some(dir) = &ckpt_dir
+            && config.checkpoint.resume
+            && let Some(meta) = dir.resume(&mut trainer)?
         {
-            break Ok(());
+            version = meta.weights_version;
+            samples = meta.samples;
+            resumed_from = Some(meta.updates);
         }
-        let hb = match batch_rx.try_recv() {
-            Ok(b) => b,
-            Err(_) => {
-                let t0 = Instant::now();
-                let got = loop {
-                    if shared.stop.load(Ordering::Relaxed) {
-                        break None;
-                    }
-                    match batch_rx.recv_timeout(Duration::from_millis(50)) {
-                        Ok(b) => break Some(b),
-                        Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
-                        Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break None,
-                    }
-                };
-                shared
-                    .metrics
-                    .batch_wait_us
-                    .add(t0.elapsed().as_micros() as u64);
-                match got {
-                    Some(b) => b,
-                    None => break Ok(()),
-                }
+        shared.metrics.updates.add(trainer.updates());
+
+        let beta = Arc::new(AtomicU64::new(
+            config.replay.beta_at(trainer.updates()).to_bits(),
+        ));
+        let workers = Workers::spawn(config, connector, &shared, pin, &beta, ckpt_dir.as_ref())?;
+        let events = match &config.metrics.log_dir {
+            Some(d) => Some(EventWriter::create(d)?),
+            None => None,
+        };
+
+        // Version 0 (or the resumed version) is available before the first update.
+        let _ = workers.publish.send(Publish {
+            tensors: trainer.export_online()?,
+            version,
+            updates: trainer.updates(),
+        });
+
+        Ok(Self {
+            last_log: (Instant::now(), trainer.updates(), samples),
+            last_ckpt: Instant::now(),
+            config,
+            shared,
+            trainer,
+            device,
+            pin,
+            version,
+            samples,
+            resumed_from,
+            beta,
+            workers,
+            events,
+            pending: None,
+            best_eval: f64::NEG_INFINITY,
+            seen_evals: 0,
+        })
+    }
+
+    /// The loop: wait for a batch, update, then log, publish and checkpoint on their
+    /// schedules. An `Err` is a checkpoint that could not be captured: it abandons the
+    /// run at once, leaving the threads to exit as their channels close.
+    fn run_updates(&mut self) -> Result<Ended, PipelineError> {
+        while !self.should_stop() {
+            let Some(batch) = self.next_batch() else {
+                break;
+            };
+            let (out, lag) = match self.update(batch) {
+                Ok(o) => o,
+                Err(e) => return Ok(Ended::UpdateFailed(e)),
+            };
+            let updates = self.trainer.updates();
+            if updates.is_multiple_of(self.config.metrics.log_every) {
+                self.log_progress(updates, &out, lag);
+            }
+            if updates.is_multiple_of(self.config.publish_every) {
+                self.publish_weights(updates);
+            }
+            self.maybe_checkpoint(updates)?;
+        }
+        Ok(Ended::Stopped)
+    }
+
+    fn should_stop(&self) -> bool {
+        self.shared.stop.load(Ordering::Relaxed)
+            || self
+                .config
+                .max_updates
+                .is_some_and(|m| self.trainer.updates() >= m)
+    }
+
+    /// The next ready batch; `None` once stopped or every sampler has exited. Only time
+    /// spent waiting on an empty queue counts as batch wait.
+    fn next_batch(&self) -> Option<HostBatch> {
+        let batches = &self.workers.batches;
+        if let Ok(b) = batches.try_recv() {
+            return Some(b);
+        }
+        let t0 = Instant::now();
+        let got = loop {
+            if self.shared.stop.load(Ordering::Relaxed) {
+                break None;
+            }
+            match batches.recv_timeout(Duration::from_millis(50)) {
+                Ok(b) => break Some(b),
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => continue,
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break None,
             }
         };
+        self.shared
+            .metrics
+            .batch_wait_us
+            .add(t0.elapsed().as_micros() as u64);
+        got
+    }
+
+    /// One gradient update on `hb`, then priority feedback and the annealed beta. Returns
+    /// the update's outputs and the batch's mean policy lag in versions.
+    fn update(&mut self, hb: HostBatch) -> Result<(StepOutput, f64), PipelineError> {
         let n = hb.keys.len() as u64;
         let lag = hb
             .policy_versions
             .iter()
-            .map(|&v| version.saturating_sub(v) as f64)
+            .map(|&v| self.version.saturating_sub(v) as f64)
             .sum::<f64>()
             / n.max(1) as f64;
-        let db = hb.tensors.to_device(device, pin);
-        let out = match trainer.step(&db) {
-            Ok(o) => o,
-            Err(e) => break Err(e.into()),
-        };
-        samples += n;
-        shared.metrics.updates.add(1);
-        shared.metrics.samples.add(n);
-        let updates = trainer.updates();
-        if config.replay.prioritized {
+        let db = hb.tensors.to_device(self.device, self.pin);
+        let out = self.trainer.step(&db)?;
+        self.samples += n;
+        self.shared.metrics.updates.add(1);
+        self.shared.metrics.samples.add(n);
+        if self.config.replay.prioritized {
             // Read the previous update's priorities after queuing this one, so on CUDA the
             // device-to-host copy overlaps the next step instead of stalling it.
-            if let Some((k, p)) = pending.replace((hb.keys, out.priorities.shallow_clone())) {
-                send_prios(k, p);
+            if let Some((k, p)) = self
+                .pending
+                .replace((hb.keys, out.priorities.shallow_clone()))
+            {
+                self.send_priorities(k, p);
             }
-            beta.store(config.replay.beta_at(updates).to_bits(), Ordering::Relaxed);
+            let beta = self.config.replay.beta_at(self.trainer.updates());
+            self.beta.store(beta.to_bits(), Ordering::Relaxed);
         }
-        if updates % config.metrics.log_every == 0 {
-            let (t, u0, s0) = last_log;
-            let dt = t.elapsed().as_secs_f64().max(1e-9);
-            let m = &shared.metrics;
-            m.loss.set(out.loss.double_value(&[]));
-            m.mean_q.set(out.mean_q.double_value(&[]));
-            m.td_error
-                .set(out.priorities.mean(Kind::Float).double_value(&[]));
-            m.grad_norm.set(out.grad_norm.double_value(&[]));
-            m.updates_per_s.set((updates - u0) as f64 / dt);
-            m.samples_per_s.set((samples - s0) as f64 / dt);
-            m.policy_lag.set(lag);
-            last_log = (Instant::now(), updates, samples);
-            if let Some(w) = events.as_mut() {
-                let r = w.scalars(
-                    updates,
-                    &[
-                        ("loss", m.loss.get()),
-                        ("mean_q", m.mean_q.get()),
-                        ("td_error", m.td_error.get()),
-                        ("grad_norm", m.grad_norm.get()),
-                        ("updates_per_s", m.updates_per_s.get()),
-                        ("samples_per_s", m.samples_per_s.get()),
-                        ("policy_lag", lag),
-                        ("episode_return", m.episode_return.get()),
-                        ("eval_return", m.eval_return.get()),
-                    ],
-                );
-                if let Err(e) = r.and_then(|_| w.flush()) {
-                    tracing::warn!(error = %e, "writing event file failed");
-                }
-            }
-            tracing::debug!(
+        Ok((out, lag))
+    }
+
+    fn send_priorities(&self, keys: Vec<u64>, t: tch::Tensor) {
+        let v = t.to_device(Device::Cpu).to_kind(Kind::Float);
+        match Vec::<f32>::try_from(&v) {
+            Ok(p) => match self.workers.priorities.try_send((keys, p)) {
+                Ok(()) => {}
+                // Never block the training thread on the network: a dropped update only
+                // leaves an old priority in place.
+                Err(TrySendError::Full(_)) => self.shared.metrics.priority_updates_dropped.add(1),
+                Err(TrySendError::Disconnected(_)) => {}
+            },
+            Err(e) => tracing::warn!(error = %e, "reading priorities failed"),
+        }
+    }
+
+    /// Reads the update's device scalars (a sync, hence only every `log_every` updates)
+    /// into the metrics and the TensorBoard file.
+    fn log_progress(&mut self, updates: u64, out: &StepOutput, lag: f64) {
+        let (t, u0, s0) = self.last_log;
+        let dt = t.elapsed().as_secs_f64().max(1e-9);
+        let m = &self.shared.metrics;
+        m.loss.set(out.loss.double_value(&[]));
+        m.mean_q.set(out.mean_q.double_value(&[]));
+        m.td_error
+            .set(out.priorities.mean(Kind::Float).double_value(&[]));
+        m.grad_norm.set(out.grad_norm.double_value(&[]));
+        m.updates_per_s.set((updates - u0) as f64 / dt);
+        m.samples_per_s.set((self.samples - s0) as f64 / dt);
+        m.policy_lag.set(lag);
+        self.last_log = (Instant::now(), updates, self.samples);
+        if let Some(w) = self.events.as_mut() {
+            let r = w.scalars(
                 updates,
-                loss = m.loss.get(),
-                ups = m.updates_per_s.get(),
-                "progress"
+                &[
+                    ("loss", m.loss.get()),
+                    ("mean_q", m.mean_q.get()),
+                    ("td_error", m.td_error.get()),
+                    ("grad_norm", m.grad_norm.get()),
+                    ("updates_per_s", m.updates_per_s.get()),
+                    ("samples_per_s", m.samples_per_s.get()),
+                    ("policy_lag", lag),
+                    ("episode_return", m.episode_return.get()),
+                    ("eval_return", m.eval_return.get()),
+                ],
             );
-        }
-        if updates % config.publish_every == 0 {
-            match trainer.export_online() {
-                Ok(tensors) => {
-                    // Skip a version rather than wait when the publisher is still encoding.
-                    if pub_tx
-                        .try_send(Publish {
-                            tensors,
-                            version: version + 1,
-                            updates,
-                        })
-                        .is_ok()
-                    {
-                        version += 1;
-                    }
-                }
-                Err(e) => tracing::warn!(error = %e, "exporting weights failed"),
+            if let Err(e) = r.and_then(|_| w.flush()) {
+                tracing::warn!(error = %e, "writing event file failed");
             }
         }
-        if ck_thread.is_some() {
-            let by_updates = config
-                .checkpoint
-                .every_updates
-                .is_some_and(|e| e > 0 && updates % e == 0);
-            let by_time = config
-                .checkpoint
-                .every_seconds
-                .is_some_and(|s| last_ckpt.elapsed().as_secs() >= s);
-            let eval = shared.stats.eval_summary();
-            let improved =
-                config.checkpoint.keep_best && eval.count > seen_evals && eval.mean > best_eval;
-            if by_updates || by_time || improved {
-                let data = CheckpointData::capture(
-                    &trainer,
-                    version,
-                    samples,
-                    (eval.count > 0).then_some(eval.mean),
-                )?;
-                if improved {
-                    best_eval = eval.mean;
-                    seen_evals = eval.count;
-                    let _ = ck_tx.send((data.clone(), true));
-                }
-                if by_updates || by_time {
-                    last_ckpt = Instant::now();
-                    let _ = ck_tx.send((data, false));
+        tracing::debug!(
+            updates,
+            loss = m.loss.get(),
+            ups = m.updates_per_s.get(),
+            "progress"
+        );
+    }
+
+    fn publish_weights(&mut self, updates: u64) {
+        match self.trainer.export_online() {
+            Ok(tensors) => {
+                // Skip a version rather than wait when the publisher is still encoding.
+                if self
+                    .workers
+                    .publish
+                    .try_send(Publish {
+                        tensors,
+                        version: self.version + 1,
+                        updates,
+                    })
+                    .is_ok()
+                {
+                    self.version += 1;
                 }
             }
-        }
-    };
-    if let Some((k, p)) = pending.take() {
-        send_prios(k, p);
-    }
-    if result.is_ok() {
-        if let Ok(tensors) = trainer.export_online() {
-            version += 1;
-            let _ = pub_tx.send(Publish {
-                tensors,
-                version,
-                updates: trainer.updates(),
-            });
-        }
-        if ck_thread.is_some() {
-            let eval = shared.stats.eval_summary();
-            let data = CheckpointData::capture(
-                &trainer,
-                version,
-                samples,
-                (eval.count > 0).then_some(eval.mean),
-            )?;
-            let _ = ck_tx.send((data, false));
+            Err(e) => tracing::warn!(error = %e, "exporting weights failed"),
         }
     }
-    if let Some(w) = events.as_mut() {
-        let _ = w.flush();
-    }
-    drop(batch_rx);
-    drop(pub_tx);
-    drop(ck_tx);
-    drop(prio_tx);
-    for (name, h) in [
-        ("publisher", Some(pub_thread)),
-        ("checkpoints", ck_thread),
-        ("priorities", prio_thread),
-    ] {
-        if let Some(h) = h
-            && h.join().is_err()
-        {
-            return Err(PipelineError::Panicked(name));
+
+    /// Checkpoints every `every_updates` updates, every `every_seconds`, and (as the best
+    /// one) whenever the mean evaluation return improves on the best so far.
+    fn maybe_checkpoint(&mut self, updates: u64) -> Result<(), PipelineError> {
+        if self.workers.checkpoint_thread.is_none() {
+            return Ok(());
         }
+        let ck = &self.config.checkpoint;
+        let by_updates = ck
+            .every_updates
+            .is_some_and(|e| e > 0 && updates.is_multiple_of(e));
+        let by_time = ck
+            .every_seconds
+            .is_some_and(|s| self.last_ckpt.elapsed().as_secs() >= s);
+        let eval = self.shared.stats.eval_summary();
+        let improved = ck.keep_best && eval.count > self.seen_evals && eval.mean > self.best_eval;
+        if by_updates || by_time || improved {
+            let data = self.capture_checkpoint(&eval)?;
+            if improved {
+                self.best_eval = eval.mean;
+                self.seen_evals = eval.count;
+                let _ = self.workers.checkpoints.send((data.clone(), true));
+            }
+            if by_updates || by_time {
+                self.last_ckpt = Instant::now();
+                let _ = self.workers.checkpoints.send((data, false));
+            }
+        }
+        Ok(())
     }
-    result?;
-    Ok(RunSummary {
-        updates: trainer.updates(),
-        samples,
-        weights_version: version,
-        resumed_from,
-    })
+
+    fn capture_checkpoint(&self, eval: &EvalSummary) -> Result<CheckpointData, CheckpointError> {
+        CheckpointData::capture(
+            &self.trainer,
+            self.version,
+            self.samples,
+            (eval.count > 0).then_some(eval.mean),
+        )
+    }
+
+    /// Sends the last priorities; after a clean stop publishes the final weights and
+    /// writes a last checkpoint; then joins the threads and reports the run.
+    fn finish(mut self, ended: Ended) -> Result<RunSummary, PipelineError> {
+        if let Some((k, p)) = self.pending.take() {
+            self.send_priorities(k, p);
+        }
+        if let Ended::Stopped = ended {
+            if let Ok(tensors) = self.trainer.export_online() {
+                self.version += 1;
+                let _ = self.workers.publish.send(Publish {
+                    tensors,
+                    version: self.version,
+                    updates: self.trainer.updates(),
+                });
+            }
+            if self.workers.checkpoint_thread.is_some() {
+                let data = self.capture_checkpoint(&self.shared.stats.eval_summary())?;
+                let _ = self.workers.checkpoints.send((data, false));
+            }
+        }
+        if let Some(w) = self.events.as_mut() {
+            let _ = w.flush();
+        }
+        self.workers.close_and_join()?;
+        if let Ended::UpdateFailed(e) = ended {
+            return Err(e);
+        }
+        Ok(RunSummary {
+            updates: self.trainer.updates(),
+            samples: self.samples,
+            weights_version: self.version,
+            resumed_from: self.resumed_from,
+        })
+    }
 }

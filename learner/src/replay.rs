@@ -31,16 +31,24 @@ fn source_error(e: ClientError) -> SourceError {
 /// Connects the learner to a replay server at `addr`.
 #[derive(Debug, Clone)]
 pub struct GrpcReplay {
+    /// Replay server address, as [`ReplayClient::connect`] takes it.
     pub addr: String,
+    /// Transitions per batch.
     pub batch_size: usize,
+    /// Batches the server and the client each keep ready per stream.
     pub prefetch: usize,
+    /// Importance-sampling exponent new sources start with; each source then follows the
+    /// annealed beta.
     pub beta: f64,
+    /// Tokio runtime the streams and priority updates run on.
     pub handle: Handle,
-    /// Set when the learner stops; blocked samplers notice within [`POLL`].
+    /// Set when the learner stops; blocked samplers notice within 200 ms (`POLL`).
     pub stop: Arc<AtomicBool>,
 }
 
 impl GrpcReplay {
+    /// Takes batch size, prefetch and the starting beta from `config.replay`; connects
+    /// lazily, on the first batch.
     pub fn new(
         addr: &str,
         config: &crate::LearnerConfig,
@@ -178,7 +186,7 @@ impl ReplayConnector for GrpcReplay {
     }
 }
 
-/// [`crate::run`] against a replay server at `replay_addr`.
+/// [`crate::run`](fn@crate::run) against a replay server at `replay_addr`.
 pub async fn run_with_replay(
     config: crate::LearnerConfig,
     replay_addr: &str,

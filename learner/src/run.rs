@@ -8,16 +8,23 @@ use crate::config::{ConfigError, LearnerConfig};
 use crate::pipeline::{PipelineError, ReplayConnector, RunSummary, Shared, train};
 use warpzone_policy::weights::{WeightService, WeightsError};
 
+/// Why the learner service failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
+    /// The config is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The training pipeline failed to start, or failed while training or checkpointing.
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    /// The gRPC weight service failed.
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    /// A TensorBoard event file failed; [`run`] and [`run_with`] report these as
+    /// [`LearnerError::Pipeline`] instead.
     #[error(transparent)]
     Metrics(#[from] warpzone_telemetry::TensorboardError),
+    /// The training thread dropped its result without sending it (it panicked).
     #[error("the training thread ended without a result (it panicked): see the log above")]
     TrainingThread,
 }

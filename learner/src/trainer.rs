@@ -11,16 +11,25 @@ use crate::targets::{
 };
 use warpzone_policy::model::{HostTensor, ModelError, QNetwork, snapshot};
 
+/// Why building, stepping, exporting or restoring a [`Trainer`] failed.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
+    /// The config is invalid or its device cannot be used on this machine.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// Building the networks, snapshotting their weights or loading a checkpoint's
+    /// network tensors failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The optimizer failed: a libtorch error, or a checkpoint without its moments.
     #[error(transparent)]
     Optim(#[from] OptimError),
+    /// A libtorch operation of the training step failed.
     #[error("libtorch failed in the training step: {0}")]
     Torch(#[from] tch::TchError),
+    /// A checkpoint lacks the named tensor (it was written for a different network).
+    /// Not produced at present: [`Trainer::restore`] reports missing network tensors as
+    /// [`TrainError::Model`] and missing moments as [`TrainError::Optim`].
     #[error("checkpoint lacks tensor {0:?}: it was written for a different network")]
     MissingTensor(String),
 }
@@ -28,26 +37,50 @@ pub enum TrainError {
 /// Why a sampled batch was refused (it came over the network: never trusted).
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum BatchError {
+    /// The batch holds no transitions.
     #[error("batch is empty: the replay server sent no transitions")]
     Empty,
+    /// The batch carries no observation shape.
     #[error("batch has no observation shape: the replay server must send one")]
     NoShape,
+    /// The batch's observation shape differs from the model's.
     #[error(
         "batch observations are {got:?}, the model needs {expected:?}: start replay and learner with the same observation config"
     )]
-    ShapeMismatch { expected: ObsShape, got: ObsShape },
+    ShapeMismatch {
+        /// Observation shape the model takes.
+        expected: ObsShape,
+        /// Observation shape the batch carries.
+        got: ObsShape,
+    },
+    /// A field's length does not match the number of transitions (times the
+    /// observation size for `obs` and `next_obs`).
     #[error("batch field {field} has {got} entries, expected {expected}")]
     Length {
+        /// Name of the offending field.
         field: &'static str,
+        /// Entries it should hold.
         expected: usize,
+        /// Entries it holds.
         got: usize,
     },
+    /// An action index is not below the model's action count.
     #[error(
         "batch action {action} is out of range for {num_actions} actions: the actors and learner disagree on the action set"
     )]
-    Action { action: u32, num_actions: usize },
+    Action {
+        /// The first out-of-range action index found.
+        action: u32,
+        /// Actions the model has.
+        num_actions: usize,
+    },
+    /// `returns`, `discounts` or `weights` holds a NaN or an infinity.
     #[error("batch field {field} holds a non-finite value")]
-    NonFinite { field: &'static str },
+    NonFinite {
+        /// Name of the offending field.
+        field: &'static str,
+    },
+    /// libtorch failed to build or pin the observation tensors (its message).
     #[error("libtorch failed building the batch: {0}")]
     Torch(String),
 }
@@ -57,12 +90,16 @@ pub enum BatchError {
 pub struct TensorBatch {
     /// uint8 `[B, stack, height, width]`.
     pub obs: Tensor,
+    /// Bootstrap observations, n steps after `obs`; same layout as `obs`.
     pub next_obs: Tensor,
     /// int64 `[B]`.
     pub actions: Tensor,
     /// float32 `[B]`.
     pub returns: Tensor,
+    /// float32 `[B]`: gamma^k for bootstrapping from `next_obs`, 0 where the episode
+    /// terminated.
     pub discounts: Tensor,
+    /// float32 `[B]` importance-sampling weights (all 1 when replay sent none).
     pub weights: Tensor,
 }
 
@@ -80,10 +117,12 @@ impl TensorBatch {
         }
     }
 
+    /// Number of transitions (B).
     pub fn len(&self) -> usize {
         self.actions.size().first().copied().unwrap_or(0) as usize
     }
 
+    /// Whether the batch holds no transitions.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -92,8 +131,12 @@ impl TensorBatch {
 /// A validated batch on the host plus what goes back to replay.
 #[derive(Debug)]
 pub struct HostBatch {
+    /// Replay item keys, for the priority update.
     pub keys: Vec<u64>,
+    /// Policy version each transition was acted with, one per transition (0 where
+    /// replay sent none).
     pub policy_versions: Vec<u64>,
+    /// The transitions as host tensors.
     pub tensors: TensorBatch,
 }
 
@@ -195,7 +238,10 @@ impl HostBatch {
 /// it logs.
 #[derive(Debug)]
 pub struct StepOutput {
+    /// Scalar loss of the update (importance-weighted mean).
     pub loss: Tensor,
+    /// Scalar mean Q-value of the online network over the batch's observations and all
+    /// actions, before the update.
     pub mean_q: Tensor,
     /// `[B]` priorities for the replay (|TD| or KL).
     pub priorities: Tensor,
@@ -264,6 +310,7 @@ impl Trainer {
         Self::with_device(config, device)
     }
 
+    /// Builds on `device`, ignoring `config.device`; the config is not validated.
     pub fn with_device(config: &LearnerConfig, device: Device) -> Result<Self, TrainError> {
         if let Some(t) = config.threads {
             tch::set_num_threads(t);
@@ -303,18 +350,22 @@ impl Trainer {
         })
     }
 
+    /// The config the trainer was built with.
     pub fn config(&self) -> &LearnerConfig {
         &self.config
     }
 
+    /// Device the networks and optimizer live on.
     pub fn device(&self) -> Device {
         self.device
     }
 
+    /// Gradient updates done, counting those before a restored checkpoint.
     pub fn updates(&self) -> u64 {
         self.updates
     }
 
+    /// The online network.
     pub fn online(&self) -> &QNetwork {
         &self.online
     }
@@ -483,6 +534,7 @@ impl Trainer {
         Ok(out)
     }
 
+    /// Optimizer steps taken (Adam's bias-correction count), for checkpoints.
     pub fn adam_steps(&self) -> u64 {
         self.adam.step_count()
     }
