@@ -2,6 +2,12 @@
 //! can be re-plotted), report.md (the tables of the source studies) and the PNGs, all made
 //! from what the experiment folder holds, so `warpzone experiment report` can remake them
 //! without training or evaluating.
+//!
+//! This module owns report.json's data and how it is computed from the runs; [`markdown`]
+//! renders report.md from it and [`charts`] the PNGs.
+
+mod charts;
+mod markdown;
 
 use super::ExperimentError;
 use super::results::{Machine, RunResult, write};
@@ -10,9 +16,7 @@ use super::stats::{
     self, Comparison, Curves, EvalEpisode, HIST_BIN, HIST_BINS, MeanStd, Summary, TrainPoint,
 };
 use serde::Serialize;
-use std::fmt::Write as _;
 use std::path::Path;
-use warpzone_actor::plot::{self, BandSeries};
 use warpzone_common::time::unix_ms;
 
 /// report.json.
@@ -280,337 +284,6 @@ pub fn build(spec: &ExperimentSpec, runs: &[RunResult]) -> Result<Report, Experi
     })
 }
 
-fn num(v: f64, prec: usize) -> String {
-    if v.is_finite() {
-        format!("{v:.prec$}")
-    } else {
-        "–".to_owned()
-    }
-}
-
-fn ms(m: MeanStd, prec: usize) -> String {
-    if m.mean.is_finite() {
-        format!("{} ± {}", num(m.mean, prec), num(m.std, prec))
-    } else {
-        "–".to_owned()
-    }
-}
-
-fn rate(flags: usize, episodes: usize) -> String {
-    if episodes == 0 {
-        "–".to_owned()
-    } else {
-        format!(
-            "{flags}/{episodes} ({:.1}%)",
-            100.0 * flags as f64 / episodes as f64
-        )
-    }
-}
-
-fn md_header(r: &Report, s: &mut String) {
-    let spec = &r.spec;
-    let _ = writeln!(s, "# Experiment: {}\n", r.experiment);
-    if !r.description.trim().is_empty() {
-        let _ = writeln!(s, "{}\n", r.description.trim());
-    }
-    let seeds: Vec<String> = spec.seeds.iter().map(u64::to_string).collect();
-    let _ = writeln!(
-        s,
-        "- budget: {} of training per run; seeds {}\n- evaluation: {} episodes per run at epsilon {}, the run's best checkpoint (by the continuous evaluator during training); random arms play the preset's env\n- speed is the final x position per NES frame (`warpzone eval`'s definition)",
-        r.budget,
-        seeds.join(", "),
-        spec.eval.episodes,
-        spec.eval.epsilon
-    );
-    for m in &r.machines {
-        let commit = match (&m.git_commit, m.git_dirty) {
-            (Some(c), Some(true)) => format!("warpzone {c} (uncommitted changes)"),
-            (Some(c), _) => format!("warpzone {c}"),
-            (None, _) => "warpzone commit unknown".to_owned(),
-        };
-        let _ = writeln!(s, "- machine: {} cores, {}; {commit}", m.nproc, m.cpu_model);
-    }
-    if r.machines.len() > 1 {
-        let _ = writeln!(
-            s,
-            "- note: the runs were made on {} different machines or commits; minute budgets are not comparable across them",
-            r.machines.len()
-        );
-    }
-    if !r.missing.is_empty() {
-        let _ = writeln!(s, "- not evaluated yet: {}", r.missing.join(", "));
-    }
-}
-
-fn md_results(r: &Report, s: &mut String) {
-    let _ = writeln!(s, "\n## Results (pooled over seeds)\n");
-    let _ = writeln!(
-        s,
-        "| arm | episodes | max x | reward | speed (x/frame) | flags | clears per seed | seed means of max x |\n|---|---|---|---|---|---|---|---|"
-    );
-    for a in &r.arms {
-        let clears: Vec<String> = a
-            .per_seed
-            .iter()
-            .map(|p| format!("seed {}: {}", p.seed, p.clears))
-            .collect();
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} |",
-            a.name,
-            a.pooled.episodes,
-            ms(a.pooled.max_x, 0),
-            ms(a.pooled.reward, 0),
-            ms(a.pooled.speed, 3),
-            rate(a.pooled.flags, a.pooled.episodes),
-            if clears.is_empty() {
-                "–".to_owned()
-            } else {
-                clears.join(", ")
-            },
-            ms(a.seed_means_max_x, 0),
-        );
-    }
-    let _ = writeln!(s, "\n## Per seed\n");
-    let _ = writeln!(
-        s,
-        "| arm | seed | episodes | max x | reward | speed (x/frame) | flags | best x | checkpoint | agent steps at the last training episode | training episodes (flags, best x) |\n|---|---|---|---|---|---|---|---|---|---|---|"
-    );
-    for a in &r.arms {
-        for p in &a.per_seed {
-            let training = if p.train_episodes == 0 {
-                "–".to_owned()
-            } else {
-                format!(
-                    "{} ({}, {})",
-                    p.train_episodes,
-                    p.train_flags,
-                    num(p.train_best_x, 0)
-                )
-            };
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-                a.name,
-                p.seed,
-                p.summary.episodes,
-                ms(p.summary.max_x, 0),
-                ms(p.summary.reward, 0),
-                ms(p.summary.speed, 3),
-                p.clears,
-                num(p.summary.best_x, 0),
-                p.checkpoint.as_deref().unwrap_or("–"),
-                if p.train_episodes == 0 {
-                    "–".to_owned()
-                } else {
-                    num(p.train_agent_steps, 0)
-                },
-                training
-            );
-        }
-    }
-}
-
-fn md_tests_and_histogram(r: &Report, s: &mut String) {
-    let _ = writeln!(
-        s,
-        "\n## Welch's t-tests (two-sided, episodes pooled over seeds)\n"
-    );
-    if r.welch.is_empty() {
-        let _ = writeln!(s, "Needs two arms with evaluations.");
-    } else {
-        let _ = writeln!(
-            s,
-            "| metric | a | b | mean a | mean b | t | df | p |\n|---|---|---|---|---|---|---|---|"
-        );
-        for w in &r.welch {
-            let prec = if w.metric == "speed" { 3 } else { 1 };
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} |",
-                w.metric,
-                w.a,
-                w.b,
-                num(w.mean_a, prec),
-                num(w.mean_b, prec),
-                num(w.t, 3),
-                num(w.df, 1),
-                if w.p_value.is_finite() && w.p_value < 1e-4 {
-                    format!("{:.1e}", w.p_value)
-                } else {
-                    num(w.p_value, 4)
-                }
-            );
-        }
-    }
-    let _ = writeln!(
-        s,
-        "\n## Distance histogram (max x of evaluation episodes, bins of {} px)\n",
-        r.histogram.bin_width
-    );
-    let names: Vec<&str> = r.histogram.arms.iter().map(|a| a.arm.as_str()).collect();
-    let _ = writeln!(
-        s,
-        "| max x | {} |\n|---|{}",
-        names.join(" | "),
-        "---|".repeat(names.len())
-    );
-    for (i, l) in r.histogram.labels.iter().enumerate() {
-        let cells: Vec<String> = r
-            .histogram
-            .arms
-            .iter()
-            .map(|a| format!("{} ({:.0}%)", a.counts[i], 100.0 * a.fractions[i]))
-            .collect();
-        let _ = writeln!(s, "| {l} | {} |", cells.join(" | "));
-    }
-    let _ = writeln!(s, "\n![distance histogram](histogram.png)");
-}
-
-fn md_curves(r: &Report, s: &mut String) {
-    let _ = writeln!(s, "\n## Learning curves\n");
-    if r.curves.arms.is_empty() {
-        let _ = writeln!(s, "No training-episode logs found.");
-        return;
-    }
-    let _ = writeln!(
-        s,
-        "Training episodes (with the actors' exploration) on one axis of agent steps, all actors together, in {} bins of {:.0} steps: each point is the mean over the episodes that ended in its bin (a bin without one repeats the last value); the line is the mean across seeds, the band their min-max (late bins that only the longer runs reached hold fewer seeds: `n` in report.json). Random arms are drawn flat at their evaluation mean. The binned numbers are in report.json (`curves`).\n",
-        r.curves.bins, r.curves.bin_width
-    );
-    let _ = writeln!(
-        s,
-        "![max x over agent steps](curves.png)\n\n![flag rate over agent steps](curves-flags.png)"
-    );
-}
-
-/// A share as a percentage without float noise: 0.0005 is "0.05%".
-fn percent(f: f64) -> String {
-    let p = format!("{:.3}", 100.0 * f);
-    format!("{}%", p.trim_end_matches('0').trim_end_matches('.'))
-}
-
-fn md_reference(r: &Report, s: &mut String) {
-    let Some(rf) = &r.reference else { return };
-    let _ = writeln!(s, "\n## Beside the source ({})\n", rf.source);
-    let _ = writeln!(
-        s,
-        "| arm | source's name | source max x | our max x | source reward | our reward | source flag rate | our flag rate | source best x | our best x | note |\n|---|---|---|---|---|---|---|---|---|---|---|"
-    );
-    let pair = |m: Option<f64>, sd: Option<f64>| match (m, sd) {
-        (Some(m), Some(sd)) => format!("{m} ± {sd}"),
-        (Some(m), None) => m.to_string(),
-        _ => "–".to_owned(),
-    };
-    for l in &rf.rows {
-        let src = &l.source;
-        let o = l.ours.as_ref();
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
-            src.arm,
-            src.label.as_deref().unwrap_or(&src.arm),
-            pair(src.max_x_mean, src.max_x_std),
-            o.map_or("not run".to_owned(), |o| ms(o.max_x, 1)),
-            pair(src.reward_mean, src.reward_std),
-            o.map_or("–".to_owned(), |o| ms(o.reward, 1)),
-            src.flag_rate.map_or("–".to_owned(), percent),
-            o.map_or("–".to_owned(), |o| rate(o.flags, o.episodes)),
-            src.best_x.map_or("–".to_owned(), |b| b.to_string()),
-            o.map_or("–".to_owned(), |o| num(o.best_x, 0)),
-            src.note.as_deref().unwrap_or("")
-        );
-    }
-}
-
-fn md_runs(r: &Report, s: &mut String) {
-    let _ = writeln!(s, "\n## Runs\n");
-    let _ = writeln!(
-        s,
-        "| run | checkpoint | training (s) | evaluation (s) |\n|---|---|---|---|"
-    );
-    for run in &r.runs {
-        let ck = match (&run.checkpoint, &run.checkpoint_note) {
-            (Some(c), Some(n)) => format!("{c} ({n})"),
-            (Some(c), None) => c.clone(),
-            _ => "–".to_owned(),
-        };
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} |",
-            run.run,
-            ck,
-            run.train_elapsed_s.map_or("–".to_owned(), |t| num(t, 0)),
-            run.eval_elapsed_s.map_or("–".to_owned(), |t| num(t, 0)),
-        );
-    }
-    let _ = writeln!(s, "\nCommands, in the order they ran:\n\n```sh");
-    for run in &r.runs {
-        for c in [&run.train_command, &run.eval_command]
-            .into_iter()
-            .flatten()
-        {
-            let _ = writeln!(s, "{c}");
-        }
-    }
-    let _ = writeln!(s, "```");
-}
-
-pub fn markdown(r: &Report) -> String {
-    let mut s = String::new();
-    md_header(r, &mut s);
-    md_results(r, &mut s);
-    md_tests_and_histogram(r, &mut s);
-    md_curves(r, &mut s);
-    md_reference(r, &mut s);
-    md_runs(r, &mut s);
-    s
-}
-
-fn png(
-    dir: &Path,
-    name: &str,
-    draw: impl FnOnce(&mut Vec<u8>) -> Result<(), plot::PlotError>,
-) -> Result<(), ExperimentError> {
-    let mut buf = Vec::new();
-    draw(&mut buf).map_err(|e| ExperimentError::Plot(e.to_string()))?;
-    write(&dir.join(name), &buf)
-}
-
-/// One band series per trained arm, plus each random arm flat at its evaluation mean.
-fn band_series(r: &Report, flags: bool) -> Vec<BandSeries> {
-    let c = &r.curves;
-    let mut out: Vec<BandSeries> = c
-        .arms
-        .iter()
-        .map(|a| {
-            let b = if flags { &a.flag_rate } else { &a.max_x };
-            let points = (0..c.bins)
-                .filter_map(|i| Some((c.x[i], b.mean[i]?, b.min[i]?, b.max[i]?)))
-                .collect();
-            BandSeries {
-                label: a.arm.clone(),
-                points,
-            }
-        })
-        .collect();
-    let end = c.x.last().map_or(1.0, |x| x + c.bin_width / 2.0);
-    for a in r.arms.iter().filter(|a| a.policy == ArmPolicy::Random) {
-        let y = if flags {
-            a.pooled.flag_rate
-        } else {
-            a.pooled.max_x.mean
-        };
-        if y.is_finite() && !c.arms.is_empty() {
-            out.push(BandSeries {
-                label: format!("{} (eval)", a.name),
-                points: vec![(0.0, y, y, y), (end, y, y, y)],
-            });
-        }
-    }
-    out
-}
-
 /// Writes report.json, report.md and the PNGs into `dir`.
 pub fn write_all(dir: &Path, r: &mut Report) -> Result<(), ExperimentError> {
     let files = [
@@ -621,32 +294,13 @@ pub fn write_all(dir: &Path, r: &mut Report) -> Result<(), ExperimentError> {
         "histogram.png",
     ];
     r.files = files.iter().map(|f| (*f).to_owned()).collect();
-    png(dir, "curves.png", |b| {
-        plot::band_chart(b, "max x over agent steps", &band_series(r, false))
-    })?;
-    png(dir, "curves-flags.png", |b| {
-        plot::band_chart(b, "flag rate over agent steps", &band_series(r, true))
-    })?;
-    let bars: Vec<(String, Vec<f64>)> = r
-        .histogram
-        .arms
-        .iter()
-        .map(|a| (a.arm.clone(), a.fractions.clone()))
-        .collect();
-    png(dir, "histogram.png", |b| {
-        plot::bar_chart(
-            b,
-            "share of evaluation episodes by max x",
-            &bars,
-            (0.0, HIST_BIN * HIST_BINS as f64),
-        )
-    })?;
+    charts::write_pngs(dir, r)?;
     let json = serde_json::to_vec_pretty(r).map_err(|e| ExperimentError::BadFile {
         path: dir.join("report.json"),
         problem: e.to_string(),
     })?;
     write(&dir.join("report.json"), &json)?;
-    write(&dir.join("report.md"), markdown(r).as_bytes())
+    write(&dir.join("report.md"), markdown::render(r).as_bytes())
 }
 
 #[cfg(test)]
@@ -844,13 +498,6 @@ mod tests {
         for f in ["curves.png", "curves-flags.png", "histogram.png"] {
             assert_eq!(&std::fs::read(dir.join(f)).unwrap()[1..4], b"PNG", "{f}");
         }
-    }
-
-    #[test]
-    fn percentages_without_float_noise() {
-        assert_eq!(percent(0.0005), "0.05%");
-        assert_eq!(percent(0.005), "0.5%");
-        assert_eq!(percent(1.0), "100%");
     }
 
     #[test]

@@ -1,0 +1,269 @@
+//! `warpzone train`: the main job on one machine. Starts a replay server, a learner, K actor
+//! processes and an evaluator as child processes of this binary, talking real gRPC over
+//! loopback; shows progress; on Ctrl-C, SIGTERM or the time limit stops them in order
+//! (evaluator and actors, then the learner and the replay server, which checkpoint).
+//!
+//! This module owns the command line, the run directory and the resolved config written into
+//! it, and the plan of which children run with which arguments; [`supervisor`] owns the
+//! child processes, [`progress`] the progress lines and [`summary`] summary.json.
+
+mod progress;
+mod summary;
+mod supervisor;
+
+use crate::config::{ConfigArgs, RunConfig};
+use crate::env_cmd::load_rom;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use progress::Progress;
+use std::path::{Path, PathBuf};
+use summary::summarise;
+use supervisor::{Addrs, Role, Supervisor};
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Continue a run: its resolved config, learner checkpoint and replay checkpoint.
+    #[arg(long, value_name = "RUN_DIR")]
+    resume: Option<PathBuf>,
+    /// Stop after this many minutes (default: the config's run.minutes; 0 runs until Ctrl-C).
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// Actor processes (default: the config's run.actors; 0 means one per core).
+    #[arg(long)]
+    actors: Option<usize>,
+}
+
+pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
+    let (cfg, run_dir) = resolve_run(a)?;
+    let rom = verify_rom(rom_arg)?;
+    let plan = plan_processes(cfg, run_dir, a.resume.is_some())?;
+    eprintln!(
+        "warpzone train: run directory {} ({} actors, stage {}, device {})",
+        plan.run_dir.display(),
+        plan.actors,
+        plan.cfg.env.stage,
+        plan.cfg.learner.device
+    );
+
+    let mut sup = Supervisor::start(&plan, &rom)?;
+    eprintln!(
+        "replay server {}, learner {}; logs in {}",
+        sup.addrs.replay,
+        sup.addrs.learner,
+        plan.logs.display()
+    );
+    let stop = supervisor::stop_on_signals()?;
+    let mut progress = Progress::new(&plan, &sup.addrs)?;
+    let failed = sup.watch(&stop, &mut progress, plan.cfg.run.max_agent_steps);
+    progress.end_line();
+
+    eprintln!("stopping: evaluator and actors, then learner and replay server (they checkpoint)");
+    let summary = sup.stop(|| {
+        // With the actors stopped and flushed, replay and the learner hold the run's totals.
+        let s = summarise(&mut progress, failed.is_some(), supervisor::stopped(&stop));
+        s.print_replay();
+        s
+    });
+    summary.write(&plan.run_dir);
+    eprintln!(
+        "run directory {}: config.toml, logs/, checkpoints/, tensorboard/, eval/; continue with `warpzone train --resume {}`",
+        plan.run_dir.display(),
+        plan.run_dir.display()
+    );
+    match failed {
+        Some(f) => bail!("a component stopped unexpectedly: {f}"),
+        None => Ok(()),
+    }
+}
+
+/// The run's config and directory: a resumed run's own config.toml, or a fresh directory
+/// under `run.dir`; then the command line's `--minutes` and `--actors`.
+fn resolve_run(a: &TrainArgs) -> Result<(RunConfig, PathBuf)> {
+    let (mut cfg, run_dir) = match &a.resume {
+        Some(dir) => {
+            let path = dir.join("config.toml");
+            let c = RunConfig::read(&path).with_context(|| {
+                format!(
+                    "cannot resume {}: no readable config.toml there",
+                    dir.display()
+                )
+            })?;
+            (c, dir.clone())
+        }
+        None => {
+            let c = RunConfig::load(&a.config, Some("ddqn-1-1"))?;
+            let name = c.run.name.clone().unwrap_or_else(|| run_name(&a.config));
+            let dir = c.run.dir.join(name);
+            (c, dir)
+        }
+    };
+    if let Some(m) = a.minutes {
+        cfg.run.minutes = m;
+    }
+    if let Some(k) = a.actors {
+        cfg.run.actors = k;
+    }
+    Ok((cfg, run_dir))
+}
+
+/// The ROM is checked here, once, with the clear errors of `doctor`; the children get its
+/// canonical path.
+fn verify_rom(rom_arg: Option<&Path>) -> Result<PathBuf> {
+    let verified = warpzone_common::rom::locate(rom_arg)?;
+    load_rom(Some(&verified.path))?;
+    Ok(std::fs::canonicalize(&verified.path)?)
+}
+
+/// A run ready to start: its resolved config, saved as config.toml in the run directory, and
+/// the command line of each child ([`Plan::command`]).
+struct Plan {
+    cfg: RunConfig,
+    run_dir: PathBuf,
+    logs: PathBuf,
+    /// config.toml's path, as every child's `--config`.
+    config: String,
+    /// One per actor: the actors write them, the evaluator's curves and the progress lines
+    /// read them.
+    episode_logs: Vec<PathBuf>,
+    actors: usize,
+    resuming: bool,
+}
+
+/// Splits the machine between actors and learner, makes the run directory and points every
+/// component's checkpoints, logs and curves into it; writes the resolved config.toml.
+fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Result<Plan> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let gpu = cfg.learner.device.starts_with("cuda")
+        || (cfg.learner.device == "auto" && warpzone_learner::torch_info().cuda_available);
+    let (actors, learner_threads) = split_cores(cores, cfg.run.actors, gpu);
+    if cfg.learner.threads.is_none() {
+        cfg.learner.threads = Some(learner_threads);
+    }
+    for d in ["logs", "checkpoints", "tensorboard", "replay", "eval"] {
+        std::fs::create_dir_all(run_dir.join(d))
+            .with_context(|| format!("cannot create {}", run_dir.join(d).display()))?;
+    }
+    let logs = run_dir.join("logs");
+    let episode_logs: Vec<PathBuf> = (0..actors)
+        .map(|i| logs.join(format!("episodes-actor-{i}.jsonl")))
+        .collect();
+    cfg.replay.checkpoint.dir = Some(run_dir.join("replay"));
+    cfg.replay.checkpoint.restore = true;
+    cfg.learner.checkpoint.dir = Some(run_dir.join("checkpoints"));
+    cfg.learner.checkpoint.resume = resuming;
+    // The evaluator keeps the best version it scored, weights and report, in eval/: the
+    // learner would only know a rolling mean of recent evaluation episodes and would save
+    // the weights it holds when they arrive, which are newer than the ones evaluated.
+    cfg.learner.checkpoint.keep_best = !cfg.run.evaluator;
+    cfg.learner.metrics.log_dir = Some(run_dir.join("tensorboard"));
+    cfg.eval.curves.episodes = episode_logs.clone();
+    cfg.eval.curves.tensorboard_dir = Some(run_dir.join("tensorboard"));
+    cfg.eval.report_to_learner = true;
+    cfg.actor.actors = actors;
+    cfg.resolve()?;
+    let config_path = run_dir.join("config.toml");
+    cfg.save(&config_path)?;
+    Ok(Plan {
+        cfg,
+        config: config_path.display().to_string(),
+        run_dir,
+        logs,
+        episode_logs,
+        actors,
+        resuming,
+    })
+}
+
+impl Plan {
+    /// The `warpzone` arguments of `role`, given the servers started before it.
+    fn command(&self, role: Role, addrs: &Addrs) -> Vec<String> {
+        let c = self.config.as_str();
+        match role {
+            Role::Replay => ["replay-server", "--config", c, "--listen", "127.0.0.1:0"]
+                .map(String::from)
+                .to_vec(),
+            Role::Learner => {
+                let mut args: Vec<String> = [
+                    "learner",
+                    "--config",
+                    c,
+                    "--listen",
+                    "127.0.0.1:0",
+                    "--replay-addr",
+                    &format!("http://{}", addrs.replay),
+                    "--metrics-listen",
+                    &addrs.metrics,
+                ]
+                .map(String::from)
+                .to_vec();
+                if self.resuming {
+                    args.push("--resume".into());
+                }
+                args
+            }
+            Role::Actor(i) => vec![
+                "actor".to_owned(),
+                "--config".into(),
+                c.to_owned(),
+                "--replay-addr".into(),
+                format!("http://{}", addrs.replay),
+                "--learner-addr".into(),
+                format!("http://{}", addrs.learner),
+                "--index".into(),
+                i.to_string(),
+                "--actors".into(),
+                self.actors.to_string(),
+                "--episodes-log".into(),
+                self.episode_logs[i].display().to_string(),
+            ],
+            Role::Evaluator => vec![
+                "eval".to_owned(),
+                "--config".into(),
+                c.to_owned(),
+                "--from".into(),
+                format!("http://{}", addrs.learner),
+                "--continuous".into(),
+                "5".into(),
+                "--out".into(),
+                self.run_dir.join("eval").display().to_string(),
+            ],
+        }
+    }
+}
+
+/// Actor processes and learner threads for `cores` cores. The learner and the actors share
+/// the machine: with a CPU learner, half the cores each (libtorch on every core would
+/// starve the actors, and the replay ratio makes each wait for the other); with a GPU
+/// learner, two cores for it and the replay server, the rest act.
+fn split_cores(cores: usize, actors: usize, gpu: bool) -> (usize, i32) {
+    let cores = cores.max(1);
+    let auto = if gpu {
+        cores.saturating_sub(2).max(1)
+    } else {
+        (cores / 2).max(1)
+    };
+    let actors = if actors == 0 { auto } else { actors };
+    let learner = if gpu {
+        2
+    } else {
+        cores.saturating_sub(actors).max(1)
+    };
+    (actors, learner as i32)
+}
+
+fn run_name(args: &ConfigArgs) -> String {
+    let base = args
+        .preset
+        .clone()
+        .or_else(|| {
+            args.config
+                .as_ref()
+                .and_then(|p| p.file_stem())
+                .map(|s| s.to_string_lossy().into_owned())
+        })
+        .unwrap_or_else(|| "ddqn-1-1".to_owned());
+    let secs = warpzone_common::time::unix_ms() / 1000;
+    format!("{base}-{secs}")
+}
