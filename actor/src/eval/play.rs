@@ -9,8 +9,8 @@ use warpzone_common::rng::Rng;
 use warpzone_emu::Rom;
 use warpzone_env::config::ObsKind;
 use warpzone_env::{MarioEnv, Stage};
-use warpzone_policy::QPolicy;
 use warpzone_policy::model::{self, ModelConfig};
+use warpzone_policy::{Policy, QPolicy, max_row};
 
 use super::EvalError;
 use super::config::EvalConfig;
@@ -72,8 +72,13 @@ pub fn play(
     seed: u64,
 ) -> Result<(Vec<EpisodeResult>, Vec<u64>), EvalError> {
     tch::set_num_threads(cfg.torch_threads);
-    let policy = match weights {
-        Some(w) if !random => Some(QPolicy::from_safetensors(w, expected, Device::Cpu)?),
+    // The evaluator acts through the `Policy` seam, so any network kind plays the same way.
+    let policy: Option<Box<dyn Policy>> = match weights {
+        Some(w) if !random => Some(Box::new(QPolicy::from_safetensors(
+            w,
+            expected,
+            Device::Cpu,
+        )?)),
         _ => None,
     };
     let stages = cfg.stage_list();
@@ -105,7 +110,7 @@ pub fn play(
                 for &s in &active {
                     obs.extend_from_slice(slots[s].env.obs());
                 }
-                p.act(&obs, active.len())?
+                p.scores(&obs, active.len(), false)?
             }
             None => Vec::new(),
         };
@@ -114,14 +119,7 @@ pub fn play(
             let a = if policy.is_none() || rng.next_f64() < cfg.epsilon {
                 rng.below(num_actions)
             } else {
-                let row = &q[j * num_actions..(j + 1) * num_actions];
-                let mut best = 0;
-                for (i, &v) in row.iter().enumerate() {
-                    if v > row[best] {
-                        best = i;
-                    }
-                }
-                best
+                max_row(&q[j * num_actions..(j + 1) * num_actions]).0
             };
             hist[a] += 1;
             let slot = &mut slots[s];
