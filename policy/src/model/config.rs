@@ -250,23 +250,9 @@ pub fn nature_layers() -> Vec<ConvLayer> {
     ]
 }
 
-/// Layers of the DQN-vs-NEAT seed's CNN (third layer has 128 filters).
+/// Layers of the DQN-vs-NEAT seed's CNN: the Nature CNN with 128 filters in the third layer.
 pub fn seed_layers() -> Vec<ConvLayer> {
-    vec![
-        ConvLayer {
-            channels: 32,
-            kernel: 8,
-            stride: 4,
-        },
-        ConvLayer {
-            channels: 64,
-            kernel: 4,
-            stride: 2,
-        },
-        ConvLayer {
-            channels: 128,
-            kernel: 3,
-            stride: 1,
-        },
-    ]
+    let mut layers = nature_layers();
+    layers[2].channels = 128;
+    layers
 }
