@@ -75,7 +75,7 @@ pub async fn run_with(
     let metrics_server = listeners.metrics.map(|l| {
         let mut rx = stop_rx.clone();
         let metrics = shared.metrics.clone();
-        tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
+        tokio::spawn(warpzone_telemetry::metrics_http::serve_metrics(
             l,
             move || metrics.render(),
             async move {

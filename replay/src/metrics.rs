@@ -1,5 +1,5 @@
 //! Prometheus text exposition of the table's state (served by
-//! [`warpzone_proto::metrics_http`]).
+//! [`warpzone_telemetry::metrics_http`]).
 
 use std::fmt::Write as _;
 

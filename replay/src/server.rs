@@ -566,7 +566,7 @@ fn spawn_background(
             metrics::render(&table.info(), r, table.selector_kind().name())
         };
         // Aborted with the other background tasks once the server has stopped.
-        background.push(tokio::spawn(warpzone_proto::metrics_http::serve_metrics(
+        background.push(tokio::spawn(warpzone_telemetry::metrics_http::serve_metrics(
             l,
             render,
             std::future::pending(),

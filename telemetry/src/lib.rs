@@ -1,10 +1,11 @@
-//! Telemetry shared by every service: TensorBoard event files ([`tensorboard`]) and the
-//! Prometheus counters and gauges services expose ([`prometheus`]). Plain, blocking code;
-//! the `/metrics` HTTP endpoint that serves the rendered text lives with the other network
-//! code in `warpzone-proto`.
+//! Telemetry shared by every service: TensorBoard event files ([`tensorboard`]), the
+//! Prometheus counters and gauges services expose ([`prometheus`]), and the `/metrics` HTTP
+//! endpoint that serves their rendered text ([`metrics_http`]). The first two are plain,
+//! blocking code; only the endpoint needs tokio.
 
 #![warn(missing_docs)]
 
+pub mod metrics_http;
 pub mod prometheus;
 pub mod tensorboard;
 
