@@ -41,6 +41,7 @@ fn cfg() -> LearnerConfig {
             v_min: -2.0,
             v_max: 2.0,
         }),
+        actor_critic: false,
     };
     c.target = warpzone_learner::config::TargetSync::Hard { every: 7 };
     c.replay.batch_size = 16;

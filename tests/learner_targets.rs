@@ -289,6 +289,7 @@ fn networks_and_heads_compose() {
             v_min: -10.0,
             v_max: 10.0,
         }),
+        actor_critic: false,
     };
     let (q, lp) = forward_shape(&tiles, 4);
     assert_eq!((q, lp), (vec![4, 7], Some(vec![4, 7, 51])));
@@ -545,6 +546,7 @@ fn tiny_trainer(prioritized: bool, reward_scale: f32) -> warpzone_learner::train
             dueling: false,
             noisy: None,
             distributional: None,
+            actor_critic: false,
         },
     };
     c.replay.prioritized = prioritized;

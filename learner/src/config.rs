@@ -369,6 +369,7 @@ fn rainbow() -> LearnerConfig {
             v_min: -5.0,
             v_max: 25.0,
         }),
+        actor_critic: false,
     };
     let mut c = base("rainbow", model);
     c.algo = AlgoConfig {

@@ -1,4 +1,4 @@
-//! Learner: DDQN and Rainbow on tch, fed by prioritised replay, publishing versioned
+//! Learner: DDQN and Rainbow on tch (and PPO's update, [`ppo`]), fed by prioritised replay, publishing versioned
 //! weights over gRPC.
 //!
 //! Layout: [`targets`] (the learning math as plain tensor functions), [`optim`] (Adam
@@ -19,6 +19,7 @@ pub mod memory;
 pub mod metrics;
 pub mod optim;
 pub mod pipeline;
+pub mod ppo;
 pub mod replay;
 pub mod run;
 pub mod targets;

@@ -6,6 +6,8 @@ use std::cell::RefCell;
 use tch::{Device, Tensor, nn};
 use warpzone_common::rng::Rng;
 
+use warpzone_common::batch::ObsShape;
+
 use crate::model::{INIT_LOCK, ModelConfig, ModelError, QNetwork, load_into, weights_config};
 
 /// What acting needs from a network, whichever algorithm trained it: the DQN family's
@@ -116,27 +118,8 @@ impl QPolicy {
         self.vs.device()
     }
 
-    fn obs_tensor(&self, obs: &[u8], batch: usize) -> Result<Tensor, ModelError> {
-        let shape = self.net.config().obs;
-        if obs.len() != batch * shape.len() {
-            return Err(ModelError::BadObs {
-                got: obs.len(),
-                batch,
-                per_obs: shape.len(),
-                shape,
-            });
-        }
-        let t = Tensor::f_from_slice(obs)?.f_view([
-            batch as i64,
-            shape.stack as i64,
-            shape.height as i64,
-            shape.width as i64,
-        ])?;
-        Ok(t.f_to_device(self.vs.device())?)
-    }
-
     fn q(&self, obs: &[u8], batch: usize, noise: bool) -> Result<Vec<f32>, ModelError> {
-        let x = self.obs_tensor(obs, batch)?;
+        let x = obs_tensor(self.net.config().obs, self.vs.device(), obs, batch)?;
         let q = tch::no_grad(|| self.net.forward(&x, noise).q);
         let q = q.f_to_device(Device::Cpu)?.f_contiguous()?.f_view([-1])?;
         Ok(Vec::<f32>::try_from(&q)?)
@@ -177,6 +160,31 @@ impl Policy for QPolicy {
     fn load(&mut self, bytes: &[u8]) -> Result<u64, ModelError> {
         self.load_safetensors(bytes)
     }
+}
+
+/// A uint8 observation batch as a `[batch, stack, height, width]` tensor on `device`;
+/// [`ModelError::BadObs`] when the bytes are not `batch` observations of `shape`.
+pub(crate) fn obs_tensor(
+    shape: ObsShape,
+    device: Device,
+    obs: &[u8],
+    batch: usize,
+) -> Result<Tensor, ModelError> {
+    if obs.len() != batch * shape.len() {
+        return Err(ModelError::BadObs {
+            got: obs.len(),
+            batch,
+            per_obs: shape.len(),
+            shape,
+        });
+    }
+    let t = Tensor::f_from_slice(obs)?.f_view([
+        batch as i64,
+        shape.stack as i64,
+        shape.height as i64,
+        shape.width as i64,
+    ])?;
+    Ok(t.f_to_device(device)?)
 }
 
 /// Index of the largest value in each row of `n` (first on ties).

@@ -4,6 +4,8 @@
 //!   builds, and weights files (exported safetensors, the online network of a checkpoint);
 //! - [`inference`]: the [`Policy`] seam actors and evaluators act through, and
 //!   [`QPolicy`], the DQN family's implementation;
+//! - [`actor_critic`]: [`ActorCriticPolicy`], PPO's, which samples actions and reports
+//!   their log-probabilities and values;
 //! - [`exploration`]: the epsilon schedules of the fleet;
 //! - [`weights`]: the gRPC weight service a learner hosts and the client actors use.
 //!
@@ -17,11 +19,31 @@
 
 #![warn(missing_docs)]
 
+pub mod actor_critic;
 pub mod exploration;
 pub mod inference;
 pub mod model;
 pub mod weights;
 
+pub use actor_critic::{ActorCriticPolicy, Sampled};
 pub use exploration::Exploration;
 pub use inference::{Policy, QPolicy, argmax_rows, max_row};
 pub use model::{ModelConfig, ModelError};
+
+/// A policy for exported weights of either family, chosen by the model config they carry:
+/// an [`ActorCriticPolicy`] for PPO's actor-critic, a [`QPolicy`] otherwise. With
+/// `expected`, weights for any other model config are refused before any tensor is read.
+pub fn policy_from_safetensors(
+    bytes: &[u8],
+    expected: Option<&ModelConfig>,
+    device: tch::Device,
+) -> Result<Box<dyn Policy>, ModelError> {
+    let (cfg, _) = model::weights_config(bytes)?;
+    Ok(if cfg.head.actor_critic {
+        Box::new(ActorCriticPolicy::from_safetensors(
+            bytes, expected, device,
+        )?)
+    } else {
+        Box::new(QPolicy::from_safetensors(bytes, expected, device)?)
+    })
+}

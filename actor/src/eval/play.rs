@@ -10,7 +10,7 @@ use warpzone_emu::Rom;
 use warpzone_env::config::ObsKind;
 use warpzone_env::{MarioEnv, Stage};
 use warpzone_policy::model::{self, ModelConfig};
-use warpzone_policy::{Policy, QPolicy, max_row};
+use warpzone_policy::{Policy, max_row, policy_from_safetensors};
 
 use super::EvalError;
 use super::config::EvalConfig;
@@ -73,12 +73,9 @@ pub fn play(
 ) -> Result<(Vec<EpisodeResult>, Vec<u64>), EvalError> {
     tch::set_num_threads(cfg.torch_threads);
     // The evaluator acts through the `Policy` seam, so any network kind plays the same way.
+    // A PPO actor-critic is chosen by the model config its weights carry.
     let policy: Option<Box<dyn Policy>> = match weights {
-        Some(w) if !random => Some(Box::new(QPolicy::from_safetensors(
-            w,
-            expected,
-            Device::Cpu,
-        )?)),
+        Some(w) if !random => Some(policy_from_safetensors(w, expected, Device::Cpu)?),
         _ => None,
     };
     let stages = cfg.stage_list();

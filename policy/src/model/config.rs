@@ -84,6 +84,11 @@ pub struct HeadConfig {
     pub noisy: Option<NoisyConfig>,
     /// C51 distribution per action instead of a scalar Q.
     pub distributional: Option<C51Config>,
+    /// Policy logits and a state value instead of Q-values (PPO's actor-critic): one
+    /// `hidden` layer shared by both outputs, none of the Q-head options. Left out of the
+    /// JSON when false, so Q-network configs keep the form their weights were saved with.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub actor_critic: bool,
 }
 
 /// A Q-network's full shape. Travels with the weights as JSON.
@@ -106,6 +111,7 @@ fn plain_head(hidden: usize) -> HeadConfig {
         dueling: false,
         noisy: None,
         distributional: None,
+        actor_critic: false,
     }
 }
 
@@ -147,6 +153,16 @@ impl ModelConfig {
             },
             head: plain_head(0),
         }
+    }
+
+    /// This shape with an actor-critic head (logits and a value on one `hidden` layer)
+    /// in place of the Q head.
+    pub fn into_actor_critic(mut self, hidden: usize) -> Self {
+        self.head = HeadConfig {
+            actor_critic: true,
+            ..plain_head(hidden)
+        };
+        self
     }
 
     /// Canonical JSON, compared byte for byte when weights are received.
@@ -210,6 +226,15 @@ impl ModelConfig {
                 "noisy sigma0 is {}, must be positive",
                 n.sigma0
             )));
+        }
+        if self.head.actor_critic
+            && (self.head.dueling
+                || self.head.noisy.is_some()
+                || self.head.distributional.is_some())
+        {
+            return Err(ModelError::Invalid(
+                "an actor-critic head takes none of dueling, noisy or distributional: drop them for algorithm = \"ppo\"".into(),
+            ));
         }
         if let Some(d) = self.head.distributional {
             if d.atoms < 2 {

@@ -1,17 +1,19 @@
 //! Q-network shapes, networks and their weights files.
 //!
 //! [`config`] owns the serialisable shape ([`ModelConfig`]) that travels with weights,
-//! [`net`] the tch modules built from it, [`tensors`] the safetensors encoding (exported
+//! [`net`] the tch modules built from it ([`actor_critic`] the PPO network), [`tensors`] the safetensors encoding (exported
 //! weights, and the online network inside a learner checkpoint).
 //!
 //! Parameter names follow PyTorch conventions (`torso.conv0.weight`, `head.adv_out.bias`)
 //! so exported safetensors load into an equivalent `torch.nn.Module` with
 //! `load_state_dict`.
 
+pub mod actor_critic;
 pub mod config;
 pub mod net;
 pub mod tensors;
 
+pub use actor_critic::{ActorCritic, PolicyValue};
 pub use config::{C51Config, ConvLayer, HeadConfig, ModelConfig, NoisyConfig, Torso};
 pub use net::{INIT_LOCK, NetOutput, NoisyLinear, QNetwork};
 pub use tensors::{

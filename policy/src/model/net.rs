@@ -198,8 +198,9 @@ impl Stream {
     }
 }
 
+/// The layers a [`Torso`] config builds.
 #[derive(Debug)]
-enum TorsoNet {
+pub(super) enum TorsoNet {
     /// Each layer with its stride (tch keeps a layer's config private).
     Conv {
         convs: Vec<(nn::Conv2D, i64)>,
@@ -209,6 +210,119 @@ enum TorsoNet {
         layers: Vec<nn::Linear>,
         scale: f64,
     },
+}
+
+impl TorsoNet {
+    /// The torso's layers under `torso_p` (`conv{i}` or `fc{i}`).
+    pub(super) fn new(torso_p: &nn::Path, config: &ModelConfig) -> Self {
+        match &config.torso {
+            Torso::Conv {
+                layers,
+                input_scale,
+            } => {
+                let mut convs = Vec::with_capacity(layers.len());
+                let mut c_in = config.obs.stack as i64;
+                for (i, l) in layers.iter().enumerate() {
+                    let cfg = nn::ConvConfig {
+                        stride: l.stride as i64,
+                        ..Default::default()
+                    };
+                    let conv = nn::conv2d(
+                        torso_p / format!("conv{i}"),
+                        c_in,
+                        l.channels as i64,
+                        l.kernel as i64,
+                        cfg,
+                    );
+                    convs.push((conv, l.stride as i64));
+                    c_in = l.channels as i64;
+                }
+                TorsoNet::Conv {
+                    convs,
+                    scale: *input_scale as f64,
+                }
+            }
+            Torso::Mlp {
+                hidden,
+                input_scale,
+            } => {
+                let mut layers = Vec::with_capacity(hidden.len());
+                let mut i_dim = config.obs.len() as i64;
+                for (i, &h) in hidden.iter().enumerate() {
+                    layers.push(nn::linear(
+                        torso_p / format!("fc{i}"),
+                        i_dim,
+                        h as i64,
+                        Default::default(),
+                    ));
+                    i_dim = h as i64;
+                }
+                TorsoNet::Mlp {
+                    layers,
+                    scale: *input_scale as f64,
+                }
+            }
+        }
+    }
+
+    /// The float input for a uint8 or float observation (see [`QNetwork::input`]).
+    pub(super) fn input(&self, obs: &Tensor) -> Tensor {
+        match self {
+            TorsoNet::Conv { .. } if obs.device() == Device::Cpu && obs.dim() == 4 => {
+                // oneDNN's CPU convolutions (forward and backward) run markedly faster on
+                // channels-last data; the conversion writes that layout in the same pass.
+                // The logical shape stays [batch, stack, height, width].
+                let s = obs.size();
+                let mut x = Tensor::empty([s[0], s[2], s[3], s[1]], (Kind::Float, Device::Cpu));
+                x.copy_(&obs.permute([0, 2, 3, 1]));
+                x.permute([0, 3, 1, 2])
+            }
+            TorsoNet::Conv { .. } => obs.to_kind(Kind::Float),
+            TorsoNet::Mlp { .. } => obs.flatten(1, -1).to_kind(Kind::Float),
+        }
+    }
+
+    /// Flattened features of an input made by [`TorsoNet::input`].
+    pub(super) fn features(&self, x: &Tensor) -> Tensor {
+        // Scaling the input by s before a linear map equals scaling the map's weights by
+        // s; the weights are far smaller than a batch of frames.
+        let scaled = |w: &Tensor, s: f64| if s == 1.0 { w.shallow_clone() } else { w * s };
+        match self {
+            TorsoNet::Conv { convs, scale } => {
+                let mut x = x.shallow_clone();
+                for (i, (c, stride)) in convs.iter().enumerate() {
+                    let w = if i == 0 {
+                        scaled(&c.ws, *scale)
+                    } else {
+                        c.ws.shallow_clone()
+                    };
+                    x = x
+                        .conv2d(&w, c.bs.as_ref(), [*stride; 2], [0; 2], [1; 2], 1)
+                        .relu();
+                }
+                x.flatten(1, -1)
+            }
+            TorsoNet::Mlp { layers, scale } => {
+                if layers.is_empty() {
+                    return if *scale == 1.0 {
+                        x.shallow_clone()
+                    } else {
+                        x * *scale
+                    };
+                }
+                let mut x = x.shallow_clone();
+                for (i, l) in layers.iter().enumerate() {
+                    let w = if i == 0 {
+                        scaled(&l.ws, *scale)
+                    } else {
+                        l.ws.shallow_clone()
+                    };
+                    x = x.linear(&w, l.bs.as_ref()).relu();
+                }
+                x
+            }
+        }
+    }
 }
 
 /// What a forward pass produces.
@@ -235,56 +349,13 @@ impl QNetwork {
     /// Builds the network's parameters under `root` after validating `config`.
     pub fn new(root: &nn::Path, config: &ModelConfig) -> Result<Self, ModelError> {
         config.validate()?;
+        if config.head.actor_critic {
+            return Err(ModelError::Invalid(
+                "an actor-critic head has no Q-values: build it as an ActorCritic (algorithm = \"ppo\")".into(),
+            ));
+        }
         let features = config.feature_dim()?;
-        let torso_p = root / "torso";
-        let torso = match &config.torso {
-            Torso::Conv {
-                layers,
-                input_scale,
-            } => {
-                let mut convs = Vec::with_capacity(layers.len());
-                let mut c_in = config.obs.stack as i64;
-                for (i, l) in layers.iter().enumerate() {
-                    let cfg = nn::ConvConfig {
-                        stride: l.stride as i64,
-                        ..Default::default()
-                    };
-                    let conv = nn::conv2d(
-                        &torso_p / format!("conv{i}"),
-                        c_in,
-                        l.channels as i64,
-                        l.kernel as i64,
-                        cfg,
-                    );
-                    convs.push((conv, l.stride as i64));
-                    c_in = l.channels as i64;
-                }
-                TorsoNet::Conv {
-                    convs,
-                    scale: *input_scale as f64,
-                }
-            }
-            Torso::Mlp {
-                hidden,
-                input_scale,
-            } => {
-                let mut layers = Vec::with_capacity(hidden.len());
-                let mut i_dim = config.obs.len() as i64;
-                for (i, &h) in hidden.iter().enumerate() {
-                    layers.push(nn::linear(
-                        &torso_p / format!("fc{i}"),
-                        i_dim,
-                        h as i64,
-                        Default::default(),
-                    ));
-                    i_dim = h as i64;
-                }
-                TorsoNet::Mlp {
-                    layers,
-                    scale: *input_scale as f64,
-                }
-            }
-        };
+        let torso = TorsoNet::new(&(root / "torso"), config);
         let head_p = root / "head";
         let h = &config.head;
         let atoms = h.distributional.map_or(1, |d| d.atoms);
@@ -339,61 +410,12 @@ impl QNetwork {
     /// saves a pass over the whole batch; callers that run several networks of the same
     /// config on one observation convert it once and use [`QNetwork::forward_input`].
     pub fn input(&self, obs: &Tensor) -> Tensor {
-        match &self.torso {
-            TorsoNet::Conv { .. } if obs.device() == Device::Cpu && obs.dim() == 4 => {
-                // oneDNN's CPU convolutions (forward and backward) run markedly faster on
-                // channels-last data; the conversion writes that layout in the same pass.
-                // The logical shape stays [batch, stack, height, width].
-                let s = obs.size();
-                let mut x = Tensor::empty([s[0], s[2], s[3], s[1]], (Kind::Float, Device::Cpu));
-                x.copy_(&obs.permute([0, 2, 3, 1]));
-                x.permute([0, 3, 1, 2])
-            }
-            TorsoNet::Conv { .. } => obs.to_kind(Kind::Float),
-            TorsoNet::Mlp { .. } => obs.flatten(1, -1).to_kind(Kind::Float),
-        }
+        self.torso.input(obs)
     }
 
     /// Features of an input made by [`QNetwork::input`].
     pub fn features(&self, x: &Tensor) -> Tensor {
-        // Scaling the input by s before a linear map equals scaling the map's weights by
-        // s; the weights are far smaller than a batch of frames.
-        let scaled = |w: &Tensor, s: f64| if s == 1.0 { w.shallow_clone() } else { w * s };
-        match &self.torso {
-            TorsoNet::Conv { convs, scale } => {
-                let mut x = x.shallow_clone();
-                for (i, (c, stride)) in convs.iter().enumerate() {
-                    let w = if i == 0 {
-                        scaled(&c.ws, *scale)
-                    } else {
-                        c.ws.shallow_clone()
-                    };
-                    x = x
-                        .conv2d(&w, c.bs.as_ref(), [*stride; 2], [0; 2], [1; 2], 1)
-                        .relu();
-                }
-                x.flatten(1, -1)
-            }
-            TorsoNet::Mlp { layers, scale } => {
-                if layers.is_empty() {
-                    return if *scale == 1.0 {
-                        x.shallow_clone()
-                    } else {
-                        x * *scale
-                    };
-                }
-                let mut x = x.shallow_clone();
-                for (i, l) in layers.iter().enumerate() {
-                    let w = if i == 0 {
-                        scaled(&l.ws, *scale)
-                    } else {
-                        l.ws.shallow_clone()
-                    };
-                    x = x.linear(&w, l.bs.as_ref()).relu();
-                }
-                x
-            }
-        }
+        self.torso.features(x)
     }
 
     /// Q-values (and C51 log-probabilities) of a `[batch, stack, height, width]`

@@ -1,0 +1,121 @@
+//! PPO's settings (`[learner.ppo]`). Defaults are Stable-Baselines3's Atari PPO
+//! (rl-baselines3-zoo `atari.yml`), which seed 001 ran, where it names a value; CleanRL's
+//! `ppo_atari.py` where SB3 is silent. The learning rate, its decay and the gradient-norm
+//! clip are the optimizer's (`[learner.optimizer]`), not repeated here.
+
+use serde::{Deserialize, Serialize};
+
+/// PPO hyper-parameters and the policy-lag limits of the distributed version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Steps per rollout segment an actor sends (SB3 `n_steps` 128).
+    pub segment_len: usize,
+    /// Segments gathered into one update (SB3 `n_envs` 8: 1,024 steps per update).
+    pub segments_per_update: usize,
+    /// Passes over each update's steps (SB3 `n_epochs` 4).
+    pub epochs: usize,
+    /// Steps per gradient step (SB3 `batch_size` 256).
+    pub minibatch_size: usize,
+    /// Clip range of the probability ratio (SB3 0.1 for Atari).
+    pub clip: f64,
+    /// Clip range of the value change per update (`None`: unclipped value loss, SB3's
+    /// default; CleanRL clips at the policy's 0.1, as here).
+    pub value_clip: Option<f64>,
+    /// Weight of the value loss (SB3 `vf_coef` 0.5).
+    pub value_coef: f64,
+    /// Weight of the entropy bonus (SB3 `ent_coef` 0.01).
+    pub entropy_coef: f64,
+    /// Discount factor (SB3 0.99).
+    pub gamma: f32,
+    /// GAE lambda (SB3 `gae_lambda` 0.95).
+    pub lambda: f32,
+    /// Normalise advantages per minibatch (SB3 `normalize_advantage`).
+    pub normalize_advantages: bool,
+    /// V-trace clip of the importance weight in TD errors (IMPALA's 1).
+    pub rho_bar: f32,
+    /// V-trace clip of the importance weight in traces (IMPALA's 1).
+    pub c_bar: f32,
+    /// Segments acted with weights more than this many versions behind the learner are
+    /// dropped and counted, not learned from.
+    pub max_lag: u64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            segment_len: 128,
+            segments_per_update: 8,
+            epochs: 4,
+            minibatch_size: 256,
+            clip: 0.1,
+            value_clip: Some(0.1),
+            value_coef: 0.5,
+            entropy_coef: 0.01,
+            gamma: 0.99,
+            lambda: 0.95,
+            normalize_advantages: true,
+            rho_bar: 1.0,
+            c_bar: 1.0,
+            max_lag: 4,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Checks every value is usable; the message names the field and a fix.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("segment_len", self.segment_len),
+            ("segments_per_update", self.segments_per_update),
+            ("epochs", self.epochs),
+            ("minibatch_size", self.minibatch_size),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(format!("learner.ppo.{name} is 0: it must be at least 1"));
+            }
+        }
+        if !(self.clip.is_finite() && self.clip > 0.0) {
+            return Err(format!(
+                "learner.ppo.clip is {}: use a positive ratio clip such as 0.1 or 0.2",
+                self.clip
+            ));
+        }
+        if let Some(v) = self.value_clip
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(format!(
+                "learner.ppo.value_clip is {v}: use a positive clip, or leave it out for an unclipped value loss"
+            ));
+        }
+        for (name, v) in [
+            ("value_coef", self.value_coef),
+            ("entropy_coef", self.entropy_coef),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "learner.ppo.{name} is {v}: it must be a finite non-negative weight"
+                ));
+            }
+        }
+        for (name, v) in [("gamma", self.gamma), ("lambda", self.lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("learner.ppo.{name} is {v}: it must lie in [0, 1]"));
+            }
+        }
+        for (name, v) in [("rho_bar", self.rho_bar), ("c_bar", self.c_bar)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!(
+                    "learner.ppo.{name} is {v}: it must be positive (1 is IMPALA's choice)"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Steps in one update.
+    pub fn steps_per_update(&self) -> usize {
+        self.segment_len * self.segments_per_update
+    }
+}

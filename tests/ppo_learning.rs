@@ -1,0 +1,222 @@
+//! PPO end to end on the sans-IO pieces: an actor-side `ActorCriticPolicy` acts from
+//! exported weights, segments go to `PpoLearner`, new weights come back, and the agent
+//! learns the chain with a trap (the near, small reward at state 0 against the far goal).
+//! Actors here run a version behind on purpose, so the lag correction is exercised.
+
+use tch::Device;
+use warpzone_common::rng::Rng;
+use warpzone_learner::config::OptimizerConfig;
+use warpzone_learner::ppo::{PpoConfig, PpoLearner, Segment};
+use warpzone_learner::toy::Chain;
+use warpzone_policy::model::{HostTensor, snapshot};
+use warpzone_policy::{ActorCriticPolicy, ModelConfig, Policy};
+
+const N: usize = 6;
+
+fn model(chain: &Chain) -> ModelConfig {
+    ModelConfig::mlp(chain.shape(), 2, vec![32], 1.0).into_actor_critic(0)
+}
+
+fn ppo() -> PpoConfig {
+    PpoConfig {
+        segment_len: 16,
+        segments_per_update: 4,
+        epochs: 4,
+        minibatch_size: 32,
+        gamma: 0.95,
+        ..PpoConfig::default()
+    }
+}
+
+fn optim() -> OptimizerConfig {
+    OptimizerConfig {
+        lr: 3e-3,
+        eps: 1e-5,
+        grad_clip: Some(0.5),
+        ..OptimizerConfig::default()
+    }
+}
+
+/// One env's segment of `len` steps acted by `policy`.
+fn rollout(env: &mut Chain, policy: &ActorCriticPolicy, len: usize, rng: &mut Rng) -> Segment {
+    let mut s = Segment {
+        obs: Vec::new(),
+        actions: Vec::new(),
+        log_probs: Vec::new(),
+        rewards: Vec::new(),
+        terminated: Vec::new(),
+        truncated: Vec::new(),
+        truncation_values: Vec::new(),
+        policy_version: policy.version(),
+    };
+    let mut obs = env.obs();
+    for _ in 0..len {
+        let step = policy.sample(&obs, 1, rng).unwrap()[0];
+        s.obs.extend_from_slice(&obs);
+        let out = env.step(step.action);
+        s.actions.push(step.action);
+        s.log_probs.push(step.log_prob);
+        s.rewards.push(out.reward);
+        s.terminated.push(out.terminated);
+        s.truncated.push(out.truncated);
+        let next = env.obs();
+        s.truncation_values.push(if out.truncated {
+            policy.evaluate(&next, 1).unwrap().1[0]
+        } else {
+            0.0
+        });
+        obs = if out.terminated || out.truncated {
+            env.reset()
+        } else {
+            next
+        };
+    }
+    s.obs.extend_from_slice(&obs);
+    s
+}
+
+/// The learner's parameters (the weights file's metadata order is not fixed, its tensors are).
+fn params(learner: &PpoLearner) -> Vec<HostTensor> {
+    snapshot(learner.var_store(), "").unwrap()
+}
+
+fn greedy_goes_right_everywhere(policy: &ActorCriticPolicy, chain: &Chain) -> bool {
+    chain
+        .decision_states()
+        .all(|p| policy.greedy(&chain.obs_of(p), 1).unwrap()[0] == Chain::OPTIMAL)
+}
+
+#[test]
+fn ppo_learns_the_chain_past_the_trap_with_lagged_actors() {
+    let mut envs: Vec<Chain> = (0..4).map(|_| Chain::new(N)).collect();
+    for e in &mut envs {
+        e.reset();
+    }
+    let cfg = ppo();
+    let mut learner =
+        PpoLearner::new(&model(&envs[0]), cfg.clone(), &optim(), 11, Device::Cpu).unwrap();
+    let mut version = 1;
+    let mut actor =
+        ActorCriticPolicy::from_safetensors(&learner.weights(version).unwrap(), None, Device::Cpu)
+            .unwrap();
+    // Actors get each version one update late, as a busy fleet does: from the second
+    // update on, every segment was acted one version behind the learner.
+    let mut in_flight = None;
+    let mut rng = Rng::new(5);
+    let mut learned_at = None;
+    for update in 0..150 {
+        let segments: Vec<Segment> = envs
+            .iter_mut()
+            .map(|e| rollout(e, &actor, cfg.segment_len, &mut rng))
+            .collect();
+        let stats = learner.update(&segments, version).unwrap();
+        assert_eq!(stats.stale_segments, 0);
+        assert_eq!(stats.steps, 64);
+        let lag = if update == 0 { 0.0 } else { 1.0 };
+        assert!((stats.policy_lag - lag).abs() < 1e-9, "{stats:?}");
+        assert!(stats.entropy.is_finite() && stats.approx_kl.is_finite());
+        version += 1;
+        if let Some(w) = in_flight.replace(learner.weights(version).unwrap()) {
+            actor.load(&w).unwrap();
+        }
+        if update > 10 && greedy_goes_right_everywhere(&actor, &envs[0]) {
+            learned_at = Some(update);
+            break;
+        }
+    }
+    assert!(
+        learned_at.is_some(),
+        "ppo did not learn to walk past the trap in 150 updates"
+    );
+}
+
+#[test]
+fn stale_segments_are_dropped_and_counted() {
+    let mut env = Chain::new(N);
+    env.reset();
+    let cfg = PpoConfig {
+        max_lag: 2,
+        ..ppo()
+    };
+    let mut learner = PpoLearner::new(&model(&env), cfg.clone(), &optim(), 3, Device::Cpu).unwrap();
+    let actor =
+        ActorCriticPolicy::from_safetensors(&learner.weights(10).unwrap(), None, Device::Cpu)
+            .unwrap();
+    let mut rng = Rng::new(1);
+    let fresh = rollout(&mut env, &actor, cfg.segment_len, &mut rng);
+    let mut old = fresh.clone();
+    old.policy_version = 7;
+    let before = params(&learner);
+    // Version 13: the segment of version 10 is 3 behind (dropped), like the one of 7.
+    let stats = learner.update(&[fresh.clone(), old.clone()], 13).unwrap();
+    assert_eq!(
+        (stats.stale_segments, stats.steps, stats.gradient_steps),
+        (2, 0, 0)
+    );
+    assert_eq!(
+        params(&learner),
+        before,
+        "a stale-only batch changed the weights"
+    );
+    let stats = learner.update(&[fresh, old], 12).unwrap();
+    assert_eq!((stats.stale_segments, stats.steps), (1, cfg.segment_len));
+    assert!(stats.gradient_steps > 0);
+}
+
+/// A change that makes a good segment invalid.
+type Damage = Box<dyn Fn(&mut Segment)>;
+
+#[test]
+fn malformed_segments_are_refused_with_the_field_named() {
+    let mut env = Chain::new(N);
+    env.reset();
+    let cfg = ppo();
+    let mut learner = PpoLearner::new(&model(&env), cfg.clone(), &optim(), 3, Device::Cpu).unwrap();
+    let actor =
+        ActorCriticPolicy::from_safetensors(&learner.weights(1).unwrap(), None, Device::Cpu)
+            .unwrap();
+    let good = rollout(&mut env, &actor, 8, &mut Rng::new(2));
+    let cases: Vec<(Damage, &str)> = vec![
+        (
+            Box::new(|s| {
+                s.rewards.pop();
+            }),
+            "rewards",
+        ),
+        (Box::new(|s| s.actions[0] = 9), "action 9"),
+        (
+            Box::new(|s| {
+                s.obs.pop();
+            }),
+            "obs has",
+        ),
+        (Box::new(|s| s.rewards[1] = f32::INFINITY), "not finite"),
+        (Box::new(|s| s.log_probs[0] = 0.5), "above 0"),
+    ];
+    for (damage, want) in cases {
+        let mut s = good.clone();
+        damage(&mut s);
+        let e = learner.update(&[s], 1).unwrap_err().to_string();
+        assert!(e.contains(want), "{want}: {e}");
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_update() {
+    let mut env = Chain::new(N);
+    env.reset();
+    let cfg = ppo();
+    let run = |env: &mut Chain| {
+        let mut learner =
+            PpoLearner::new(&model(env), cfg.clone(), &optim(), 21, Device::Cpu).unwrap();
+        let actor =
+            ActorCriticPolicy::from_safetensors(&learner.weights(1).unwrap(), None, Device::Cpu)
+                .unwrap();
+        let seg = rollout(env, &actor, cfg.segment_len, &mut Rng::new(4));
+        learner.update(&[seg], 1).unwrap();
+        params(&learner)
+    };
+    let a = run(&mut env.clone());
+    let b = run(&mut env.clone());
+    assert_eq!(a, b);
+}
