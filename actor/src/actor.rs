@@ -103,6 +103,10 @@ pub async fn run_actor_with(
         _ = &mut shutdown => return Ok(ActorSummary::from_stats(actor_id, &stats, start.elapsed().as_secs_f64())),
     };
     check_model(&config, &snap.model_config)?;
+    if snap.model_config.head.actor_critic {
+        // A PPO learner: act with the actor-critic and stream segments to it instead.
+        return crate::ppo::run_ppo_actor(config, rom, stats, client, snap, shutdown).await;
+    }
     let model = snap.model_config.clone();
     tracing::info!(parent: &span, version = snap.version, model = %model.to_json(), "first weights received");
 
@@ -307,7 +311,7 @@ struct ActingState {
     num_actions: usize,
     tracks: Vec<EnvTrack>,
     chunkers: Vec<StreamChunker>,
-    log: Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>,
+    log: EpisodeLog,
     rng: Rng,
     pull_every: Option<u64>,
     next_pull: u64,
@@ -411,7 +415,7 @@ impl ActingState {
             num_actions: venv.action_count(),
             tracks: (0..n).map(|_| EnvTrack::default()).collect(),
             chunkers,
-            log: open_episode_log(&cfg)?,
+            log: EpisodeLog::open(&cfg)?,
             rng: Rng::new(cfg.seed ^ 0xAC70_0000 ^ cfg.actor_index as u64),
             pull_every,
             next_pull: pull_every.unwrap_or(u64::MAX),
@@ -596,22 +600,7 @@ impl ActingState {
         ep: warpzone_env::EpisodeStats,
     ) -> Result<(), ActorError> {
         ActorStats::add(&a.stats.episodes, 1);
-        let rec = EpisodeRecord {
-            actor_id: self.cfg.actor_id(),
-            env: i,
-            unix_ms: unix_ms(),
-            actor_step: self.steps,
-            ret: f64::from(ep.ret),
-            length: u64::from(ep.length),
-            max_x: ep.max_x,
-            flag: ep.flag,
-            world: ep.world,
-            stage: ep.stage,
-            frames: ep.frames,
-            policy_version: self.ep_versions[i],
-            terminated: ep.terminated,
-            truncated: ep.truncated,
-        };
+        let rec = EpisodeRecord::of(&self.cfg, i, self.steps, ep, self.ep_versions[i]);
         self.ep_versions[i] = self.version;
         tracing::debug!(
             env = i,
@@ -622,19 +611,7 @@ impl ActingState {
             policy_version = rec.policy_version,
             "episode finished"
         );
-        if let Some((path, f)) = self.log.as_mut()
-            && let Err(source) = serde_json::to_writer(&mut *f, &rec)
-                .map_err(std::io::Error::from)
-                .and_then(|_| {
-                    f.write_all(b"\n")?;
-                    f.flush()
-                })
-        {
-            return Err(ActorError::EpisodeLog {
-                path: path.clone(),
-                source,
-            });
-        }
+        self.log.write(&rec)?;
         if a.episodes.try_send(rec).is_err() {
             ActorStats::add(&a.stats.episodes_unreported, 1);
         }
@@ -642,21 +619,42 @@ impl ActingState {
     }
 }
 
-fn open_episode_log(
-    cfg: &ActorConfig,
-) -> Result<Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>, ActorError> {
-    let Some(p) = &cfg.episodes_log else {
-        return Ok(None);
-    };
-    let f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(p)
-        .map_err(|source| ActorError::EpisodeLog {
-            path: p.clone(),
-            source,
-        })?;
-    Ok(Some((p.clone(), std::io::BufWriter::new(f))))
+/// The optional `episodes_log` file: one JSON line per finished episode.
+pub(crate) struct EpisodeLog(Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>);
+
+impl EpisodeLog {
+    /// Opens (appends to) `cfg.episodes_log`, or nothing when it is unset.
+    pub(crate) fn open(cfg: &ActorConfig) -> Result<Self, ActorError> {
+        let Some(p) = &cfg.episodes_log else {
+            return Ok(Self(None));
+        };
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)
+            .map_err(|source| ActorError::EpisodeLog {
+                path: p.clone(),
+                source,
+            })?;
+        Ok(Self(Some((p.clone(), std::io::BufWriter::new(f)))))
+    }
+
+    /// Appends `rec` as a line and flushes it (the evaluator tails this file).
+    pub(crate) fn write(&mut self, rec: &EpisodeRecord) -> Result<(), ActorError> {
+        let Some((path, f)) = self.0.as_mut() else {
+            return Ok(());
+        };
+        serde_json::to_writer(&mut *f, rec)
+            .map_err(std::io::Error::from)
+            .and_then(|_| {
+                f.write_all(b"\n")?;
+                f.flush()
+            })
+            .map_err(|source| ActorError::EpisodeLog {
+                path: path.clone(),
+                source,
+            })
+    }
 }
 
 fn push_ready(

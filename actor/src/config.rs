@@ -132,6 +132,9 @@ pub struct ActorConfig {
     pub priorities: bool,
     /// Most steps per chunk sent to replay.
     pub chunk_len: usize,
+    /// Steps per rollout segment when the learner runs PPO; at most the learner's
+    /// `learner.ppo.segment_len`, which refuses longer ones (`warpzone train` sets both).
+    pub ppo_segment_len: usize,
     /// Chunks sent but not yet acknowledged by the replay server (at most 63); these are
     /// kept and resent after a broken connection.
     pub max_in_flight: usize,
@@ -177,6 +180,7 @@ impl Default for ActorConfig {
             gamma: 0.99,
             priorities: true,
             chunk_len: 64,
+            ppo_segment_len: 128,
             max_in_flight: 16,
             queue_chunks: 64,
             backoff: Backoff::default(),
@@ -267,6 +271,15 @@ impl ActorConfig {
                 format!(
                     "is {}, must be in 1..=1024 (the server's default max_chunk_steps)",
                     self.chunk_len
+                ),
+            ));
+        }
+        if !(1..=4096).contains(&self.ppo_segment_len) {
+            return Err(invalid(
+                "ppo_segment_len",
+                format!(
+                    "is {}, must be in 1..=4096 and at most the learner's learner.ppo.segment_len",
+                    self.ppo_segment_len
                 ),
             ));
         }

@@ -4,6 +4,8 @@
 //!   policy, Ape-X exploration and initial priorities, chunks streamed to the replay server
 //!   with backpressure and reconnection, weights pulled from the learner, episode stats
 //!   reported back.
+//! - [`ppo`]: the same actor for a PPO learner (chosen by the weights' model): an
+//!   actor-critic samples actions and fixed-length rollout segments go to the learner.
 //! - [`eval`]: greedy evaluation against a learner, a checkpoint or the random baseline,
 //!   with a JSON / Markdown / PNG / GIF report and a continuous mode.
 //! - [`bench`](mod@bench): agent steps/s per core of the whole actor, streaming included.
@@ -19,6 +21,7 @@ pub mod config;
 pub mod eval;
 pub mod net;
 pub mod plot;
+pub mod ppo;
 pub mod stats;
 pub mod transitions;
 pub mod welch;

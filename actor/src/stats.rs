@@ -54,6 +54,8 @@ pub struct ActorStats {
     pub weight_updates: AtomicU64,
     /// Weights refused (another model config) or failing to load.
     pub weights_refused: AtomicU64,
+    /// PPO: rollout segments the learner refused as malformed (their steps are lost).
+    pub segments_refused: AtomicU64,
     /// Episodes the learner acknowledged in a report.
     pub episodes_reported: AtomicU64,
     /// Episode reports dropped (stats queue full or the learner unreachable too long).
@@ -152,6 +154,35 @@ impl ActorSummary {
             weights_refused: g(&s.weights_refused),
             episodes_reported: g(&s.episodes_reported),
             episodes_unreported: g(&s.episodes_unreported),
+        }
+    }
+}
+
+impl EpisodeRecord {
+    /// The record of env `env`'s episode `ep`, which ended at actor step `actor_step` and
+    /// started under weights `policy_version`.
+    pub fn of(
+        cfg: &crate::config::ActorConfig,
+        env: usize,
+        actor_step: u64,
+        ep: warpzone_env::EpisodeStats,
+        policy_version: u64,
+    ) -> Self {
+        Self {
+            actor_id: cfg.actor_id(),
+            env,
+            unix_ms: warpzone_common::time::unix_ms(),
+            actor_step,
+            ret: f64::from(ep.ret),
+            length: u64::from(ep.length),
+            max_x: ep.max_x,
+            flag: ep.flag,
+            world: ep.world,
+            stage: ep.stage,
+            frames: ep.frames,
+            policy_version,
+            terminated: ep.terminated,
+            truncated: ep.truncated,
         }
     }
 }

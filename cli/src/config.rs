@@ -25,6 +25,15 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../configs/rainbow-1-1.toml"),
     ),
     ("tiles-1-1", include_str!("../../configs/tiles-1-1.toml")),
+    ("ppo-1-1", include_str!("../../configs/ppo-1-1.toml")),
+    (
+        "ppo-tiles-1-1",
+        include_str!("../../configs/ppo-tiles-1-1.toml"),
+    ),
+    (
+        "ppo-001-custom",
+        include_str!("../../configs/ppo-001-custom.toml"),
+    ),
     ("ddqn-blog", include_str!("../../configs/ddqn-blog.toml")),
     (
         "ddqn-tutorial",
@@ -166,8 +175,9 @@ pub struct RunConfig {
 /// How a command names its configuration.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ConfigArgs {
-    /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ddqn-blog,
-    /// ddqn-tutorial, dqn-neat, dqn-001, dqn-001-custom, rainbow-001, rainbow-001-custom).
+    /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ppo-1-1,
+    /// ppo-tiles-1-1, ppo-001-custom, ddqn-blog, ddqn-tutorial, dqn-neat, dqn-001,
+    /// dqn-001-custom, rainbow-001, rainbow-001-custom).
     #[arg(long, env = "WARPZONE_PRESET")]
     pub preset: Option<String>,
     /// A TOML file with [run], [env], [replay], [learner], [actor], [eval] sections
@@ -210,6 +220,7 @@ const DERIVED: &[(&[&str], &str)] = &[
     ),
     (&["actor", "priorities"], "sampling.prioritized"),
     (&["actor", "max_steps"], "run.max_agent_steps"),
+    (&["actor", "ppo_segment_len"], "learner.ppo.segment_len"),
 ];
 
 fn lookup<'a>(t: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
@@ -371,6 +382,7 @@ impl RunConfig {
             self.learner.device = self.run.device.clone();
         }
         self.actor.env = self.env.clone();
+        self.actor.ppo_segment_len = self.learner.ppo.segment_len;
         self.actor.n_step = self.replay.n_step;
         self.actor.gamma = self.replay.gamma;
         self.actor.model = Some(self.learner.model.clone());

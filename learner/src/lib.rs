@@ -29,7 +29,7 @@ pub mod trainer;
 pub use config::LearnerConfig;
 pub use pipeline::{BatchSource, PrioritySink, ReplayConnector, RunSummary, Shared};
 pub use replay::run_with_replay;
-pub use run::{LearnerError, Listeners, run, run_with};
+pub use run::{LearnerError, Listeners, run, run_ppo, run_with};
 
 /// libtorch directory this build linked against (set by `build-support/torch_link.rs`).
 pub const LIBTORCH_DIR: &str = env!("WARPZONE_LIBTORCH_DIR");

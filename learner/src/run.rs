@@ -4,9 +4,16 @@
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
-use crate::config::{ConfigError, LearnerConfig};
+use std::sync::atomic::AtomicU64;
+
+use crate::config::{Algorithm, ConfigError, LearnerConfig};
 use crate::pipeline::{PipelineError, ReplayConnector, RunSummary, Shared, train};
+use crate::ppo::{PpoError, PpoInputs, train_ppo};
+use warpzone_policy::rollout::{RolloutCounters, RolloutServer};
 use warpzone_policy::weights::{WeightService, WeightsError};
+
+/// How long a stopping learner waits for its clients to hang up.
+const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Why the learner service failed.
 #[derive(Debug, thiserror::Error)]
@@ -17,6 +24,9 @@ pub enum LearnerError {
     /// The training pipeline failed to start, or failed while training or checkpointing.
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    /// PPO training failed.
+    #[error(transparent)]
+    Ppo(#[from] PpoError),
     /// The gRPC weight service failed.
     #[error(transparent)]
     Weights(#[from] WeightsError),
@@ -32,7 +42,7 @@ pub enum LearnerError {
 /// Listeners the learner serves on.
 #[derive(Debug)]
 pub struct Listeners {
-    /// Weight service + episode stats (gRPC).
+    /// Weight service + episode stats (gRPC), and PPO's rollout service.
     pub weights: tokio::net::TcpListener,
     /// Prometheus text metrics over HTTP, if wanted.
     pub metrics: Option<tokio::net::TcpListener>,
@@ -51,6 +61,8 @@ pub async fn run(
 }
 
 /// [`run`] with caller-provided shared state (to read metrics or weights in-process).
+/// With `algorithm = "ppo"` the replay connector is not used: actors stream rollout
+/// segments to the learner's own port instead.
 pub async fn run_with(
     config: LearnerConfig,
     connector: Arc<dyn ReplayConnector>,
@@ -59,15 +71,88 @@ pub async fn run_with(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<RunSummary, LearnerError> {
     config.validate()?;
+    match config.algorithm {
+        Algorithm::Dqn => {
+            let routes = tonic::service::Routes::default();
+            serve_and_train(listeners, shared, routes, shutdown, move |shared| {
+                Ok(train(&config, connector, shared)?)
+            })
+            .await
+        }
+        Algorithm::Ppo => run_ppo(config, listeners, shared, shutdown).await,
+    }
+}
+
+/// The PPO learner as a service: the weight service plus the rollout service actors
+/// stream segments to, on one port, and the PPO training thread.
+pub async fn run_ppo(
+    config: LearnerConfig,
+    listeners: Listeners,
+    shared: Shared,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<RunSummary, LearnerError> {
+    config.validate()?;
+    if config.algorithm != Algorithm::Ppo {
+        return Err(ConfigError::Invalid {
+            field: "algorithm",
+            problem: "is not \"ppo\": run the dqn family with run_with and a replay connector"
+                .into(),
+        }
+        .into());
+    }
+    // Room for one update's segments while the previous update runs; beyond that the
+    // service stops reading and actors wait.
+    let (tx, queue) = tokio::sync::mpsc::channel(config.ppo.segments_per_update);
+    let version = Arc::new(AtomicU64::new(0));
+    let counters = Arc::new(RolloutCounters::default());
+    let (rollouts, closer) = RolloutServer::new(
+        tx,
+        config.model.obs,
+        config.model.num_actions,
+        config.ppo.segment_len,
+        version.clone(),
+        counters.clone(),
+    );
+    let inputs = PpoInputs {
+        queue,
+        version,
+        counters,
+        runtime: tokio::runtime::Handle::current(),
+    };
+    serve_and_train(
+        listeners,
+        shared,
+        rollouts.routes(),
+        shutdown,
+        move |shared| {
+            let trained = train_ppo(&config, &shared, inputs);
+            // End the actors' open streams, so graceful shutdown need not wait for them.
+            closer.close();
+            Ok(trained?)
+        },
+    )
+    .await
+}
+
+/// Serves weights (and `extra` routes) and metrics while `train` runs on its own thread;
+/// on shutdown, sets the stop flag and waits for `train` to finish first.
+async fn serve_and_train(
+    listeners: Listeners,
+    shared: Shared,
+    extra: tonic::service::Routes,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    train: impl FnOnce(Shared) -> Result<RunSummary, LearnerError> + Send + 'static,
+) -> Result<RunSummary, LearnerError> {
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let svc = WeightService {
         store: shared.weights.clone(),
         stats: shared.stats.clone(),
     };
     let mut rx = stop_rx.clone();
-    let server = tokio::spawn(warpzone_policy::weights::serve(
+    let server = tokio::spawn(warpzone_policy::weights::serve_with_routes(
         listeners.weights,
         svc,
+        extra,
         async move {
             let _ = rx.wait_for(|s| *s).await;
         },
@@ -89,7 +174,7 @@ pub async fn run_with(
     std::thread::Builder::new()
         .name("learner-train".into())
         .spawn(move || {
-            let _ = done_tx.send(train(&config, connector, train_shared));
+            let _ = done_tx.send(train(train_shared));
         })
         .map_err(|source| PipelineError::Spawn {
             name: "train",
@@ -106,7 +191,20 @@ pub async fn run_with(
         }
     };
     let _ = stop_tx.send(true);
-    let served = server.await;
+    // Clients that keep a stream open (an actor still running, a half-open connection)
+    // would hold graceful shutdown forever: after the grace period they are cut off.
+    let mut server = server;
+    let served = match tokio::time::timeout(SHUTDOWN_GRACE, &mut server).await {
+        Ok(r) => r,
+        Err(_) => {
+            tracing::warn!(
+                seconds = SHUTDOWN_GRACE.as_secs(),
+                "clients still connected after the shutdown grace period; closing their connections"
+            );
+            server.abort();
+            Ok(Ok(()))
+        }
+    };
     if let Some(m) = metrics_server {
         let _ = m.await;
     }

@@ -7,7 +7,8 @@
 //! - [`actor_critic`]: [`ActorCriticPolicy`], PPO's, which samples actions and reports
 //!   their log-probabilities and values;
 //! - [`exploration`]: the epsilon schedules of the fleet;
-//! - [`weights`]: the gRPC weight service a learner hosts and the client actors use.
+//! - [`weights`]: the gRPC weight service a learner hosts and the client actors use;
+//! - [`rollout`]: PPO's segments and the stream that carries them from actors to the learner.
 //!
 //! Exported weights are plain safetensors with PyTorch parameter names; in Python:
 //!
@@ -23,6 +24,7 @@ pub mod actor_critic;
 pub mod exploration;
 pub mod inference;
 pub mod model;
+pub mod rollout;
 pub mod weights;
 
 pub use actor_critic::{ActorCriticPolicy, Sampled};

@@ -345,6 +345,23 @@ pub async fn serve(
     service: WeightService,
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), WeightsError> {
+    serve_with_routes(
+        listener,
+        service,
+        tonic::service::Routes::default(),
+        shutdown,
+    )
+    .await
+}
+
+/// [`serve`] with more services on the same port (a PPO learner's rollout service), so
+/// actors reach everything a learner offers at one address.
+pub async fn serve_with_routes(
+    listener: tokio::net::TcpListener,
+    service: WeightService,
+    extra: tonic::service::Routes,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+) -> Result<(), WeightsError> {
     let weights = pb::weight_service_server::WeightServiceServer::new(service.clone())
         .max_encoding_message_size(MAX_MESSAGE_BYTES)
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
@@ -363,6 +380,7 @@ pub async fn serve(
             .await;
     };
     warpzone_proto::net::server_builder()?
+        .add_routes(extra)
         .add_service(health)
         .add_service(InterceptedService::new(weights, check_request))
         .add_service(InterceptedService::new(stats, check_request))

@@ -177,8 +177,23 @@ fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Resul
 }
 
 impl Plan {
+    /// The DQN family learns from a replay server; PPO's actors stream to the learner.
+    fn uses_replay(&self) -> bool {
+        self.cfg.learner.algorithm == warpzone_learner::config::Algorithm::Dqn
+    }
+
     /// The `warpzone` arguments of `role`, given the servers started before it.
     fn command(&self, role: Role, addrs: &Addrs) -> Vec<String> {
+        let mut args = self.role_command(role, addrs);
+        if !self.uses_replay()
+            && let Some(i) = args.iter().position(|a| a == "--replay-addr")
+        {
+            args.drain(i..i + 2);
+        }
+        args
+    }
+
+    fn role_command(&self, role: Role, addrs: &Addrs) -> Vec<String> {
         let c = self.config.as_str();
         match role {
             Role::Replay => ["replay-server", "--config", c, "--listen", "127.0.0.1:0"]

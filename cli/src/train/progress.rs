@@ -177,7 +177,14 @@ impl Progress {
         self.tail.poll(&self.episode_logs);
         let info = self.replay_info();
         let m = self.learner_metrics();
-        let (size, inserts) = info.as_ref().map_or((0, 0), |i| (i.size, i.inserts_total));
+        // Without a replay server (PPO), the steps the learner has learned from count instead.
+        let (size, inserts) = info.as_ref().map_or_else(
+            || {
+                let learned = metric(&m, "warpzone_learner_samples_total").unwrap_or(0.0);
+                (0, learned as u64)
+            },
+            |i| (i.size, i.inserts_total),
+        );
         let dt = self.last_t.elapsed().as_secs_f64().max(1e-9);
         let steps_per_s = inserts.saturating_sub(self.last_inserts) as f64 / dt;
         self.last_inserts = inserts;

@@ -145,9 +145,11 @@ impl Supervisor {
 
     /// Each child's command line names the servers started before it.
     fn start_in_order(&mut self, plan: &Plan, rom: &Path) -> Result<()> {
-        self.addrs.replay = self
-            .spawn(Role::Replay, plan, rom)?
-            .context("replay address")?;
+        if plan.uses_replay() {
+            self.addrs.replay = self
+                .spawn(Role::Replay, plan, rom)?
+                .context("replay address")?;
+        }
         self.addrs.metrics = {
             let l = std::net::TcpListener::bind("127.0.0.1:0")?;
             l.local_addr()?.to_string()

@@ -214,12 +214,26 @@ mod tests {
         // probability: its TD error counts a quarter; the first step's trace (its own
         // ratio, 1) carries that on.
         let rhos = [0.0, 0.25f32.ln()];
-        let (off, _) = advantages(&SegmentView { log_rhos: &rhos, ..base }, p).unwrap();
+        let (off, _) = advantages(
+            &SegmentView {
+                log_rhos: &rhos,
+                ..base
+            },
+            p,
+        )
+        .unwrap();
         assert!((off[1] - 0.25 * on[1]).abs() < 1e-6, "{off:?} {on:?}");
         assert!((off[0] - (1.0 + 0.9 * 0.8 * off[1])).abs() < 1e-6);
         // A stale first action scales its own TD error and its trace to what follows.
         let rhos = [0.25f32.ln(), 0.0];
-        let (first, _) = advantages(&SegmentView { log_rhos: &rhos, ..base }, p).unwrap();
+        let (first, _) = advantages(
+            &SegmentView {
+                log_rhos: &rhos,
+                ..base
+            },
+            p,
+        )
+        .unwrap();
         assert!((first[1] - on[1]).abs() < 1e-6);
         assert!((first[0] - (0.25 * 1.0 + 0.9 * (0.8 * 0.25) * on[1])).abs() < 1e-6);
         // A ratio above the clips counts as the clip.

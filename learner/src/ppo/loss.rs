@@ -5,7 +5,7 @@
 use tch::{Kind, Reduction, Tensor};
 use warpzone_policy::model::PolicyValue;
 
-use super::config::PpoConfig;
+use crate::config::PpoConfig;
 
 /// One minibatch of steps, on the network's device.
 #[derive(Debug)]
@@ -121,6 +121,7 @@ mod tests {
 
     fn cfg() -> PpoConfig {
         PpoConfig {
+            value_clip: Some(0.1),
             normalize_advantages: false,
             entropy_coef: 0.0,
             value_coef: 1.0,

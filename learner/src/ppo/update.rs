@@ -7,10 +7,10 @@ use warpzone_common::rng::Rng;
 use warpzone_policy::model::{ActorCritic, INIT_LOCK, ModelConfig, encode_weights, snapshot};
 
 use super::advantage::{SegmentView, TraceParams, advantages};
-use super::config::PpoConfig;
 use super::loss::{Minibatch, explained_variance, ppo_loss};
 use super::{PpoError, Segment};
 use crate::config::OptimizerConfig;
+use crate::config::PpoConfig;
 use crate::optim::Adam;
 
 /// Observations evaluated per forward pass when scoring a whole update's steps.
@@ -73,7 +73,7 @@ impl PpoLearner {
         seed: u64,
         device: Device,
     ) -> Result<Self, PpoError> {
-        cfg.validate().map_err(PpoError::BadSegment)?;
+        cfg.validate().map_err(PpoError::Config)?;
         let vs = nn::VarStore::new(device);
         let net = {
             let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
@@ -234,9 +234,10 @@ impl PpoLearner {
                 .zip(&s.log_probs)
                 .map(|(pi, mu)| pi - mu)
                 .collect();
+            let rewards: Vec<f32> = s.rewards.iter().map(|r| r * self.cfg.reward_scale).collect();
             let (a, r) = advantages(
                 &SegmentView {
-                    rewards: &s.rewards,
+                    rewards: &rewards,
                     values: &v_h[at..at + n],
                     bootstrap_value: boot_h[i],
                     terminated: &s.terminated,

@@ -20,8 +20,12 @@ pub struct PpoConfig {
     /// Clip range of the probability ratio (SB3 0.1 for Atari).
     pub clip: f64,
     /// Clip range of the value change per update (`None`: unclipped value loss, SB3's
-    /// default; CleanRL clips at the policy's 0.1, as here).
+    /// default; CleanRL clips at the policy's clip, which suits rewards clipped to +-1).
     pub value_clip: Option<f64>,
+    /// Factor on rewards before advantages and value targets. Mario's per-step rewards
+    /// reach +-60 and returns hundreds; SB3 runs Atari with clipped rewards, so values of
+    /// order 1 are what its coefficients were tuned for.
+    pub reward_scale: f32,
     /// Weight of the value loss (SB3 `vf_coef` 0.5).
     pub value_coef: f64,
     /// Weight of the entropy bonus (SB3 `ent_coef` 0.01).
@@ -49,7 +53,8 @@ impl Default for PpoConfig {
             epochs: 4,
             minibatch_size: 256,
             clip: 0.1,
-            value_clip: Some(0.1),
+            value_clip: None,
+            reward_scale: 1.0,
             value_coef: 0.5,
             entropy_coef: 0.01,
             gamma: 0.99,
@@ -73,12 +78,12 @@ impl PpoConfig {
         ];
         for (name, v) in positive {
             if v == 0 {
-                return Err(format!("learner.ppo.{name} is 0: it must be at least 1"));
+                return Err(format!("{name} is 0: it must be at least 1"));
             }
         }
         if !(self.clip.is_finite() && self.clip > 0.0) {
             return Err(format!(
-                "learner.ppo.clip is {}: use a positive ratio clip such as 0.1 or 0.2",
+                "clip is {}: use a positive ratio clip such as 0.1 or 0.2",
                 self.clip
             ));
         }
@@ -86,7 +91,7 @@ impl PpoConfig {
             && !(v.is_finite() && v > 0.0)
         {
             return Err(format!(
-                "learner.ppo.value_clip is {v}: use a positive clip, or leave it out for an unclipped value loss"
+                "value_clip is {v}: use a positive clip, or leave it out for an unclipped value loss"
             ));
         }
         for (name, v) in [
@@ -95,19 +100,25 @@ impl PpoConfig {
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(
-                    "learner.ppo.{name} is {v}: it must be a finite non-negative weight"
+                    "{name} is {v}: it must be a finite non-negative weight"
                 ));
             }
         }
         for (name, v) in [("gamma", self.gamma), ("lambda", self.lambda)] {
             if !(0.0..=1.0).contains(&v) {
-                return Err(format!("learner.ppo.{name} is {v}: it must lie in [0, 1]"));
+                return Err(format!("{name} is {v}: it must lie in [0, 1]"));
             }
+        }
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return Err(format!(
+                "reward_scale is {}: use a positive factor such as 0.05",
+                self.reward_scale
+            ));
         }
         for (name, v) in [("rho_bar", self.rho_bar), ("c_bar", self.c_bar)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!(
-                    "learner.ppo.{name} is {v}: it must be positive (1 is IMPALA's choice)"
+                    "{name} is {v}: it must be positive (1 is IMPALA's choice)"
                 ));
             }
         }

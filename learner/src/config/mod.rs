@@ -10,6 +10,9 @@ use serde::{Deserialize, Serialize};
 use warpzone_common::batch::ObsShape;
 
 use warpzone_policy::Exploration;
+
+pub mod ppo;
+pub use ppo::PpoConfig;
 use warpzone_policy::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 
 /// Why a learner config could not be built, parsed or used.
@@ -56,7 +59,19 @@ pub const PRESETS: &[&str] = &[
     "ddqn-blog",
     "ddqn-tutorial",
     "dqn-neat",
+    "ppo",
 ];
+
+/// Which family trains the network.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// The DQN family (DQN, DDQN, Rainbow), learning from the replay server.
+    #[default]
+    Dqn,
+    /// PPO, learning from rollout segments actors stream to the learner (no replay).
+    Ppo,
+}
 
 /// Everything the learner needs to train and serve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,6 +79,10 @@ pub const PRESETS: &[&str] = &[
 pub struct LearnerConfig {
     /// Preset this config started from (for logs and checkpoint metadata).
     pub name: String,
+    /// `dqn` (the DQN family, from replay) or `ppo` (from actors' rollout segments).
+    pub algorithm: Algorithm,
+    /// PPO's settings; read with `algorithm = "ppo"` only.
+    pub ppo: PpoConfig,
     /// Network shape; travels with the weights so receivers can refuse mismatches.
     pub model: ModelConfig,
     /// Targets and losses.
@@ -74,7 +93,8 @@ pub struct LearnerConfig {
     pub target: TargetSync,
     /// Batch size, prefetching and the replay settings the learner asks for.
     pub replay: ReplayConfig,
-    /// Exploration the actors should use with this learner's weights.
+    /// Exploration the actors should use with this learner's weights (the DQN family;
+    /// PPO's actors explore by sampling their policy).
     pub exploration: Exploration,
     /// `auto`, `cpu`, `cuda` or `cuda:N`.
     pub device: String,
@@ -324,6 +344,8 @@ fn nature_obs() -> ObsShape {
 fn base(name: &str, model: ModelConfig) -> LearnerConfig {
     LearnerConfig {
         name: name.to_owned(),
+        algorithm: Algorithm::Dqn,
+        ppo: PpoConfig::default(),
         model,
         algo: AlgoConfig::default(),
         optimizer: OptimizerConfig::default(),
@@ -466,6 +488,27 @@ fn dqn_neat() -> LearnerConfig {
     c
 }
 
+/// PPO on the Nature CNN with Stable-Baselines3's Atari settings (rl-baselines3-zoo):
+/// Adam 2.5e-4 (eps 1e-5, SB3's for PPO) falling linearly to 0, gradient norm 0.5;
+/// the rest is [`PpoConfig`]'s defaults.
+fn ppo_preset() -> LearnerConfig {
+    let model = ModelConfig::nature(nature_obs(), 7).into_actor_critic(512);
+    let mut c = base("ppo", model);
+    c.algorithm = Algorithm::Ppo;
+    c.optimizer = OptimizerConfig {
+        lr: 2.5e-4,
+        eps: 1e-5,
+        grad_clip: Some(0.5),
+        // SB3's zoo anneals to 0 over the run (10M frames: ~2,400 updates of 1,024 steps x
+        // 4 epochs x 4 minibatches); a small floor keeps a longer run learning.
+        lr_end: Some(2.5e-6),
+        decay_updates: 40_000,
+        ..OptimizerConfig::default()
+    };
+    c.publish_every = 1;
+    c
+}
+
 impl LearnerConfig {
     /// A named preset: one of [`PRESETS`].
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
@@ -476,6 +519,7 @@ impl LearnerConfig {
             "ddqn-blog" => ddqn_blog(),
             "ddqn-tutorial" => ddqn_tutorial(),
             "dqn-neat" => dqn_neat(),
+            "ppo" => ppo_preset(),
             _ => {
                 return Err(ConfigError::UnknownPreset {
                     name: name.to_owned(),
@@ -499,6 +543,24 @@ impl LearnerConfig {
         self.model
             .validate()
             .map_err(|e| invalid("model", e.to_string()))?;
+        match (self.algorithm, self.model.head.actor_critic) {
+            (Algorithm::Ppo, false) => {
+                return Err(invalid(
+                    "model.head.actor_critic",
+                    "is false but algorithm = \"ppo\" needs an actor-critic: set it to true (no dueling, noisy or distributional)",
+                ));
+            }
+            (Algorithm::Dqn, true) => {
+                return Err(invalid(
+                    "model.head.actor_critic",
+                    "is true but the dqn family needs Q-values: set algorithm = \"ppo\" or drop actor_critic",
+                ));
+            }
+            _ => {}
+        }
+        if self.algorithm == Algorithm::Ppo {
+            self.ppo.validate().map_err(|e| invalid("ppo", e))?;
+        }
         let a = &self.algo;
         if !(a.gamma > 0.0 && a.gamma <= 1.0) {
             return Err(invalid(
