@@ -4,7 +4,6 @@
 //! reporter (dropped and counted when full), weights through a watch channel (newest only).
 
 use std::future::Future;
-use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -19,50 +18,17 @@ use warpzone_emu::Rom;
 use warpzone_env::VecEnv;
 use warpzone_policy::Exploration;
 use warpzone_policy::QPolicy;
-use warpzone_policy::model::{ModelConfig, ModelError};
-use warpzone_policy::weights::WeightsSnapshot;
+use warpzone_policy::model::ModelConfig;
+use warpzone_policy::weights::{WeightsClient, WeightsSnapshot};
 use warpzone_replay::chunk::{Chunk, ChunkError};
 
-use crate::config::{ActorConfig, ConfigError, WeightSync};
+use crate::config::{ActorConfig, WeightSync};
+use crate::episode_log::EpisodeLog;
+pub use crate::error::ActorError;
 use crate::net::{self, NetError, ReplayExpect, StreamHealth};
 use crate::stats::{ActorStats, ActorSummary, EpisodeRecord};
 use crate::transitions::{EnvTrack, PendingStep, ReadyStep, StreamChunker};
 use warpzone_common::rng::Rng;
-
-/// Why an actor run failed.
-#[derive(Debug, thiserror::Error)]
-pub enum ActorError {
-    /// The config is invalid.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// The replay server or the learner could not be used (unreachable, or storing or
-    /// serving something this actor cannot work with).
-    #[error(transparent)]
-    Net(#[from] NetError),
-    /// An env (or its action set) could not be built or stepped.
-    #[error("environment: {0}")]
-    Env(#[from] warpzone_env::EnvError),
-    /// The policy network could not be built from the weights or run.
-    #[error("policy: {0}")]
-    Model(#[from] ModelError),
-    /// A step could not be packed into a replay chunk.
-    #[error("building a chunk failed: {0}")]
-    Chunk(#[from] ChunkError),
-    /// The `episodes_log` file could not be opened or written.
-    #[error("cannot write the episode log {path}: {source}")]
-    EpisodeLog {
-        /// The file.
-        path: std::path::PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// The OS refused to start the acting thread.
-    #[error("cannot start the acting thread: {0}")]
-    Spawn(std::io::Error),
-    /// The acting thread or the network sender task panicked.
-    #[error("the acting thread panicked: see the log above")]
-    Panicked,
-}
 
 /// Runs one actor until `shutdown` resolves, `config.max_steps` is reached or a fatal error.
 /// Waits (with backoff and a log line) for the learner and the replay server to come up.
@@ -91,22 +57,39 @@ pub async fn run_actor_with(
     shutdown: impl Future<Output = ()>,
 ) -> Result<ActorSummary, ActorError> {
     config.validate()?;
-    let actor_id = config.actor_id();
-    let span = tracing::info_span!("actor", actor = %actor_id);
     let start = Instant::now();
-    let (stop_tx, stop_rx) = watch::channel(false);
     tokio::pin!(shutdown);
-
-    // Weights first: the model they are for decides whether this actor can run at all.
+    // Weights first: the model they are for decides whether this actor can run at all, and
+    // which kind of actor it is. (The select below handles shutdown; `_keep` holds the
+    // backoff's stop signal open meanwhile.)
+    let (_keep, idle) = watch::channel(false);
     let (client, snap) = tokio::select! {
-        r = net::first_weights(&config.learner_addr, &config.backoff, stop_rx.clone()) => r?,
-        _ = &mut shutdown => return Ok(ActorSummary::from_stats(actor_id, &stats, start.elapsed().as_secs_f64())),
+        r = net::first_weights(&config.learner_addr, &config.backoff, idle) => r?,
+        _ = &mut shutdown => return Ok(ActorSummary::from_stats(config.actor_id(), &stats, start.elapsed().as_secs_f64())),
     };
     check_model(&config, &snap.model_config)?;
     if snap.model_config.head.actor_critic {
         // A PPO learner: act with the actor-critic and stream segments to it instead.
-        return crate::ppo::run_ppo_actor(config, rom, stats, client, snap, shutdown).await;
+        crate::ppo::run_ppo_actor(config, rom, stats, client, snap, shutdown).await
+    } else {
+        run_dqn_actor(config, rom, stats, client, snap, start, shutdown).await
     }
+}
+
+/// The DQN family's actor: epsilon-greedy (or noisy) acting, n-step chunks to replay.
+async fn run_dqn_actor(
+    config: ActorConfig,
+    rom: Rom,
+    stats: Arc<ActorStats>,
+    client: WeightsClient,
+    snap: WeightsSnapshot,
+    start: Instant,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ActorSummary, ActorError> {
+    let actor_id = config.actor_id();
+    let span = tracing::info_span!("actor", actor = %actor_id);
+    let (stop_tx, stop_rx) = watch::channel(false);
+    tokio::pin!(shutdown);
     let model = snap.model_config.clone();
     tracing::info!(parent: &span, version = snap.version, model = %model.to_json(), "first weights received");
 
@@ -616,44 +599,6 @@ impl ActingState {
             ActorStats::add(&a.stats.episodes_unreported, 1);
         }
         Ok(())
-    }
-}
-
-/// The optional `episodes_log` file: one JSON line per finished episode.
-pub(crate) struct EpisodeLog(Option<(std::path::PathBuf, std::io::BufWriter<std::fs::File>)>);
-
-impl EpisodeLog {
-    /// Opens (appends to) `cfg.episodes_log`, or nothing when it is unset.
-    pub(crate) fn open(cfg: &ActorConfig) -> Result<Self, ActorError> {
-        let Some(p) = &cfg.episodes_log else {
-            return Ok(Self(None));
-        };
-        let f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(p)
-            .map_err(|source| ActorError::EpisodeLog {
-                path: p.clone(),
-                source,
-            })?;
-        Ok(Self(Some((p.clone(), std::io::BufWriter::new(f)))))
-    }
-
-    /// Appends `rec` as a line and flushes it (the evaluator tails this file).
-    pub(crate) fn write(&mut self, rec: &EpisodeRecord) -> Result<(), ActorError> {
-        let Some((path, f)) = self.0.as_mut() else {
-            return Ok(());
-        };
-        serde_json::to_writer(&mut *f, rec)
-            .map_err(std::io::Error::from)
-            .and_then(|_| {
-                f.write_all(b"\n")?;
-                f.flush()
-            })
-            .map_err(|source| ActorError::EpisodeLog {
-                path: path.clone(),
-                source,
-            })
     }
 }
 

@@ -18,6 +18,8 @@
 pub mod actor;
 pub mod bench;
 pub mod config;
+pub mod episode_log;
+pub mod error;
 pub mod eval;
 pub mod net;
 pub mod plot;

@@ -1,4 +1,4 @@
-//! The PPO actor: the same acting thread and tokio tasks as [`crate::actor`], but its
+//! The PPO actor: the same acting thread and tokio tasks as the DQN family's actor, but its
 //! policy is an actor-critic that samples actions, and what it sends is fixed-length
 //! rollout segments straight to the learner (no replay server).
 //!
@@ -25,8 +25,9 @@ use warpzone_policy::rollout::{RolloutClient, Segment};
 use warpzone_policy::weights::{WeightsClient, WeightsSnapshot};
 use warpzone_proto::v1 as pb;
 
-use crate::actor::{ActorError, EpisodeLog};
 use crate::config::ActorConfig;
+use crate::episode_log::EpisodeLog;
+use crate::error::ActorError;
 use crate::net;
 use crate::stats::{ActorStats, ActorSummary, EpisodeRecord};
 

@@ -526,13 +526,26 @@ mod tests {
         let r = preset("rainbow-1-1", &[]).unwrap();
         assert_eq!(r.replay.selector, SelectorKind::Prioritized);
         assert!(r.learner.replay.prioritized && r.actor.priorities);
-        // Every preset states its ratio.
+        // Every replay preset states its ratio; PPO's (no replay) state their segments.
         for (name, text) in PRESETS {
-            assert!(
-                text.contains("samples_per_insert"),
-                "preset {name} states no ratio"
-            );
+            let ppo = preset(name, &[]).unwrap().learner.algorithm
+                == warpzone_learner::config::Algorithm::Ppo;
+            let says = if ppo {
+                "[learner.ppo]"
+            } else {
+                "samples_per_insert"
+            };
+            assert!(text.contains(says), "preset {name} does not state {says}");
         }
+        // PPO presets: the actors' segment length is the learner's.
+        let p = preset("ppo-tiles-1-1", &[]).unwrap();
+        assert!(p.learner.model.head.actor_critic);
+        assert_eq!(p.actor.ppo_segment_len, p.learner.ppo.segment_len);
+        let e = preset("ppo-tiles-1-1", &["actor.ppo_segment_len=7"]).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("learner.ppo.segment_len"),
+            "{e:#}"
+        );
         let e = preset("ddqn-1-1", &["sampling.samples_per_insert=0"]).unwrap_err();
         assert!(
             format!("{e:#}").contains("sampling.samples_per_insert"),

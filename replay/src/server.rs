@@ -566,11 +566,9 @@ fn spawn_background(
             metrics::render(&table.info(), r, table.selector_kind().name())
         };
         // Aborted with the other background tasks once the server has stopped.
-        background.push(tokio::spawn(warpzone_telemetry::metrics_http::serve_metrics(
-            l,
-            render,
-            std::future::pending(),
-        )));
+        background.push(tokio::spawn(
+            warpzone_telemetry::metrics_http::serve_metrics(l, render, std::future::pending()),
+        ));
     }
     if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
         background.push(tokio::spawn(checkpoint_periodically(

@@ -26,6 +26,10 @@ pub const EXPERIMENTS: &[(&str, &str)] = &[
         include_str!("../../../configs/experiments/tiles-1-1.toml"),
     ),
     (
+        "ppo-tiles-1-1",
+        include_str!("../../../configs/experiments/ppo-tiles-1-1.toml"),
+    ),
+    (
         "pixels-1-1",
         include_str!("../../../configs/experiments/pixels-1-1.toml"),
     ),

@@ -234,7 +234,11 @@ impl PpoLearner {
                 .zip(&s.log_probs)
                 .map(|(pi, mu)| pi - mu)
                 .collect();
-            let rewards: Vec<f32> = s.rewards.iter().map(|r| r * self.cfg.reward_scale).collect();
+            let rewards: Vec<f32> = s
+                .rewards
+                .iter()
+                .map(|r| r * self.cfg.reward_scale)
+                .collect();
             let (a, r) = advantages(
                 &SegmentView {
                     rewards: &rewards,
