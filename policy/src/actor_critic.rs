@@ -6,8 +6,8 @@
 use tch::{Device, nn};
 use warpzone_common::rng::Rng;
 
-use crate::inference::{Policy, obs_tensor};
-use crate::model::{ActorCritic, INIT_LOCK, ModelConfig, ModelError, load_into, weights_config};
+use crate::inference::{Policy, expected_config, load_checked, obs_tensor};
+use crate::model::{ActorCritic, INIT_LOCK, ModelConfig, ModelError};
 
 /// One sampled step of a batch.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,33 +50,15 @@ impl ActorCriticPolicy {
         expected: Option<&ModelConfig>,
         device: Device,
     ) -> Result<Self, ModelError> {
-        let (cfg, _) = weights_config(bytes)?;
-        if let Some(e) = expected
-            && *e != cfg
-        {
-            return Err(ModelError::ConfigMismatch {
-                expected: e.to_json(),
-                got: cfg.to_json(),
-            });
-        }
-        let mut p = Self::new(&cfg, device)?;
+        let mut p = Self::new(&expected_config(bytes, expected)?, device)?;
         p.load_safetensors(bytes)?;
         Ok(p)
     }
 
     /// Replaces the parameters in place; returns the new version.
     pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<u64, ModelError> {
-        let (cfg, version) = weights_config(bytes)?;
-        if cfg != *self.net.config() {
-            return Err(ModelError::ConfigMismatch {
-                expected: self.net.config().to_json(),
-                got: cfg.to_json(),
-            });
-        }
-        let st = safetensors::SafeTensors::deserialize(bytes)?;
-        load_into(&self.vs, &st, "", true)?;
-        self.version = version;
-        Ok(version)
+        self.version = load_checked(&self.vs, self.net.config(), bytes)?;
+        Ok(self.version)
     }
 
     /// The shape of the network.

@@ -69,33 +69,15 @@ impl QPolicy {
         expected: Option<&ModelConfig>,
         device: Device,
     ) -> Result<Self, ModelError> {
-        let (cfg, _) = weights_config(bytes)?;
-        if let Some(e) = expected
-            && *e != cfg
-        {
-            return Err(ModelError::ConfigMismatch {
-                expected: e.to_json(),
-                got: cfg.to_json(),
-            });
-        }
-        let mut p = Self::new(&cfg, device)?;
+        let mut p = Self::new(&expected_config(bytes, expected)?, device)?;
         p.load_safetensors(bytes)?;
         Ok(p)
     }
 
     /// Replaces the parameters in place; returns the new version.
     pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<u64, ModelError> {
-        let (cfg, version) = weights_config(bytes)?;
-        if cfg != *self.net.config() {
-            return Err(ModelError::ConfigMismatch {
-                expected: self.net.config().to_json(),
-                got: cfg.to_json(),
-            });
-        }
-        let st = safetensors::SafeTensors::deserialize(bytes)?;
-        load_into(&self.vs, &st, "", true)?;
-        self.version = version;
-        Ok(version)
+        self.version = load_checked(&self.vs, self.net.config(), bytes)?;
+        Ok(self.version)
     }
 
     /// The shape of the network.
@@ -160,6 +142,41 @@ impl Policy for QPolicy {
     fn load(&mut self, bytes: &[u8]) -> Result<u64, ModelError> {
         self.load_safetensors(bytes)
     }
+}
+
+/// The model config exported weights carry, refused unless it is `expected` (when given)
+/// before any tensor is read.
+pub(crate) fn expected_config(
+    bytes: &[u8],
+    expected: Option<&ModelConfig>,
+) -> Result<ModelConfig, ModelError> {
+    let (cfg, _) = weights_config(bytes)?;
+    match expected {
+        Some(e) if *e != cfg => Err(ModelError::ConfigMismatch {
+            expected: e.to_json(),
+            got: cfg.to_json(),
+        }),
+        _ => Ok(cfg),
+    }
+}
+
+/// Loads exported weights into `vs`, a network of `config`, refusing weights for any
+/// other config; returns their version.
+pub(crate) fn load_checked(
+    vs: &nn::VarStore,
+    config: &ModelConfig,
+    bytes: &[u8],
+) -> Result<u64, ModelError> {
+    let (cfg, version) = weights_config(bytes)?;
+    if cfg != *config {
+        return Err(ModelError::ConfigMismatch {
+            expected: config.to_json(),
+            got: cfg.to_json(),
+        });
+    }
+    let st = safetensors::SafeTensors::deserialize(bytes)?;
+    load_into(vs, &st, "", true)?;
+    Ok(version)
 }
 
 /// A uint8 observation batch as a `[batch, stack, height, width]` tensor on `device`;
