@@ -5,6 +5,10 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Longest segment a learner accepts: the rollout service sizes one message's bound from
+/// `segment_len`, so it must not be left unbounded (the actors' cap is the same).
+pub const MAX_SEGMENT_LEN: usize = 4096;
+
 /// PPO hyper-parameters and the policy-lag limits of the distributed version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -81,6 +85,12 @@ impl PpoConfig {
                 return Err(format!("{name} is 0: it must be at least 1"));
             }
         }
+        if self.segment_len > MAX_SEGMENT_LEN {
+            return Err(format!(
+                "segment_len is {}: at most {MAX_SEGMENT_LEN} steps (SB3 uses 128)",
+                self.segment_len
+            ));
+        }
         if !(self.clip.is_finite() && self.clip > 0.0) {
             return Err(format!(
                 "clip is {}: use a positive ratio clip such as 0.1 or 0.2",
@@ -128,5 +138,56 @@ impl PpoConfig {
     /// Steps in one update.
     pub fn steps_per_update(&self) -> usize {
         self.segment_len * self.segments_per_update
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_name_their_field() {
+        PpoConfig::default().validate().unwrap();
+        let cases = [
+            (
+                PpoConfig {
+                    segment_len: 0,
+                    ..PpoConfig::default()
+                },
+                "segment_len is 0",
+            ),
+            (
+                PpoConfig {
+                    segment_len: MAX_SEGMENT_LEN + 1,
+                    ..PpoConfig::default()
+                },
+                "segment_len is 4097",
+            ),
+            (
+                PpoConfig {
+                    clip: -0.1,
+                    ..PpoConfig::default()
+                },
+                "clip is -0.1",
+            ),
+            (
+                PpoConfig {
+                    lambda: 1.5,
+                    ..PpoConfig::default()
+                },
+                "lambda is 1.5",
+            ),
+            (
+                PpoConfig {
+                    reward_scale: 0.0,
+                    ..PpoConfig::default()
+                },
+                "reward_scale is 0",
+            ),
+        ];
+        for (cfg, want) in cases {
+            let e = cfg.validate().unwrap_err();
+            assert!(e.contains(want), "{want}: {e}");
+        }
     }
 }
