@@ -39,16 +39,7 @@ fn optim() -> OptimizerConfig {
 
 /// One env's segment of `len` steps acted by `policy`.
 fn rollout(env: &mut Chain, policy: &ActorCriticPolicy, len: usize, rng: &mut Rng) -> Segment {
-    let mut s = Segment {
-        obs: Vec::new(),
-        actions: Vec::new(),
-        log_probs: Vec::new(),
-        rewards: Vec::new(),
-        terminated: Vec::new(),
-        truncated: Vec::new(),
-        truncation_values: Vec::new(),
-        policy_version: policy.version(),
-    };
+    let mut s = Segment::empty(policy.version());
     let mut obs = env.obs();
     for _ in 0..len {
         let step = policy.sample(&obs, 1, rng).unwrap()[0];

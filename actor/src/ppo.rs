@@ -266,7 +266,7 @@ impl PpoState {
         Ok(Self {
             version: a.first.version,
             shape: a.model.obs,
-            open: (0..n).map(|_| empty_segment(a.first.version)).collect(),
+            open: (0..n).map(|_| Segment::empty(a.first.version)).collect(),
             rng: Rng::new(cfg.seed ^ 0x5050_0000 ^ (cfg.actor_index as u64) << 20),
             steps: 0,
             sequence: 0,
@@ -376,7 +376,7 @@ impl PpoState {
         let obs_len = self.shape.len();
         let obs = self.venv.obs();
         for i in 0..self.open.len() {
-            let mut s = std::mem::replace(&mut self.open[i], empty_segment(self.version));
+            let mut s = std::mem::replace(&mut self.open[i], Segment::empty(self.version));
             s.obs
                 .extend_from_slice(&obs[i * obs_len..(i + 1) * obs_len]);
             self.sequence += 1;
@@ -386,18 +386,5 @@ impl PpoState {
             }
         }
         true
-    }
-}
-
-fn empty_segment(version: u64) -> Segment {
-    Segment {
-        obs: Vec::new(),
-        actions: Vec::new(),
-        log_probs: Vec::new(),
-        rewards: Vec::new(),
-        terminated: Vec::new(),
-        truncated: Vec::new(),
-        truncation_values: Vec::new(),
-        policy_version: version,
     }
 }

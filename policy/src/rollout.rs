@@ -72,6 +72,20 @@ pub enum RolloutError {
 }
 
 impl Segment {
+    /// A segment with no steps yet, to be acted with weights `policy_version`.
+    pub fn empty(policy_version: u64) -> Self {
+        Self {
+            obs: Vec::new(),
+            actions: Vec::new(),
+            log_probs: Vec::new(),
+            rewards: Vec::new(),
+            terminated: Vec::new(),
+            truncated: Vec::new(),
+            truncation_values: Vec::new(),
+            policy_version,
+        }
+    }
+
     /// Steps in the segment.
     pub fn len(&self) -> usize {
         self.actions.len()
