@@ -211,3 +211,106 @@ fn the_same_seed_gives_the_same_update() {
     let b = run(&mut env.clone());
     assert_eq!(a, b);
 }
+
+#[test]
+fn segments_from_versions_the_learner_never_published_are_dropped_and_reported() {
+    let mut env = Chain::new(N);
+    env.reset();
+    let cfg = ppo();
+    let mut learner = PpoLearner::new(&model(&env), cfg.clone(), &optim(), 3, Device::Cpu).unwrap();
+    let actor =
+        ActorCriticPolicy::from_safetensors(&learner.weights(9).unwrap(), None, Device::Cpu)
+            .unwrap();
+    let ahead = rollout(&mut env, &actor, cfg.segment_len, &mut Rng::new(1));
+    let mut current = ahead.clone();
+    current.policy_version = 3;
+    // A learner restarted from its checkpoint of version 3 meets an actor still on 9.
+    let stats = learner.update(&[ahead, current], 3).unwrap();
+    assert_eq!(stats.ahead_of, Some(9));
+    assert_eq!((stats.stale_segments, stats.steps), (1, cfg.segment_len));
+}
+
+/// Segments acted by one fixed policy, stamped version 0, the same on every call.
+fn fixed_segments(n: usize) -> Vec<Segment> {
+    let mut env = Chain::new(N);
+    env.reset();
+    let learner = PpoLearner::new(&model(&env), ppo(), &optim(), 8, Device::Cpu).unwrap();
+    let actor =
+        ActorCriticPolicy::from_safetensors(&learner.weights(0).unwrap(), None, Device::Cpu)
+            .unwrap();
+    let mut rng = Rng::new(6);
+    (0..n)
+        .map(|_| rollout(&mut env, &actor, ppo().segment_len, &mut rng))
+        .collect()
+}
+
+/// Runs the PPO training thread on `segments` until `max_updates` (counting those before a
+/// resume); returns the last weights' tensors and the run's summary.
+fn train_on(
+    segments: &[Segment],
+    max_updates: u64,
+    checkpoints: Option<&std::path::Path>,
+) -> (Vec<(String, Vec<u8>)>, warpzone_learner::RunSummary) {
+    let env = Chain::new(N);
+    let mut config = warpzone_learner::LearnerConfig::preset("ppo").unwrap();
+    config.model = model(&env);
+    config.ppo = PpoConfig {
+        // Every segment stays usable however far the learner gets.
+        max_lag: 1_000,
+        ..ppo()
+    };
+    config.optimizer = optim();
+    config.device = "cpu".into();
+    config.threads = Some(1);
+    config.seed = 17;
+    config.max_updates = Some(max_updates);
+    config.checkpoint.dir = checkpoints.map(|p| p.to_owned());
+    config.checkpoint.resume = true;
+    config.checkpoint.every_updates = None;
+    config.checkpoint.every_seconds = None;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (tx, queue) = tokio::sync::mpsc::channel(segments.len().max(1));
+    for s in segments {
+        tx.try_send(s.clone()).unwrap();
+    }
+    let shared = warpzone_learner::Shared::new();
+    let inputs = warpzone_learner::ppo::PpoInputs {
+        queue,
+        version: Default::default(),
+        counters: Default::default(),
+        runtime: rt.handle().clone(),
+    };
+    let summary = warpzone_learner::ppo::train_ppo(&config, &shared, inputs).unwrap();
+    let snap = shared.weights.latest().unwrap();
+    let st = safetensors::SafeTensors::deserialize(&snap.safetensors).unwrap();
+    let mut tensors: Vec<(String, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.data().to_vec()))
+        .collect();
+    tensors.sort();
+    (tensors, summary)
+}
+
+#[test]
+fn a_resumed_ppo_run_continues_bit_for_bit() {
+    let segments = fixed_segments(16);
+    let (straight, s) = train_on(&segments, 4, None);
+    assert_eq!((s.updates, s.resumed_from), (4, None));
+
+    let dir = tempfile::tempdir().unwrap();
+    let (_, first) = train_on(&segments[..8], 2, Some(dir.path()));
+    assert_eq!(first.updates, 2);
+    assert!(dir.path().join("ckpt-000000000002.safetensors").is_file());
+    let (resumed, second) = train_on(&segments[8..], 4, Some(dir.path()));
+    assert_eq!(second.resumed_from, Some(2));
+    assert_eq!(second.updates, 4);
+    assert!(second.weights_version > first.weights_version);
+    assert_eq!(
+        resumed, straight,
+        "the resumed run's weights differ from the uninterrupted run's"
+    );
+}

@@ -215,3 +215,99 @@ async fn ppo_learner_and_two_actors_on_loopback() -> Result<()> {
     }
     Ok(())
 }
+
+/// The learner stops and a new one resumes from an older checkpoint (as after a crash
+/// between checkpoints) on the same address: the actor reconnects, the segments it acted
+/// with versions the new learner never published are dropped as stale, the learner
+/// publishes past them, and the actor follows it again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_ppo_learner_resumes_and_the_actors_follow() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let rom = rom();
+    let ckpts = dir.path().join("checkpoints");
+    let cfg = || {
+        let mut c = learner_cfg(dir.path().join("tb"));
+        c.checkpoint.dir = Some(ckpts.clone());
+        c.checkpoint.resume = true;
+        c.checkpoint.every_updates = Some(1);
+        c.checkpoint.keep_last = 3;
+        c
+    };
+    let start = |listener: TcpListener, stop: &watch::Receiver<bool>| {
+        let shared = warpzone_learner::Shared::new();
+        let handle = tokio::spawn(warpzone_learner::run_ppo(
+            cfg(),
+            warpzone_learner::Listeners {
+                weights: listener,
+                metrics: None,
+            },
+            shared.clone(),
+            stop_future(stop),
+        ));
+        (shared, handle)
+    };
+    let listener = TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    let (stop1_tx, stop1_rx) = watch::channel(false);
+    let (first, learner1) = start(listener, &stop1_rx);
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stats = Arc::new(ActorStats::default());
+    let actor = tokio::spawn(warpzone_actor::run_actor_with(
+        actor_cfg(0, addr),
+        rom,
+        stats.clone(),
+        stop_future(&stop_rx),
+    ));
+    wait_for("updates of the first learner", LIMIT, || async {
+        first.metrics.updates.get() >= 4
+    })
+    .await?;
+    let _ = stop1_tx.send(true);
+    let s1 = learner1.await??;
+    wait_for(
+        "the actor on the first learner's last weights",
+        LIMIT,
+        || async { ActorStats::get(&stats.weights_version) == s1.weights_version },
+    )
+    .await?;
+    // The newest checkpoint is lost, as in a crash before it was written.
+    let newest = std::fs::read_dir(&ckpts)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_string_lossy().contains("ckpt-"))
+        .max()
+        .expect("checkpoints were written");
+    std::fs::remove_file(&newest)?;
+
+    let (stop2_tx, stop2_rx) = watch::channel(false);
+    let (second, learner2) = start(TcpListener::bind(addr).await?, &stop2_rx);
+    wait_for(
+        "the actor on the second learner's weights",
+        LIMIT,
+        || async { ActorStats::get(&stats.weights_version) > s1.weights_version },
+    )
+    .await?;
+    wait_for("updates of the second learner", LIMIT, || async {
+        second.metrics.updates.get() >= s1.updates + 2
+    })
+    .await?;
+    let _ = stop2_tx.send(true);
+    let s2 = learner2.await??;
+    let _ = stop_tx.send(true);
+    actor.await??;
+    assert_eq!(s2.resumed_from, Some(s1.updates - 1), "{s2:?}");
+    assert!(
+        s2.weights_version > s1.weights_version,
+        "{s2:?} after {s1:?}"
+    );
+    assert!(
+        second.metrics.stale_segments.get() >= 1,
+        "the segments acted with the lost checkpoint's versions were not counted as stale"
+    );
+    assert_eq!(
+        ActorStats::get(&stats.segments_refused),
+        0,
+        "segments were refused instead of counted as stale"
+    );
+    Ok(())
+}

@@ -69,6 +69,21 @@ pub use warpzone_policy::model::META_CHECKPOINT;
 pub const RNG_SCHEME: &str =
     "noise of update k drawn from splitmix64(mix(seed, k)); no other learner randomness";
 
+/// How a PPO learner's randomness is derived: one splitmix64 stream, seeded from the run
+/// seed, orders the minibatches; its state is [`PpoState::rng_state`].
+pub const PPO_RNG_SCHEME: &str =
+    "minibatch order drawn from one splitmix64 stream; its state is ppo.rng_state";
+
+/// What a PPO checkpoint restores beyond the network and Adam.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PpoState {
+    /// The minibatch shuffler's state, so a resumed run draws the same orders.
+    pub rng_state: u64,
+    /// Segments dropped as stale so far.
+    pub stale_segments: u64,
+}
+
 /// Counters and settings a checkpoint restores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -91,6 +106,9 @@ pub struct CheckpointMeta {
     pub created_unix_ms: i64,
     /// The full learner config of the run.
     pub config: LearnerConfig,
+    /// PPO's own state; absent in the DQN family's checkpoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ppo: Option<PpoState>,
 }
 
 /// Tensors plus metadata: what the training thread hands the checkpoint writer.
@@ -121,6 +139,7 @@ impl CheckpointData {
             eval_return,
             created_unix_ms: unix_ms(),
             config: trainer.config().clone(),
+            ppo: None,
         };
         Ok(Self {
             tensors: trainer.checkpoint_tensors()?,
@@ -156,20 +175,21 @@ pub fn read_meta(bytes: &[u8], path: &Path) -> Result<CheckpointMeta, Checkpoint
     serde_json::from_str(json).map_err(|e| fmt(format!("metadata does not parse: {e}")))
 }
 
-/// Restores `trainer` from checkpoint bytes; the model config must match exactly.
-pub fn restore(
-    trainer: &mut Trainer,
-    bytes: &[u8],
+/// Reads a checkpoint's metadata and tensors, refusing one written for a model other than
+/// `model`.
+pub fn open_checked<'a>(
+    bytes: &'a [u8],
     path: &Path,
-) -> Result<CheckpointMeta, CheckpointError> {
+    model: &warpzone_policy::ModelConfig,
+) -> Result<(CheckpointMeta, safetensors::SafeTensors<'a>), CheckpointError> {
     let meta = read_meta(bytes, path)?;
-    if meta.config.model != trainer.config().model {
+    if &meta.config.model != model {
         return Err(CheckpointError::Mismatch {
             path: path.to_owned(),
             problem: format!(
                 "checkpoint model {} vs configured {}",
                 meta.config.model.to_json(),
-                trainer.config().model.to_json()
+                model.to_json()
             ),
         });
     }
@@ -177,6 +197,16 @@ pub fn restore(
         path: path.to_owned(),
         problem: e.to_string(),
     })?;
+    Ok((meta, st))
+}
+
+/// Restores `trainer` from checkpoint bytes; the model config must match exactly.
+pub fn restore(
+    trainer: &mut Trainer,
+    bytes: &[u8],
+    path: &Path,
+) -> Result<CheckpointMeta, CheckpointError> {
+    let (meta, st) = open_checked(bytes, path, &trainer.config().model)?;
     trainer.restore(&st, meta.updates, meta.adam_steps)?;
     Ok(meta)
 }
@@ -287,12 +317,20 @@ impl CheckpointDir {
         Ok(path)
     }
 
-    /// Loads the newest periodic checkpoint into `trainer`, if any.
-    pub fn resume(&self, trainer: &mut Trainer) -> Result<Option<CheckpointMeta>, CheckpointError> {
+    /// The newest periodic checkpoint's path and bytes, if there is one.
+    pub fn read_latest(&self) -> Result<Option<(PathBuf, Vec<u8>)>, CheckpointError> {
         let Some(path) = self.latest()? else {
             return Ok(None);
         };
         let bytes = fs::read(&path).map_err(io(&path))?;
+        Ok(Some((path, bytes)))
+    }
+
+    /// Loads the newest periodic checkpoint into `trainer`, if any.
+    pub fn resume(&self, trainer: &mut Trainer) -> Result<Option<CheckpointMeta>, CheckpointError> {
+        let Some((path, bytes)) = self.read_latest()? else {
+            return Ok(None);
+        };
         let meta = restore(trainer, &bytes, &path)?;
         tracing::info!(path = %path.display(), updates = meta.updates, "resumed");
         Ok(Some(meta))

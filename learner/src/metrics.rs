@@ -15,6 +15,9 @@ pub struct Metrics {
     pub priority_updates_dropped: Counter,
     /// Episodes reported by actors.
     pub episodes: Counter,
+    /// PPO segments dropped for being too many versions old, or acted with a version this
+    /// learner never published (counting those before a resume).
+    pub stale_segments: Counter,
     /// Microseconds the training thread spent waiting for a batch (0 when replay keeps
     /// up); rendered in seconds.
     pub batch_wait_us: Counter,
@@ -71,6 +74,11 @@ impl Metrics {
             "episodes_total",
             "Episodes reported by actors.",
             self.episodes.get() as f64,
+        );
+        counter(
+            "stale_segments_total",
+            "PPO segments dropped as stale.",
+            self.stale_segments.get() as f64,
         );
         counter(
             "batch_wait_seconds_total",

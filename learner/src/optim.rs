@@ -16,6 +16,18 @@ pub enum OptimError {
     /// network).
     #[error("checkpoint lacks optimizer tensor {0:?}: it was written for a different network")]
     Missing(String),
+    /// A checkpoint's moment buffer has another dtype or shape than the parameter's.
+    #[error(
+        "checkpoint optimizer tensor {name:?} is {found}, the network needs f32 {expected:?}: the file is damaged or was written for a different network"
+    )]
+    Mismatch {
+        /// The tensor's name in the checkpoint.
+        name: String,
+        /// The parameter's shape.
+        expected: Vec<i64>,
+        /// The stored dtype and shape.
+        found: String,
+    },
 }
 
 /// Adam (Kingma and Ba 2015) on PyTorch's semantics (bias-corrected moments, eps added to
@@ -133,16 +145,30 @@ impl Adam {
         out
     }
 
-    /// Restores moment buffers and the step count.
+    /// Restores moment buffers (`adam.m.<param>`, `adam.v.<param>`) and the step count
+    /// from a checkpoint. Each tensor must be f32 with its parameter's shape: the bytes
+    /// come from a file, and a tensor of another dtype or size would be read past its end.
     pub fn restore(
         &mut self,
         step: u64,
-        mut get: impl FnMut(&str) -> Option<Tensor>,
+        st: &safetensors::SafeTensors<'_>,
     ) -> Result<(), OptimError> {
         for (i, n) in self.names.iter().enumerate() {
             for (kind, buf) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
                 let key = format!("adam.{kind}.{n}");
-                let src = get(&key).ok_or_else(|| OptimError::Missing(key.clone()))?;
+                let view = st
+                    .tensor(&key)
+                    .map_err(|_| OptimError::Missing(key.clone()))?;
+                let expected = buf.size();
+                let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+                if view.dtype() != safetensors::Dtype::F32 || shape != expected {
+                    return Err(OptimError::Mismatch {
+                        name: key,
+                        found: format!("{:?} {shape:?}", view.dtype()),
+                        expected,
+                    });
+                }
+                let src = Tensor::f_from_data_size(view.data(), &shape, Kind::Float)?;
                 tch::no_grad(|| buf.f_copy_(&src))?;
             }
         }

@@ -548,14 +548,7 @@ impl Trainer {
     ) -> Result<(), TrainError> {
         warpzone_policy::model::load_into(&self.online_vs, st, "online.", false)?;
         warpzone_policy::model::load_into(&self.target_vs, st, "target.", false)?;
-        let device = self.device;
-        self.adam.restore(adam_steps, |name| {
-            let v = st.tensor(name).ok()?;
-            let shape: Vec<i64> = v.shape().iter().map(|&d| d as i64).collect();
-            Tensor::f_from_data_size(v.data(), &shape, Kind::Float)
-                .ok()
-                .map(|t| t.to_device(device))
-        })?;
+        self.adam.restore(adam_steps, st)?;
         self.updates = updates;
         Ok(())
     }

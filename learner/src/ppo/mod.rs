@@ -43,4 +43,7 @@ pub enum PpoError {
     /// Advantages could not be computed.
     #[error(transparent)]
     Advantage(#[from] AdvantageError),
+    /// Writing a checkpoint, or resuming from one, failed.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::checkpoint::CheckpointError),
 }

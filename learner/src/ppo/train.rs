@@ -1,5 +1,6 @@
-//! The PPO training thread: gather a batch of segments from the rollout queue, update,
-//! publish the new weights, log. Read top to bottom, as CleanRL's loop.
+//! The PPO training thread: resume, then per update gather a batch of segments from the
+//! rollout queue, update, publish the new weights, log and checkpoint. Read top to
+//! bottom, as CleanRL's loop.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -12,8 +13,13 @@ use warpzone_telemetry::EventWriter;
 
 use super::PpoError;
 use super::update::{PpoLearner, PpoStats};
+use crate::checkpoint::{
+    CheckpointData, CheckpointDir, CheckpointError, CheckpointMeta, PPO_RNG_SCHEME, PpoState,
+    open_checked,
+};
 use crate::config::{LearnerConfig, resolve_device};
 use crate::pipeline::{RunSummary, Shared};
+use warpzone_common::time::unix_ms;
 
 /// How often a waiting training thread looks at the stop flag.
 const STOP_POLL: Duration = Duration::from_millis(200);
@@ -31,7 +37,8 @@ pub struct PpoInputs {
     pub runtime: tokio::runtime::Handle,
 }
 
-/// Trains until `shared.stop` is set or `max_updates` updates are done. Blocking.
+/// Trains until `shared.stop` is set or `max_updates` updates are done (counting those
+/// before a resume). Blocking.
 pub fn train_ppo(
     config: &LearnerConfig,
     shared: &Shared,
@@ -52,36 +59,54 @@ pub fn train_ppo(
         Some(d) => Some(EventWriter::create(d)?),
         None => None,
     };
-    let mut version = 0;
-    publish(&learner, shared, &inputs.version, version, 0)?;
+    let mut ckpt = Checkpoints::open(config);
+    let mut run = ckpt.resume(&mut learner)?;
+    shared.metrics.updates.add(run.updates);
+    shared.metrics.stale_segments.add(run.stale);
+    publish(&learner, shared, &inputs.version, run.version, run.updates)?;
 
-    let (mut updates, mut samples, mut stale) = (0u64, 0u64, 0u64);
     let started = Instant::now();
-    while !shared.stop.load(Ordering::Relaxed) && config.max_updates.is_none_or(|m| updates < m) {
+    let first_samples = run.samples;
+    while !shared.stop.load(Ordering::Relaxed) && config.max_updates.is_none_or(|m| run.updates < m)
+    {
         let Some(batch) = gather(&mut inputs, config.ppo.segments_per_update, shared) else {
             break;
         };
-        let stats = learner.update(&batch, version)?;
-        stale += stats.stale_segments as u64;
+        let stats = learner.update(&batch, run.version)?;
+        run.stale += stats.stale_segments as u64;
+        shared
+            .metrics
+            .stale_segments
+            .add(stats.stale_segments as u64);
+        if let Some(ahead) = stats.ahead_of {
+            tracing::warn!(
+                ahead,
+                version = run.version,
+                "segments acted with weights newer than this learner's (a restart from an older checkpoint): dropped; publishing past them"
+            );
+            run.version = ahead + 1;
+            publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+        }
         if stats.steps == 0 {
             continue;
         }
-        updates += 1;
-        samples += stats.steps as u64;
-        if updates.is_multiple_of(config.publish_every.max(1)) {
-            version += 1;
-            publish(&learner, shared, &inputs.version, version, updates)?;
+        run.updates += 1;
+        run.samples += stats.steps as u64;
+        if run.updates.is_multiple_of(config.publish_every.max(1)) {
+            run.version += 1;
+            publish(&learner, shared, &inputs.version, run.version, run.updates)?;
         }
         record(shared, &stats);
         if let Some(w) = &mut events {
-            log_scalars(w, updates, &stats, stale, samples, started.elapsed())?;
+            let rate = (run.samples - first_samples) as f64 / started.elapsed().as_secs_f64();
+            log_scalars(w, run.updates, &stats, run.stale, rate)?;
         }
-        if updates.is_multiple_of(config.metrics.log_every.max(1)) {
+        if run.updates.is_multiple_of(config.metrics.log_every.max(1)) {
             tracing::info!(
-                updates,
-                samples,
-                version,
-                stale_segments = stale,
+                updates = run.updates,
+                samples = run.samples,
+                version = run.version,
+                stale_segments = run.stale,
                 refused_segments = inputs.counters.refused.load(Ordering::Relaxed),
                 policy_loss = stats.policy_loss,
                 value_loss = stats.value_loss,
@@ -90,18 +115,155 @@ pub fn train_ppo(
                 "ppo progress"
             );
         }
+        ckpt.maybe_save(&learner, &run, shared)?;
     }
-    version += 1;
-    publish(&learner, shared, &inputs.version, version, updates)?;
+    run.version += 1;
+    publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+    ckpt.save(&learner, &run, shared)?;
     if let Some(w) = &mut events {
         w.flush()?;
     }
     Ok(RunSummary {
-        updates,
-        samples,
-        weights_version: version,
-        resumed_from: None,
+        updates: run.updates,
+        samples: run.samples,
+        weights_version: run.version,
+        resumed_from: run.resumed_from,
     })
+}
+
+/// The counters a checkpoint carries.
+#[derive(Debug, Default)]
+struct RunState {
+    updates: u64,
+    samples: u64,
+    version: u64,
+    stale: u64,
+    resumed_from: Option<u64>,
+}
+
+/// The run's checkpoint directory and its schedule: every `every_updates`, every
+/// `every_seconds`, the best by evaluation return, and a last one when training stops.
+/// Checkpoints are written on the training thread: a PPO update takes far longer than
+/// writing the network and its moments, so a writer thread would save nothing.
+struct Checkpoints<'a> {
+    dir: Option<CheckpointDir>,
+    config: &'a LearnerConfig,
+    last: Instant,
+    best_eval: f64,
+    seen_evals: u64,
+}
+
+impl<'a> Checkpoints<'a> {
+    fn open(config: &'a LearnerConfig) -> Self {
+        Self {
+            dir: config
+                .checkpoint
+                .dir
+                .as_ref()
+                .map(|d| CheckpointDir::new(d, config.checkpoint.keep_last)),
+            config,
+            last: Instant::now(),
+            best_eval: f64::NEG_INFINITY,
+            seen_evals: 0,
+        }
+    }
+
+    /// Restores the newest checkpoint into `learner` when `resume` is set and one exists.
+    fn resume(&mut self, learner: &mut PpoLearner) -> Result<RunState, PpoError> {
+        let Some(dir) = self.dir.as_ref().filter(|_| self.config.checkpoint.resume) else {
+            return Ok(RunState::default());
+        };
+        let Some((path, bytes)) = dir.read_latest()? else {
+            return Ok(RunState::default());
+        };
+        let (meta, st) = open_checked(&bytes, &path, learner.model())?;
+        let Some(ppo) = meta.ppo.as_ref() else {
+            return Err(CheckpointError::Format {
+                path,
+                problem: "it holds no ppo state (a dqn-family checkpoint): resume it with its own algorithm or start a fresh run directory".into(),
+            }
+            .into());
+        };
+        learner.restore(&st, meta.adam_steps, ppo.rng_state)?;
+        tracing::info!(path = %path.display(), updates = meta.updates, version = meta.weights_version, "resumed");
+        Ok(RunState {
+            updates: meta.updates,
+            samples: meta.samples,
+            version: meta.weights_version,
+            stale: ppo.stale_segments,
+            resumed_from: Some(meta.updates),
+        })
+    }
+
+    fn maybe_save(
+        &mut self,
+        learner: &PpoLearner,
+        run: &RunState,
+        shared: &Shared,
+    ) -> Result<(), PpoError> {
+        let Some(dir) = &self.dir else {
+            return Ok(());
+        };
+        let ck = &self.config.checkpoint;
+        let by_updates = ck
+            .every_updates
+            .is_some_and(|e| e > 0 && run.updates.is_multiple_of(e));
+        let by_time = ck
+            .every_seconds
+            .is_some_and(|s| self.last.elapsed().as_secs() >= s);
+        let eval = shared.stats.eval_summary();
+        let improved = ck.keep_best && eval.count > self.seen_evals && eval.mean > self.best_eval;
+        if improved {
+            self.best_eval = eval.mean;
+            self.seen_evals = eval.count;
+            dir.save_best(&self.capture(learner, run, Some(eval.mean))?)?;
+        }
+        if by_updates || by_time {
+            self.save(learner, run, shared)?;
+        }
+        Ok(())
+    }
+
+    fn save(
+        &mut self,
+        learner: &PpoLearner,
+        run: &RunState,
+        shared: &Shared,
+    ) -> Result<(), PpoError> {
+        let Some(dir) = &self.dir else {
+            return Ok(());
+        };
+        let eval = shared.stats.eval_summary();
+        dir.save(&self.capture(learner, run, (eval.count > 0).then_some(eval.mean))?)?;
+        self.last = Instant::now();
+        Ok(())
+    }
+
+    fn capture(
+        &self,
+        learner: &PpoLearner,
+        run: &RunState,
+        eval_return: Option<f64>,
+    ) -> Result<CheckpointData, PpoError> {
+        Ok(CheckpointData {
+            tensors: learner.checkpoint_tensors()?,
+            meta: CheckpointMeta {
+                updates: run.updates,
+                adam_steps: learner.gradient_steps(),
+                weights_version: run.version,
+                samples: run.samples,
+                seed: self.config.seed,
+                rng: PPO_RNG_SCHEME.to_owned(),
+                eval_return,
+                created_unix_ms: unix_ms(),
+                config: self.config.clone(),
+                ppo: Some(PpoState {
+                    rng_state: learner.rng_state(),
+                    stale_segments: run.stale,
+                }),
+            },
+        })
+    }
 }
 
 /// Waits for `n` segments; `None` once the run is stopping or the queue has closed.
@@ -155,8 +317,7 @@ fn log_scalars(
     updates: u64,
     s: &PpoStats,
     stale: u64,
-    samples: u64,
-    elapsed: Duration,
+    samples_per_s: f64,
 ) -> Result<(), PpoError> {
     w.scalars(
         updates,
@@ -169,10 +330,7 @@ fn log_scalars(
             ("ppo/explained_variance", s.explained_variance),
             ("ppo/policy_lag", s.policy_lag),
             ("ppo/stale_segments_total", stale as f64),
-            (
-                "learner/samples_per_s",
-                samples as f64 / elapsed.as_secs_f64().max(1e-9),
-            ),
+            ("learner/samples_per_s", samples_per_s),
         ],
     )?;
     Ok(())

@@ -4,7 +4,10 @@
 
 use tch::{Device, Kind, Tensor, nn};
 use warpzone_common::rng::Rng;
-use warpzone_policy::model::{ActorCritic, INIT_LOCK, ModelConfig, encode_weights, snapshot};
+use warpzone_policy::model::{
+    ActorCritic, HostTensor, INIT_LOCK, ModelConfig, encode_weights, load_into, snapshot,
+    tensor_to_host,
+};
 
 use super::advantage::{SegmentView, TraceParams, advantages};
 use super::loss::{Minibatch, explained_variance, ppo_loss};
@@ -39,6 +42,11 @@ pub struct PpoStats {
     pub policy_lag: f64,
     /// Gradient steps taken.
     pub gradient_steps: u64,
+    /// The newest version among segments stamped with a version this learner has not
+    /// published: acted by an earlier run of the learner, after its last checkpoint. They
+    /// are dropped as stale, and the caller publishes past this version so that actors,
+    /// which only take newer versions, follow again.
+    pub ahead_of: Option<u64>,
 }
 
 /// A PPO learner: the actor-critic, its Adam state and the update loop.
@@ -111,6 +119,34 @@ impl PpoLearner {
         self.adam.step_count()
     }
 
+    /// Network (`online.`) and Adam moment tensors, host copies, for a checkpoint.
+    pub fn checkpoint_tensors(&self) -> Result<Vec<HostTensor>, PpoError> {
+        let mut out = snapshot(&self.vs, "online.")?;
+        for (name, t) in self.adam.state() {
+            out.push(tensor_to_host(&name, t)?);
+        }
+        Ok(out)
+    }
+
+    /// The minibatch shuffler's state, for a checkpoint.
+    pub fn rng_state(&self) -> u64 {
+        self.rng.0
+    }
+
+    /// Restores what [`PpoLearner::checkpoint_tensors`] captured, plus Adam's step count
+    /// and the shuffler's state; afterwards updates continue bit for bit on CPU.
+    pub fn restore(
+        &mut self,
+        st: &safetensors::SafeTensors<'_>,
+        adam_steps: u64,
+        rng_state: u64,
+    ) -> Result<(), PpoError> {
+        load_into(&self.vs, st, "online.", false)?;
+        self.adam.restore(adam_steps, st)?;
+        self.rng = Rng(rng_state);
+        Ok(())
+    }
+
     /// The current weights as exported safetensors, stamped `version`.
     pub fn weights(&self, version: u64) -> Result<Vec<u8>, PpoError> {
         Ok(encode_weights(
@@ -124,9 +160,10 @@ impl PpoLearner {
     /// `max_lag` versions behind are dropped (and counted); a batch with none left takes
     /// no gradient step.
     pub fn update(&mut self, segments: &[Segment], version: u64) -> Result<PpoStats, PpoError> {
-        let (fresh, stale) = self.drop_stale(segments, version)?;
+        let (fresh, stale, ahead_of) = self.drop_stale(segments, version)?;
         let mut stats = PpoStats {
             stale_segments: stale,
+            ahead_of,
             ..PpoStats::default()
         };
         if fresh.is_empty() {
@@ -148,17 +185,20 @@ impl PpoLearner {
         &self,
         segments: &'a [Segment],
         version: u64,
-    ) -> Result<(Vec<&'a Segment>, usize), PpoError> {
+    ) -> Result<(Vec<&'a Segment>, usize, Option<u64>), PpoError> {
         let (obs_len, n_actions) = (self.net.config().obs.len(), self.net.config().num_actions);
         let mut fresh = Vec::with_capacity(segments.len());
+        let mut ahead_of = None;
         for s in segments {
             s.validate(obs_len, n_actions)?;
-            if version.saturating_sub(s.policy_version) <= self.cfg.max_lag {
+            if s.policy_version > version {
+                ahead_of = ahead_of.max(Some(s.policy_version));
+            } else if version - s.policy_version <= self.cfg.max_lag {
                 fresh.push(s);
             }
         }
         let stale = segments.len() - fresh.len();
-        Ok((fresh, stale))
+        Ok((fresh, stale, ahead_of))
     }
 
     /// Scores every step (and each segment's bootstrap observation) with the network as
