@@ -74,6 +74,8 @@ enum BenchCommand {
     Replay(services::BenchReplayArgs),
     /// Learner updates per second.
     Learner(services::BenchLearnerArgs),
+    /// PPO learner samples per second: one epoch pass on the Nature CNN actor-critic.
+    Ppo(services::BenchPpoArgs),
     /// Actor agent steps per second per core.
     Actor(services::BenchActorArgs),
 }
@@ -122,6 +124,7 @@ fn main() -> ExitCode {
         Command::Bench { command } => match command {
             BenchCommand::Replay(a) => report(services::bench_replay(cli.rom.as_deref(), &a)),
             BenchCommand::Learner(a) => report(services::bench_learner(&a)),
+            BenchCommand::Ppo(a) => report(services::bench_ppo(&a)),
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
         },
     }

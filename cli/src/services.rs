@@ -477,6 +477,64 @@ pub fn bench_learner(a: &BenchLearnerArgs) -> Result<()> {
 }
 
 #[derive(Args, Debug)]
+pub struct BenchPpoArgs {
+    /// cpu, cuda, cuda:N or auto.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Steps per pass (segments of 128; the ppo preset's 8 envs x 128).
+    #[arg(long, default_value_t = 1024)]
+    steps: usize,
+    /// Steps per minibatch.
+    #[arg(long, default_value_t = 256)]
+    minibatch: usize,
+    /// Seconds to measure (at least one pass runs).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// libtorch intra-op threads (default: all cores).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// Also run the PyTorch peer (scripts/bench/ppo_peer.py) with this python.
+    #[arg(long)]
+    peer_python: Option<PathBuf>,
+    /// Print a JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn bench_ppo(a: &BenchPpoArgs) -> Result<()> {
+    let opts = warpzone_learner::bench::ppo::PpoBenchOptions {
+        device: a.device.clone(),
+        steps: a.steps,
+        minibatch: a.minibatch,
+        seconds: a.seconds,
+        threads: a.threads,
+        peer_python: a.peer_python.clone(),
+        ..Default::default()
+    };
+    eprintln!(
+        "bench ppo: {} s of one-epoch passes over {} steps{}",
+        a.seconds,
+        a.steps,
+        if a.peer_python.is_some() {
+            ", then the pytorch peer for as long"
+        } else {
+            ""
+        }
+    );
+    let r = warpzone_learner::bench::ppo::run(&opts)?;
+    let json = serde_json::to_value(&r)?;
+    if let Some(o) = json.as_object() {
+        for (k, v) in o {
+            println!("{k:>20}: {v}");
+        }
+    }
+    if a.json {
+        println!("{json}");
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
 pub struct BenchActorArgs {
     /// Envs per actor (one batched forward for all of them).
     #[arg(long, default_value_t = 16)]

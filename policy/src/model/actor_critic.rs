@@ -100,7 +100,9 @@ impl ActorCritic {
                     w.device(),
                     Kind::Float,
                 )?;
-                w.f_copy_(&q)?;
+                // tch returns conv kernels' orthogonal matrix flattened to
+                // [out, in x kh x kw]; the kernel keeps its own shape.
+                w.f_copy_(&q.f_view(w.size().as_slice())?)?;
                 if let Some(b) = b {
                     let _ = b.f_zero_()?;
                 }
@@ -135,5 +137,41 @@ impl ActorCritic {
             logits: f.apply(&self.policy),
             value: f.apply(&self.value).squeeze_dim(-1),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use warpzone_common::batch::ObsShape;
+
+    #[test]
+    fn the_nature_cnn_actor_critic_builds_with_orthogonal_kernels() {
+        let obs = ObsShape {
+            stack: 4,
+            height: 84,
+            width: 84,
+        };
+        let cfg = ModelConfig::nature(obs, 7).into_actor_critic(512);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let net = ActorCritic::new(&vs.root(), &cfg).unwrap();
+        let out = net.forward(&Tensor::zeros(
+            [2, 4, 84, 84],
+            (Kind::Uint8, tch::Device::Cpu),
+        ));
+        assert_eq!(out.logits.size(), [2, 7]);
+        assert_eq!(out.value.size(), [2]);
+        // The first kernel, flattened to [32, 4 x 8 x 8], has orthonormal rows times sqrt 2.
+        let TorsoNet::Conv { convs, .. } = &net.torso else {
+            panic!("a conv torso")
+        };
+        let w = convs[0].0.ws.view([32, -1]);
+        let gram = w.matmul(&w.tr());
+        let eye = Tensor::eye(32, (Kind::Float, tch::Device::Cpu)) * 2.0;
+        let err = (gram - eye).abs().max().double_value(&[]);
+        assert!(
+            err < 1e-4,
+            "first kernel is not orthogonal: max error {err}"
+        );
     }
 }

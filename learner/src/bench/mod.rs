@@ -1,8 +1,11 @@
 //! `warpzone bench learner`: updates/s of the DDQN step on the Nature CNN with synthetic
 //! batches, optionally side by side with the plain PyTorch loop in
-//! `scripts/bench/learner_peer.py` on the same device, batch and thread count.
+//! `scripts/bench/learner_peer.py` on the same device, batch and thread count. [`ppo`]
+//! does the same for one PPO epoch pass. Both run their peer through [`peer_rate`].
 
-use std::path::PathBuf;
+pub mod ppo;
+
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -24,8 +27,13 @@ pub enum BenchError {
     /// The synthetic batch failed validation against the preset's model.
     #[error("synthetic batch refused: {0}")]
     Batch(#[from] crate::trainer::BatchError),
-    /// The PyTorch peer did not start, failed, or printed no `updates_per_s` JSON line.
-    #[error("could not run the pytorch peer {script}: {problem}; pass --no-peer to skip it")]
+    /// The PPO update failed.
+    #[error(transparent)]
+    Ppo(#[from] crate::ppo::PpoError),
+    /// The PyTorch peer did not start, failed, or printed no JSON line with its rate.
+    #[error(
+        "could not run the pytorch peer {script}: {problem}; run without --peer-python to skip it"
+    )]
     Peer {
         /// The peer script that was run.
         script: PathBuf,
@@ -111,12 +119,18 @@ pub fn default_peer_python() -> Option<PathBuf> {
 
 /// `scripts/bench/learner_peer.py` in the workspace this crate was built from.
 pub fn default_peer_script() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/bench/learner_peer.py")
+    bench_script("learner_peer.py")
 }
 
-fn threads_for(opts: &BenchOptions) -> i32 {
-    opts.threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32))
+/// `scripts/bench/<name>` in the workspace this crate was built from.
+pub fn bench_script(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scripts/bench")
+        .join(name)
+}
+
+fn threads_for(threads: Option<i32>) -> i32 {
+    threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32))
 }
 
 fn sync(device: Device) {
@@ -127,7 +141,7 @@ fn sync(device: Device) {
 
 /// Runs the benchmark (and the peer, if configured).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
-    let threads = threads_for(opts);
+    let threads = threads_for(opts.threads);
     tch::set_num_threads(threads);
     let device = resolve_device(&opts.device)?;
     let mut cfg = LearnerConfig::preset(&opts.preset)?;
@@ -191,27 +205,47 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, BenchError> {
 }
 
 fn run_peer(
-    python: &PathBuf,
+    python: &Path,
     opts: &BenchOptions,
     threads: i32,
     seconds: f64,
 ) -> Result<f64, BenchError> {
     let script = opts.peer_script.clone().unwrap_or_else(default_peer_script);
+    let mut args: Vec<String> = [
+        "--device",
+        &opts.device,
+        "--batch",
+        &opts.batch.to_string(),
+        "--threads",
+        &threads.to_string(),
+        "--seconds",
+        &format!("{seconds:.3}"),
+        "--warmup",
+        &opts.warmup.to_string(),
+        "--json",
+    ]
+    .map(String::from)
+    .to_vec();
+    if opts.amp {
+        args.push("--amp".into());
+    }
+    peer_rate(python, &script, &args, "updates_per_s")
+}
+
+/// Runs a peer script and reads `key` from the last JSON line it prints.
+pub fn peer_rate(
+    python: &Path,
+    script: &Path,
+    args: &[String],
+    key: &str,
+) -> Result<f64, BenchError> {
     let err = |problem: String| BenchError::Peer {
-        script: script.clone(),
+        script: script.to_owned(),
         problem,
     };
     let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["--device", &opts.device, "--batch", &opts.batch.to_string()])
-        .args([
-            "--threads",
-            &threads.to_string(),
-            "--seconds",
-            &format!("{seconds:.3}"),
-        ])
-        .args(["--warmup", &opts.warmup.to_string(), "--json"])
-        .args(if opts.amp { &["--amp"][..] } else { &[][..] })
+        .arg(script)
+        .args(args)
         .output()
         .map_err(|e| err(format!("{} did not start: {e}", python.display())))?;
     if !out.status.success() {
@@ -229,7 +263,7 @@ fn run_peer(
         .ok_or_else(|| err("printed no json line".into()))?;
     let v: serde_json::Value =
         serde_json::from_str(line).map_err(|e| err(format!("json line does not parse: {e}")))?;
-    v.get("updates_per_s")
+    v.get(key)
         .and_then(|x| x.as_f64())
-        .ok_or_else(|| err("json has no updates_per_s".into()))
+        .ok_or_else(|| err(format!("json has no {key}")))
 }
