@@ -5,6 +5,8 @@
 #   cd deploy && docker compose up --build   # trains with the ddqn-1-1 preset
 #   docker compose up --scale actor=8        # more actors; each names itself after its container
 #   docker compose --profile tensorboard up  # also TensorBoard on 127.0.0.1:6006
+#   WARPZONE_PRESET=ppo-tiles-1-1 docker compose up -d --no-deps learner actor evaluator
+#                                            # PPO: actors stream to the learner, no replay
 #
 # Settings (environment or deploy/.env): WARPZONE_PRESET (default ddqn-1-1), WARPZONE_ACTORS
 # (epsilon spread, default 4), WARPZONE_TOKEN (shared secret every service demands),

@@ -39,6 +39,8 @@ struct Compose {
     project: String,
     file: PathBuf,
     env: Vec<(String, String)>,
+    /// The service whose container runs `warpzone status`.
+    status_from: &'static str,
 }
 
 impl Compose {
@@ -66,6 +68,7 @@ impl Compose {
             project: project.to_owned(),
             file: repo().join("deploy/docker-compose.yml"),
             env,
+            status_from: "replay-server",
         })
     }
 
@@ -110,18 +113,18 @@ impl Compose {
             .collect())
     }
 
-    /// `warpzone status --json` run inside the replay-server container, on the private
+    /// `warpzone status --json` run inside the `status_from` container, on the private
     /// network.
     fn status(&self) -> Result<Value> {
         let o = self
             .command(&[
                 "exec",
                 "-T",
-                "replay-server",
+                self.status_from,
                 "warpzone",
                 "status",
                 "--json",
-                "--replay-addr=http://127.0.0.1:50051",
+                "--replay-addr=http://replay-server:50051",
                 "--learner-addr=http://learner:50052",
             ])
             .output()
@@ -347,5 +350,48 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
         |s| num(s, &["replay", "inserts_total"]) > inserts,
     )
     .with_context(|| c.logs("actor"))?;
+    drop(c);
+    ppo_without_replay(&project, env)
+}
+
+/// The same file with a PPO preset and no replay server (`up --no-deps`): the actor streams
+/// rollout segments to the learner, which publishes new versions; the evaluator plays them.
+fn ppo_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<()> {
+    for (k, v) in env.iter_mut() {
+        match k.as_str() {
+            "WARPZONE_PRESET" => *v = "ppo-tiles-1-1".into(),
+            "WARPZONE_ACTORS" => *v = "1".into(),
+            _ => {}
+        }
+    }
+    let mut c = Compose::new(&format!("{project}ppo"), env)?;
+    c.status_from = "learner";
+    let minute = Duration::from_secs(60);
+    c.run(&["up", "-d", "--no-deps", "learner", "actor", "evaluator"])?;
+    let first = status_where(&c, "the ppo learner to publish", 4 * minute, |s| {
+        num(s, &["learner", "weights_version"]).unwrap_or(0) >= 3
+    })
+    .with_context(|| format!("{}\n{}", c.logs("learner"), c.logs("actor")))?;
+    assert!(
+        c.container_ids("replay-server")?.is_empty(),
+        "a replay server runs in the ppo stack"
+    );
+    assert!(
+        first.get("replay_error").is_some(),
+        "no replay server should answer: {first}"
+    );
+    status_where(&c, "ppo versions to keep coming", 2 * minute, |s| {
+        num(s, &["learner", "weights_version"]) > num(&first, &["learner", "weights_version"])
+    })?;
+    wait_for("the evaluator's report of ppo weights", 4 * minute, || {
+        let o = c
+            .command(&["exec", "-T", "evaluator", "sh", "-c", "ls /runs/eval/v*/report.json"])
+            .output()?;
+        Ok(String::from_utf8_lossy(&o.stdout)
+            .contains("/report.json")
+            .then_some(()))
+    })
+    .with_context(|| c.logs("evaluator"))?;
+    eprintln!("compose: ppo without replay: {first}");
     Ok(())
 }

@@ -371,3 +371,122 @@ fn compose_commands_are_ones_the_binary_knows() {
         }
     }
 }
+
+/// A JSON-pointer step into a mapping key or a sequence index.
+fn step_mut<'a>(v: &'a mut Value, key: &str) -> &'a mut Value {
+    match v {
+        Value::Sequence(seq) => &mut seq[key.parse::<usize>().expect("an index")],
+        Value::Mapping(m) => m
+            .get_mut(key)
+            .unwrap_or_else(|| panic!("no key {key} in the target")),
+        other => panic!("cannot step into {other:?} with {key}"),
+    }
+}
+
+/// Applies one JSON 6902 operation (test, replace, remove: what the overlays use).
+fn apply_op(doc: &mut Value, op: &Value, where_: &str) {
+    let path = str_at(op, &["path"]);
+    let keys: Vec<&str> = path.trim_start_matches('/').split('/').collect();
+    let (last, parents) = keys.split_last().unwrap();
+    let mut v = doc;
+    for k in parents {
+        v = step_mut(v, k);
+    }
+    match str_at(op, &["op"]) {
+        "test" => assert_eq!(
+            step_mut(v, last),
+            s(op, &["value"]).unwrap(),
+            "{where_}: test of {path} fails"
+        ),
+        "replace" => *step_mut(v, last) = s(op, &["value"]).unwrap().clone(),
+        "remove" => match v {
+            Value::Sequence(seq) => {
+                seq.remove(last.parse::<usize>().unwrap());
+            }
+            Value::Mapping(m) => {
+                m.remove(*last).expect("removed key exists");
+            }
+            _ => panic!("{where_}: cannot remove {path}"),
+        },
+        other => panic!("{where_}: op {other} is not checked here"),
+    }
+}
+
+/// deploy/k8s/ppo: the base with its patches applied as kustomize would (deletes and JSON
+/// 6902 operations, their `test`s included) leaves no replay server, nothing that dials
+/// one, and a PPO preset that exists on every workload.
+#[test]
+fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
+    let mut objects: BTreeMap<(String, String), Value> = k8s_docs()
+        .into_iter()
+        .map(|(_, d)| d)
+        .filter(|d| str_at(d, &["kind"]) != "Kustomization")
+        .map(|d| {
+            let key = (
+                str_at(&d, &["kind"]).to_owned(),
+                str_at(&d, &["metadata", "name"]).to_owned(),
+            );
+            (key, d)
+        })
+        .collect();
+    let text = std::fs::read_to_string(repo().join("deploy/k8s/ppo/kustomization.yaml")).unwrap();
+    let k: Value = serde_yaml::from_str(&text).unwrap();
+    assert_eq!(strings(s(&k, &["resources"])), [".."]);
+    for p in s(&k, &["patches"]).and_then(Value::as_sequence).unwrap() {
+        let patch: Value = serde_yaml::from_str(str_at(p, &["patch"])).unwrap();
+        if let Some(target) = s(p, &["target"]) {
+            let key = (
+                str_at(target, &["kind"]).to_owned(),
+                str_at(target, &["name"]).to_owned(),
+            );
+            let where_ = format!("{}/{}", key.0, key.1);
+            let doc = objects
+                .get_mut(&key)
+                .unwrap_or_else(|| panic!("patch target {where_} is not in the base"));
+            for op in patch.as_sequence().expect("json 6902 operations") {
+                apply_op(doc, op, &where_);
+            }
+        } else {
+            assert_eq!(str_at(&patch, &["$patch"]), "delete");
+            let key = (
+                str_at(&patch, &["kind"]).to_owned(),
+                str_at(&patch, &["metadata", "name"]).to_owned(),
+            );
+            assert!(objects.remove(&key).is_some(), "deletes {key:?}, not in the base");
+        }
+    }
+    assert!(
+        !objects.keys().any(|(_, n)| n == "replay-server"),
+        "the ppo overlay keeps a replay server"
+    );
+    let presets = repo().join("configs");
+    let mut workloads = 0;
+    for ((kind, name), obj) in &objects {
+        let Some(containers) = s(obj, &["spec", "template", "spec", "containers"]) else {
+            continue;
+        };
+        for c in containers.as_sequence().unwrap() {
+            workloads += 1;
+            let args = strings(s(c, &["args"]));
+            check_command(&format!("{kind}/{name}"), &args);
+            for (host, _) in addresses(&args) {
+                assert!(
+                    objects.contains_key(&("Service".to_owned(), host.clone())),
+                    "{kind}/{name} dials {host}, which the overlay has no Service for"
+                );
+            }
+            let preset = s(c, &["env"])
+                .and_then(Value::as_sequence)
+                .unwrap()
+                .iter()
+                .find(|e| str_at(e, &["name"]) == "WARPZONE_PRESET")
+                .map(|e| str_at(e, &["value"]).to_owned())
+                .unwrap_or_else(|| panic!("{kind}/{name}: no WARPZONE_PRESET"));
+            assert!(
+                preset.starts_with("ppo") && presets.join(format!("{preset}.toml")).is_file(),
+                "{kind}/{name}: preset {preset} is not a ppo preset in configs/"
+            );
+        }
+    }
+    assert_eq!(workloads, 3, "learner, actor and evaluator");
+}

@@ -105,7 +105,8 @@ pub struct LearnerArgs {
         env = "WARPZONE_LEARNER_LISTEN"
     )]
     listen: String,
-    /// Replay server to sample from.
+    /// Replay server to sample from (the DQN family; PPO learns from the actors' rollout
+    /// segments and never dials it).
     #[arg(
         long,
         default_value = "http://127.0.0.1:50051",

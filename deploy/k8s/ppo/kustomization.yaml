@@ -1,0 +1,36 @@
+# PPO on Kubernetes: `kubectl apply -k deploy/k8s/ppo`. The workloads of deploy/k8s without
+# the replay server (PPO's actors stream rollout segments straight to the learner) and with
+# the ppo-1-1 preset; set WARPZONE_PRESET below to ppo-tiles-1-1 or ppo-001-custom for the
+# others. Each env patch first tests that index 0 is WARPZONE_PRESET, so a reordered base
+# manifest fails the build instead of overwriting another variable.
+apiVersion: kustomize.config.k8s.io/v1beta1
+kind: Kustomization
+resources:
+  - ..
+patches:
+  - patch: |-
+      $patch: delete
+      apiVersion: apps/v1
+      kind: StatefulSet
+      metadata: {name: replay-server}
+  - patch: |-
+      $patch: delete
+      apiVersion: v1
+      kind: Service
+      metadata: {name: replay-server}
+  - target: {kind: Deployment, name: learner}
+    patch: |-
+      - {op: test, path: /spec/template/spec/containers/0/env/0/name, value: WARPZONE_PRESET}
+      - {op: replace, path: /spec/template/spec/containers/0/env/0/value, value: ppo-1-1}
+      - {op: test, path: /spec/template/spec/containers/0/args/2, value: "--replay-addr=http://replay-server:50051"}
+      - {op: remove, path: /spec/template/spec/containers/0/args/2}
+  - target: {kind: Deployment, name: actor}
+    patch: |-
+      - {op: test, path: /spec/template/spec/containers/0/env/0/name, value: WARPZONE_PRESET}
+      - {op: replace, path: /spec/template/spec/containers/0/env/0/value, value: ppo-1-1}
+      - {op: test, path: /spec/template/spec/containers/0/args/1, value: "--replay-addr=http://replay-server:50051"}
+      - {op: remove, path: /spec/template/spec/containers/0/args/1}
+  - target: {kind: Deployment, name: evaluator}
+    patch: |-
+      - {op: test, path: /spec/template/spec/containers/0/env/0/name, value: WARPZONE_PRESET}
+      - {op: replace, path: /spec/template/spec/containers/0/env/0/value, value: ppo-1-1}
