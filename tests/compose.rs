@@ -385,7 +385,14 @@ fn ppo_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<(
     })?;
     wait_for("the evaluator's report of ppo weights", 4 * minute, || {
         let o = c
-            .command(&["exec", "-T", "evaluator", "sh", "-c", "ls /runs/eval/v*/report.json"])
+            .command(&[
+                "exec",
+                "-T",
+                "evaluator",
+                "sh",
+                "-c",
+                "ls /runs/eval/v*/report.json",
+            ])
             .output()?;
         Ok(String::from_utf8_lossy(&o.stdout)
             .contains("/report.json")

@@ -452,7 +452,10 @@ fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
                 str_at(&patch, &["kind"]).to_owned(),
                 str_at(&patch, &["metadata", "name"]).to_owned(),
             );
-            assert!(objects.remove(&key).is_some(), "deletes {key:?}, not in the base");
+            assert!(
+                objects.remove(&key).is_some(),
+                "deletes {key:?}, not in the base"
+            );
         }
     }
     assert!(

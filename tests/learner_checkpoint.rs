@@ -255,3 +255,104 @@ fn exported_weights_load_in_pytorch() {
     }
     assert!(got.contains_key("torso.conv2.weight") && got.contains_key("head.adv_out.weight"));
 }
+
+/// Checkpoints after updates 1, 2 and 3 of one trainer, in `dir`.
+fn three_checkpoints(dir: &Path) -> (LearnerConfig, CheckpointDir) {
+    let c = cfg();
+    let ckpts = CheckpointDir::new(dir, 3);
+    let src = SyntheticSource::new(c.model.obs, c.model.num_actions, c.replay.batch_size, 2);
+    let mut t = Trainer::with_device(&c, Device::Cpu).unwrap();
+    for k in 0..3 {
+        steps(&mut t, &src, k..k + 1);
+        ckpts
+            .save(&CheckpointData::capture(&t, k, 0, None).unwrap())
+            .unwrap();
+    }
+    (c, ckpts)
+}
+
+#[test]
+fn a_damaged_newest_checkpoint_falls_back_to_the_one_before() {
+    let dir = tempfile::tempdir().unwrap();
+    let (c, ckpts) = three_checkpoints(dir.path());
+    let newest = ckpts.latest().unwrap().unwrap();
+    // One flipped bit in the last tensor's data (the end of the file).
+    let mut bytes = std::fs::read(&newest).unwrap();
+    let n = bytes.len();
+    bytes[n - 3] ^= 0x10;
+    std::fs::write(&newest, &bytes).unwrap();
+    let mut t = Trainer::with_device(&c, Device::Cpu).unwrap();
+    let e = warpzone_learner::checkpoint::restore(&mut t, &bytes, &newest)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("damaged") && e.contains("crc32c"), "{e}");
+    let meta = ckpts.resume(&mut t).unwrap().expect("an older checkpoint");
+    assert_eq!(meta.updates, 2, "resumed from the wrong checkpoint");
+    assert_eq!(t.updates(), 2);
+
+    // A truncated file, and one that is not a checkpoint at all, are skipped the same way.
+    std::fs::write(&newest, &bytes[..n / 2]).unwrap();
+    let (_, second) = &ckpts.list().unwrap()[1];
+    std::fs::write(second, b"not a checkpoint").unwrap();
+    let meta = ckpts
+        .resume(&mut t)
+        .unwrap()
+        .expect("the oldest checkpoint");
+    assert_eq!(meta.updates, 1);
+    // With none left that loads, the newest one's error is returned (not a panic).
+    let (_, oldest) = &ckpts.list().unwrap()[0];
+    std::fs::write(oldest, b"").unwrap();
+    assert!(ckpts.resume(&mut t).is_err());
+}
+
+#[test]
+fn adam_moments_of_the_wrong_dtype_or_shape_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (c, ckpts) = three_checkpoints(dir.path());
+    let newest = ckpts.latest().unwrap().unwrap();
+    let bytes = std::fs::read(&newest).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = md.metadata().clone().unwrap();
+    // Without its CRC the file is read unchecked, as one from before CRCs existed.
+    meta.remove(warpzone_learner::checkpoint::META_CRC);
+    let moment = st
+        .names()
+        .into_iter()
+        .find(|n| n.starts_with("adam.m."))
+        .unwrap()
+        .to_string();
+    for (dtype, shrink) in [
+        (safetensors::Dtype::U8, false),
+        (safetensors::Dtype::F32, true),
+    ] {
+        let shape = if shrink {
+            vec![1]
+        } else {
+            st.tensor(&moment).unwrap().shape().to_vec()
+        };
+        let data = vec![0u8; shape.iter().product::<usize>() * dtype.bitsize() / 8];
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(name, v)| {
+                if name == moment {
+                    let forged =
+                        safetensors::tensor::TensorView::new(dtype, shape.clone(), &data).unwrap();
+                    (name, forged)
+                } else {
+                    (name, v)
+                }
+            })
+            .collect();
+        let forged = safetensors::serialize(views, Some(meta.clone())).unwrap();
+        let mut t = Trainer::with_device(&c, Device::Cpu).unwrap();
+        let e = warpzone_learner::checkpoint::restore(&mut t, &forged, &newest)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&moment) && e.contains("needs f32"),
+            "{dtype:?}: {e}"
+        );
+    }
+}

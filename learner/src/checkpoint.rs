@@ -1,7 +1,8 @@
 //! Checkpoints: one safetensors file holding online and target networks, Adam moments
-//! and, in its metadata, counters, the RNG description and the full config. Written
-//! atomically (temp file, fsync, rename, fsync dir); the last K are kept plus the best by
-//! evaluation return.
+//! and, in its metadata, counters, the RNG description, the full config and a CRC of the
+//! tensors. Written atomically (temp file, fsync, rename, fsync dir); the last K are kept
+//! plus the best by evaluation return. Resuming tries the newest first and falls back to
+//! older ones when a file is damaged.
 
 use std::collections::HashMap;
 use std::fs;
@@ -31,6 +32,15 @@ pub enum CheckpointError {
     #[error("{path} is not a warpzone checkpoint: {problem}")]
     Format {
         /// The checkpoint file (empty when encoding).
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The file's tensors do not match their checksum, or do not fit the network: the file
+    /// is damaged (resuming falls back to an older checkpoint).
+    #[error("checkpoint {path} is damaged: {problem}")]
+    Damaged {
+        /// The checkpoint file.
         path: PathBuf,
         /// What is wrong.
         problem: String,
@@ -68,6 +78,24 @@ pub use warpzone_policy::model::META_CHECKPOINT;
 /// (seed, updates) and nothing else.
 pub const RNG_SCHEME: &str =
     "noise of update k drawn from splitmix64(mix(seed, k)); no other learner randomness";
+
+/// Metadata key of the CRC-32C over the tensors (names and bytes, in name order), in hex.
+/// Checkpoints written before it existed have none and are read unchecked.
+pub const META_CRC: &str = "warpzone.tensors_crc32c";
+
+const CASTAGNOLI: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISCSI);
+
+/// The CRC [`META_CRC`] holds, over `(name, dtype and shape, bytes)` in name order.
+fn tensors_crc(mut tensors: Vec<(String, String, &[u8])>) -> String {
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut d = CASTAGNOLI.digest();
+    for (name, layout, data) in tensors {
+        d.update(name.as_bytes());
+        d.update(layout.as_bytes());
+        d.update(data);
+    }
+    format!("{:08x}", d.finalize())
+}
 
 /// How a PPO learner's randomness is derived: one splitmix64 stream, seeded from the run
 /// seed, orders the minibatches; its state is [`PpoState::rng_state`].
@@ -156,6 +184,19 @@ impl CheckpointData {
         })?;
         m.insert(META_CHECKPOINT.to_owned(), json);
         m.insert("format".to_owned(), "pt".to_owned());
+        let crc = tensors_crc(
+            self.tensors
+                .iter()
+                .map(|t| {
+                    (
+                        t.name.clone(),
+                        format!("F32{:?}", t.shape),
+                        t.data.as_slice(),
+                    )
+                })
+                .collect(),
+        );
+        m.insert(META_CRC.to_owned(), crc);
         Ok(encode_safetensors(&self.tensors, m)?)
     }
 }
@@ -197,7 +238,40 @@ pub fn open_checked<'a>(
         path: path.to_owned(),
         problem: e.to_string(),
     })?;
+    verify_crc(bytes, &st, path)?;
     Ok((meta, st))
+}
+
+/// Checks the tensors against the CRC in the metadata, when there is one.
+fn verify_crc(
+    bytes: &[u8],
+    st: &safetensors::SafeTensors<'_>,
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    let (_, md) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| CheckpointError::Format {
+            path: path.to_owned(),
+            problem: e.to_string(),
+        })?;
+    let Some(want) = md.metadata().as_ref().and_then(|m| m.get(META_CRC)) else {
+        return Ok(());
+    };
+    let got = tensors_crc(
+        st.tensors()
+            .into_iter()
+            .map(|(name, v)| {
+                let layout = format!("{:?}{:?}", v.dtype(), v.shape());
+                (name, layout, v.data())
+            })
+            .collect(),
+    );
+    if &got != want {
+        return Err(CheckpointError::Damaged {
+            path: path.to_owned(),
+            problem: format!("its tensors' crc32c is {got}, the file says {want}"),
+        });
+    }
+    Ok(())
 }
 
 /// Restores `trainer` from checkpoint bytes; the model config must match exactly.
@@ -317,21 +391,42 @@ impl CheckpointDir {
         Ok(path)
     }
 
-    /// The newest periodic checkpoint's path and bytes, if there is one.
-    pub fn read_latest(&self) -> Result<Option<(PathBuf, Vec<u8>)>, CheckpointError> {
-        let Some(path) = self.latest()? else {
-            return Ok(None);
-        };
-        let bytes = fs::read(&path).map_err(io(&path))?;
-        Ok(Some((path, bytes)))
+    /// Restores with `load` from the newest periodic checkpoint that loads, newest first:
+    /// a file that is unreadable, not a checkpoint or damaged is skipped with a warning
+    /// (the crash it may come from is what checkpoints are for). A checkpoint for another
+    /// model is an error at once: the config, not the file, is wrong. `None` when there is
+    /// no checkpoint; the newest file's error when none loads.
+    pub fn resume_with<T>(
+        &self,
+        mut load: impl FnMut(&Path, &[u8]) -> Result<T, CheckpointError>,
+    ) -> Result<Option<T>, CheckpointError> {
+        let mut first_error = None;
+        for (_, path) in self.list()?.into_iter().rev() {
+            let tried = fs::read(&path)
+                .map_err(io(&path))
+                .and_then(|bytes| load(&path, &bytes));
+            match tried {
+                Ok(t) => return Ok(Some(t)),
+                Err(e @ CheckpointError::Mismatch { .. }) => return Err(e),
+                Err(e) => {
+                    tracing::warn!(path = %path.display(), error = %e, "cannot resume from this checkpoint; trying the one before");
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+        match first_error {
+            None => Ok(None),
+            Some(e) => Err(e),
+        }
     }
 
-    /// Loads the newest periodic checkpoint into `trainer`, if any.
+    /// Loads the newest periodic checkpoint that loads into `trainer`, if any.
     pub fn resume(&self, trainer: &mut Trainer) -> Result<Option<CheckpointMeta>, CheckpointError> {
-        let Some((path, bytes)) = self.read_latest()? else {
+        let Some((path, meta)) =
+            self.resume_with(|path, bytes| Ok((path.to_owned(), restore(trainer, bytes, path)?)))?
+        else {
             return Ok(None);
         };
-        let meta = restore(trainer, &bytes, &path)?;
         tracing::info!(path = %path.display(), updates = meta.updates, "resumed");
         Ok(Some(meta))
     }

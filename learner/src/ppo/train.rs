@@ -173,18 +173,26 @@ impl<'a> Checkpoints<'a> {
         let Some(dir) = self.dir.as_ref().filter(|_| self.config.checkpoint.resume) else {
             return Ok(RunState::default());
         };
-        let Some((path, bytes)) = dir.read_latest()? else {
+        let restored = dir.resume_with(|path, bytes| {
+            let (meta, st) = open_checked(bytes, path, learner.model())?;
+            let Some(ppo) = meta.ppo.clone() else {
+                return Err(CheckpointError::Mismatch {
+                    path: path.to_owned(),
+                    problem: "it holds no ppo state (a dqn-family checkpoint)".into(),
+                });
+            };
+            // The model config matched, so a tensor that does not fit is damage.
+            learner
+                .restore(&st, meta.adam_steps, ppo.rng_state)
+                .map_err(|e| CheckpointError::Damaged {
+                    path: path.to_owned(),
+                    problem: e.to_string(),
+                })?;
+            Ok((path.to_owned(), meta, ppo))
+        })?;
+        let Some((path, meta, ppo)) = restored else {
             return Ok(RunState::default());
         };
-        let (meta, st) = open_checked(&bytes, &path, learner.model())?;
-        let Some(ppo) = meta.ppo.as_ref() else {
-            return Err(CheckpointError::Format {
-                path,
-                problem: "it holds no ppo state (a dqn-family checkpoint): resume it with its own algorithm or start a fresh run directory".into(),
-            }
-            .into());
-        };
-        learner.restore(&st, meta.adam_steps, ppo.rng_state)?;
         tracing::info!(path = %path.display(), updates = meta.updates, version = meta.weights_version, "resumed");
         Ok(RunState {
             updates: meta.updates,
