@@ -120,6 +120,14 @@ async fn weight_service_poll_newer_than_and_watch() {
         .await
         .unwrap();
     assert_eq!(latest, 2);
+    // A client ahead of the store (its learner restarted from an older checkpoint) is
+    // answered with the latest weights, by a poll and by a watch.
+    assert_eq!(
+        client.newer_than(7).await.unwrap().map(|s| s.version),
+        Some(2)
+    );
+    let mut ahead = client.watch(7).await.unwrap();
+    assert_eq!(ahead.next().await.unwrap().unwrap().version, 2);
 
     // A client without the protocol header is refused with FAILED_PRECONDITION.
     let ch = tonic::transport::Channel::from_shared(format!("http://{addr}"))

@@ -619,7 +619,14 @@ pub(crate) async fn weights_task(
             tracing::error!(expected = %model.to_json(), got = %s.model_config.to_json(), "refusing weights for another model");
             return;
         }
-        if s.version > *version {
+        if s.version < *version {
+            tracing::warn!(
+                version = s.version,
+                held = *version,
+                "the learner restarted from an older checkpoint: following its versions"
+            );
+        }
+        if s.version != *version {
             *version = s.version;
             tx.send_replace(Some(Arc::new(s)));
         }

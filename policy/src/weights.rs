@@ -296,7 +296,9 @@ impl pb::weight_service_server::WeightService for WeightService {
                 "no weights published yet: the learner is starting, retry shortly",
             ));
         };
-        if r.any_version || s.version > r.newer_than {
+        // A client ahead of the latest version holds weights of a run before this one's
+        // restart from an older checkpoint: it gets this run's weights, not "unchanged".
+        if r.any_version || s.version != r.newer_than {
             Ok(Response::new(s.to_reply()))
         } else {
             Ok(Response::new(pb::WeightsReply {
@@ -318,7 +320,7 @@ impl pb::weight_service_server::WeightService for WeightService {
         // instead of building an unbounded backlog of 7 MB messages.
         let s = WatchStream::new(self.store.subscribe())
             .filter_map(move |s| async move {
-                s.filter(|s| s.version > newer_than)
+                s.filter(|s| s.version != newer_than)
                     .map(|s| Ok(s.to_reply()))
             })
             .take_until(self.store.closed());
@@ -442,7 +444,8 @@ impl WeightsClient {
         WeightsSnapshot::from_reply(r.into_inner())
     }
 
-    /// Weights newer than `version`, or `None` if the learner has nothing newer.
+    /// The latest weights unless their version is `version` (`None`): newer ones, or older
+    /// ones from a learner that restarted from an older checkpoint.
     pub async fn newer_than(
         &mut self,
         version: u64,
@@ -462,7 +465,7 @@ impl WeightsClient {
         }
     }
 
-    /// Every version newer than `newer_than`, pushed as published (skipping versions
+    /// Every version other than `newer_than`, pushed as published (skipping versions
     /// when this client falls behind).
     pub async fn watch(&mut self, newer_than: u64) -> Result<WeightsWatch, WeightsError> {
         let s = self
