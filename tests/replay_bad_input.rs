@@ -74,6 +74,10 @@ fn good_chunk() -> Chunk {
 async fn bad_input_is_refused_and_nothing_is_lost() {
     let mut config = small_config(H, W);
     config.max_message_bytes = 1 << 20;
+    // The test chunks use actions 0..7; alpha 1 is where one huge priority used to make
+    // the sum tree's total infinite and every sample fail.
+    config.num_actions = Some(7);
+    config.alpha = 1.0;
     let server = TestServer::start(config).await;
     let client = ReplayClient::connect(&server.addr).await.unwrap();
     let mut ins = client.insert_stream(4).await.unwrap();
@@ -129,6 +133,26 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
         s.message()
     );
 
+    // Poisoned data: an action outside the action set, a reward whose n-step return would
+    // overflow, an initial priority that would overflow the sum tree.
+    let mut c = good_chunk();
+    c.actions[1] = 99;
+    let s = refuse(&client, c).await;
+    assert!(
+        s.code() == Code::InvalidArgument
+            && s.message().contains("action of step 1 is 99")
+            && s.message().contains("7 actions"),
+        "{}",
+        s.message()
+    );
+    let mut c = good_chunk();
+    c.rewards[1] = 3e38;
+    let s = refuse(&client, c).await;
+    assert!(s.message().contains("within +-1e6"), "{}", s.message());
+    let mut c = good_chunk();
+    c.priorities = Some(vec![1.0, 1e30, 1.0, 1.0]);
+    assert_eq!(refuse(&client, c).await.code(), Code::InvalidArgument);
+
     // A chunk continuing an episode the server never saw.
     let c = episode_chunks(5, 5, 10, 5, StepEnd::Terminated, H, W).remove(1);
     let s = refuse(&client, c).await;
@@ -166,6 +190,17 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
     assert!(s.message().contains("never issued"), "{}", s.message());
     let e = client.update_priorities(&[1], &[]).await.unwrap_err();
     assert_eq!(e.status().unwrap().code(), Code::InvalidArgument);
+    // Two priorities of 1e308 would sum to infinity: refused, and sampling goes on.
+    let e = client
+        .update_priorities(&[1, 2], &[1e308, 1e308])
+        .await
+        .unwrap_err();
+    let s = e.status().unwrap();
+    assert!(
+        s.code() == Code::InvalidArgument && s.message().contains("0..=1e12"),
+        "{}",
+        s.message()
+    );
 
     // Bad sample requests.
     let e = client.sample_stream(0, 0.4, 1).await.unwrap_err();

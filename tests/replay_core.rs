@@ -105,13 +105,13 @@ proptest! {
 
     #[test]
     fn chunk_decoder_survives_arbitrary_bytes(bytes in proptest::collection::vec(any::<u8>(), 0..4096)) {
-        let limits = ChunkLimits { height: 8, width: 8, max_steps: 64 };
+        let limits = ChunkLimits { height: 8, width: 8, max_steps: 64, num_actions: None };
         let _ = Chunk::decode(&bytes, &limits);
     }
 
     #[test]
     fn chunk_decoder_survives_mutations(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..16), cut in any::<usize>()) {
-        let limits = ChunkLimits { height: 8, width: 8, max_steps: 64 };
+        let limits = ChunkLimits { height: 8, width: 8, max_steps: 64, num_actions: None };
         let c = episode_chunks(1, 2, 5, 5, StepEnd::Terminated, 8, 8).remove(0);
         let mut bytes = c.encode();
         for (i, x) in flips {

@@ -221,6 +221,7 @@ const DERIVED: &[(&[&str], &str)] = &[
     (&["actor", "priorities"], "sampling.prioritized"),
     (&["actor", "max_steps"], "run.max_agent_steps"),
     (&["actor", "ppo_segment_len"], "learner.ppo.segment_len"),
+    (&["replay", "num_actions"], "env.actions"),
 ];
 
 fn lookup<'a>(t: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
@@ -364,6 +365,7 @@ impl RunConfig {
             width,
         };
         self.replay.obs = obs;
+        self.replay.num_actions = Some(actions as u32);
         self.learner.model.obs = obs;
         self.learner.model.num_actions = actions;
         self.resolve_sampling()?;

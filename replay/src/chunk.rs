@@ -76,21 +76,37 @@ pub enum ChunkError {
         /// Episode step index of the step that ends the episode.
         step: u64,
     },
-    /// A reward is NaN or infinite.
-    #[error("reward of step {step} is {value}; rewards must be finite")]
+    /// A reward is NaN, infinite or beyond [`MAX_ABS_REWARD`].
+    #[error(
+        "reward of step {step} is {value}; rewards must be finite and within +-{MAX_ABS_REWARD:e} (scale the reward down)"
+    )]
     BadReward {
         /// Episode step index of the step.
         step: u64,
         /// The reward sent.
         value: f32,
     },
-    /// An initial priority is NaN, infinite or negative.
-    #[error("initial priority of step {step} is {value}; priorities must be finite and >= 0")]
+    /// An initial priority is NaN, infinite, negative or above [`MAX_PRIORITY`].
+    #[error(
+        "initial priority of step {step} is {value}; priorities must be finite, >= 0 and <= {MAX_PRIORITY:e}"
+    )]
     BadPriority {
         /// Episode step index of the step.
         step: u64,
         /// The priority sent.
         value: f32,
+    },
+    /// An action is not an index into the run's action set.
+    #[error(
+        "action of step {step} is {action}, but the run's action set has {num_actions} actions: the actor runs another env.actions than the replay server"
+    )]
+    BadAction {
+        /// Episode step index of the step.
+        step: u64,
+        /// The action sent.
+        action: u32,
+        /// Actions in the set.
+        num_actions: u32,
     },
     /// A step's frame does not decompress to H x W bytes.
     #[error("frame of step {step}: {source}")]
@@ -133,7 +149,19 @@ pub struct ChunkLimits {
     pub width: u32,
     /// Most steps one chunk may carry.
     pub max_steps: usize,
+    /// Actions in the run's action set; `None` accepts any action.
+    pub num_actions: Option<u32>,
 }
+
+/// Largest reward magnitude accepted. Mario's rewards are at most a few thousand a step
+/// under any reward variant; the bound keeps every n-step return far from overflowing
+/// f32, so a return stored in the table is always finite.
+pub const MAX_ABS_REWARD: f32 = 1e6;
+
+/// Largest priority accepted, at insert and in updates. With `alpha` up to 4 and a
+/// million items the sum tree's total stays below 1e55, far from f64's overflow, so one
+/// huge priority can never make every sample fail.
+pub const MAX_PRIORITY: f64 = 1e12;
 
 /// One step as an actor records it.
 #[derive(Debug, Clone, Copy)]
@@ -407,15 +435,24 @@ impl Chunk {
             }
         }
         for (i, &r) in p.rewards.iter().enumerate() {
-            if !r.is_finite() {
+            if !(r.is_finite() && r.abs() <= MAX_ABS_REWARD) {
                 return Err(ChunkError::BadReward {
                     step: p.first_step + i as u64,
                     value: r,
                 });
             }
         }
+        if let Some(n) = limits.num_actions
+            && let Some((i, &a)) = p.actions.iter().enumerate().find(|&(_, &a)| a >= n)
+        {
+            return Err(ChunkError::BadAction {
+                step: p.first_step + i as u64,
+                action: a,
+                num_actions: n,
+            });
+        }
         for (i, &v) in p.priorities.iter().enumerate() {
-            if !v.is_finite() || v < 0.0 {
+            if !(v.is_finite() && v >= 0.0 && f64::from(v) <= MAX_PRIORITY) {
                 return Err(ChunkError::BadPriority {
                     step: p.first_step + i as u64,
                     value: v,
@@ -461,6 +498,7 @@ mod tests {
         height: 4,
         width: 3,
         max_steps: 16,
+        num_actions: Some(8),
     };
 
     fn chunk(first_step: u64, n: usize) -> Chunk {
@@ -505,6 +543,7 @@ mod tests {
             height: 84,
             width: 84,
             max_steps: 16,
+            num_actions: None,
         };
         assert!(matches!(
             Chunk::from_proto(p, &l),
@@ -519,11 +558,35 @@ mod tests {
         ));
 
         let mut p = chunk(0, 2).into_proto();
-        p.priorities = vec![1.0, f32::INFINITY];
+        p.rewards[0] = 3e38;
         assert!(matches!(
             Chunk::from_proto(p, &LIMITS),
-            Err(ChunkError::BadPriority { .. })
+            Err(ChunkError::BadReward { step: 0, .. })
         ));
+
+        for bad in [f32::INFINITY, 1e30] {
+            let mut p = chunk(0, 2).into_proto();
+            p.priorities = vec![1.0, bad];
+            assert!(matches!(
+                Chunk::from_proto(p, &LIMITS),
+                Err(ChunkError::BadPriority { .. })
+            ));
+        }
+
+        let mut p = chunk(0, 2).into_proto();
+        p.actions[1] = 8;
+        let e = Chunk::from_proto(p, &LIMITS).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ChunkError::BadAction {
+                    step: 1,
+                    action: 8,
+                    num_actions: 8
+                }
+            ),
+            "{e}"
+        );
 
         let mut p = chunk(0, 2).into_proto();
         p.terminated[0] = true;

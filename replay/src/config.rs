@@ -44,6 +44,9 @@ pub struct ReplayConfig {
     pub max_message_bytes: usize,
     /// Most steps one chunk may carry.
     pub max_chunk_steps: usize,
+    /// Actions in the run's action set: chunks with other actions are refused. Derived
+    /// from `env.actions` when a run config is resolved; `None` accepts any action.
+    pub num_actions: Option<u32>,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -91,6 +94,7 @@ impl Default for ReplayConfig {
             metrics_addr: None,
             max_message_bytes: 16 << 20,
             max_chunk_steps: 1024,
+            num_actions: None,
             seed: 0x5EED,
         }
     }
@@ -105,8 +109,8 @@ pub enum ConfigError {
     /// `byte_budget` is 0.
     #[error("byte_budget must be at least 1")]
     ByteBudget,
-    /// `alpha` is negative or not finite.
-    #[error("alpha must be a finite number >= 0, got {0}")]
+    /// `alpha` is negative, above 4 or not finite.
+    #[error("alpha must be a number in 0..=4 (prioritised replay uses 0.4-0.7), got {0}")]
     Alpha(f64),
     /// `priority_epsilon` is not a finite number above 0.
     #[error("priority_epsilon must be a finite number > 0 (1e-3 is usual), got {0}")]
@@ -156,7 +160,8 @@ impl ReplayConfig {
         if self.byte_budget == 0 {
             return Err(ConfigError::ByteBudget);
         }
-        if !self.alpha.is_finite() || self.alpha < 0.0 {
+        // Above 4 the largest accepted priority could overflow the sum tree.
+        if !(self.alpha.is_finite() && (0.0..=4.0).contains(&self.alpha)) {
             return Err(ConfigError::Alpha(self.alpha));
         }
         if !(self.priority_epsilon.is_finite() && self.priority_epsilon > 0.0) {

@@ -442,6 +442,7 @@ pub async fn serve_with(
             height: config.obs.height as u32,
             width: config.obs.width as u32,
             max_steps: config.max_chunk_steps,
+            num_actions: config.num_actions,
         },
         checkpoint_dir: config.checkpoint.dir.clone(),
         checkpointing: Arc::new(tokio::sync::Mutex::new(())),

@@ -70,7 +70,10 @@ pub enum TableError {
         priorities: usize,
     },
     /// A priority update carries a negative or non-finite priority.
-    #[error("priority {value} for key {key} is not a finite number >= 0")]
+    #[error(
+        "priority {value} for key {key} is not a finite number in 0..={max:e}",
+        max = crate::chunk::MAX_PRIORITY
+    )]
     BadPriority {
         /// Key the priority is for.
         key: u64,

@@ -430,7 +430,7 @@ impl Table {
             });
         }
         for (&key, &value) in keys.iter().zip(priorities) {
-            if !value.is_finite() || value < 0.0 {
+            if !(value.is_finite() && (0.0..=crate::chunk::MAX_PRIORITY).contains(&value)) {
                 return Err(TableError::BadPriority { key, value });
             }
         }

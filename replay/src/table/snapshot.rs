@@ -111,7 +111,11 @@ impl SnapshotStream {
                     "stream {id}'s pending step {t} ends the episode of an open stream"
                 ));
             }
-            if !p.reward.is_finite() || p.priority.is_some_and(|v| !v.is_finite() || v < 0.0) {
+            let max = crate::chunk::MAX_PRIORITY;
+            if !(p.reward.is_finite() && p.reward.abs() <= crate::chunk::MAX_ABS_REWARD)
+                || p.priority
+                    .is_some_and(|v| !(v.is_finite() && v >= 0.0 && f64::from(v) <= max))
+            {
                 return Err(format!(
                     "stream {id}'s pending step {t} has a reward or priority that is not finite"
                 ));
@@ -393,7 +397,7 @@ impl State {
                 && it.frames.len() <= stack + cfg.n_step.max(64)
                 && it.frames.iter().all(|&id| self.frames.contains(id))
                 && it.priority.is_finite()
-                && it.priority >= 0.0
+                && (0.0..=crate::chunk::MAX_PRIORITY).contains(&it.priority)
                 && it.ret.is_finite()
                 && it.discount.is_finite();
             if !well_formed || self.selector.insert(it.key, it.priority).is_err() {
