@@ -356,3 +356,36 @@ fn adam_moments_of_the_wrong_dtype_or_shape_are_refused() {
         );
     }
 }
+
+#[test]
+fn a_resumed_schedule_keeps_the_best_score_it_had() {
+    use warpzone_learner::checkpoint::CheckpointSchedule;
+    use warpzone_policy::weights::EvalSummary;
+    let c = cfg();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpts = CheckpointDir::new(dir.path(), 2);
+    let t = Trainer::with_device(&c, Device::Cpu).unwrap();
+    ckpts
+        .save_best(&CheckpointData::capture(&t, 4, 0, Some(12.5)).unwrap())
+        .unwrap();
+    assert_eq!(ckpts.best_eval_return(), Some(12.5));
+    let ck = warpzone_learner::config::CheckpointConfig {
+        every_updates: None,
+        every_seconds: None,
+        ..Default::default()
+    };
+    let worse = EvalSummary {
+        mean: 10.0,
+        count: 5,
+    };
+    let mut resumed = CheckpointSchedule::new(Some(&ckpts), true);
+    assert_eq!(resumed.due(&ck, 1, &worse).best, None);
+    let better = EvalSummary {
+        mean: 13.0,
+        count: 10,
+    };
+    assert_eq!(resumed.due(&ck, 2, &better).best, Some(13.0));
+    // A fresh run in the same folder starts from no best at all.
+    let mut fresh = CheckpointSchedule::new(Some(&ckpts), false);
+    assert_eq!(fresh.due(&ck, 1, &worse).best, Some(10.0));
+}

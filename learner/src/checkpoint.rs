@@ -367,6 +367,13 @@ impl CheckpointDir {
         self.dir.join("best.safetensors")
     }
 
+    /// The evaluation return `best.safetensors` was written with, if it exists and says.
+    pub fn best_eval_return(&self) -> Option<f64> {
+        let path = self.best_path();
+        let bytes = fs::read(&path).ok()?;
+        read_meta(&bytes, &path).ok()?.eval_return
+    }
+
     /// Writes a periodic checkpoint and deletes all but the newest `keep_last`.
     pub fn save(&self, data: &CheckpointData) -> Result<PathBuf, CheckpointError> {
         let _span = tracing::info_span!("checkpoint", updates = data.meta.updates).entered();
@@ -429,6 +436,75 @@ impl CheckpointDir {
         };
         tracing::info!(path = %path.display(), updates = meta.updates, "resumed");
         Ok(Some(meta))
+    }
+}
+
+/// When to checkpoint: every `every_updates`, every `every_seconds`, and as the best one
+/// whenever the mean evaluation return beats the best so far. Both training loops (the
+/// DQN family's and PPO's) ask it after each update.
+#[derive(Debug)]
+pub struct CheckpointSchedule {
+    last: std::time::Instant,
+    best_eval: f64,
+    seen_evals: u64,
+}
+
+/// What [`CheckpointSchedule::due`] asks for after an update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Due {
+    /// A periodic checkpoint.
+    pub periodic: bool,
+    /// A new `best.safetensors`, with this evaluation return.
+    pub best: Option<f64>,
+}
+
+impl CheckpointSchedule {
+    /// A schedule starting now. On a resume, the best evaluation return so far is the one
+    /// `dir`'s `best.safetensors` records, so a worse score after the restart does not
+    /// replace it.
+    pub fn new(dir: Option<&CheckpointDir>, resumed: bool) -> Self {
+        let best_eval = dir
+            .filter(|_| resumed)
+            .and_then(|d| d.best_eval_return())
+            .unwrap_or(f64::NEG_INFINITY);
+        Self {
+            last: std::time::Instant::now(),
+            best_eval,
+            seen_evals: 0,
+        }
+    }
+
+    /// What to write after update number `updates`, given the evaluations so far; a
+    /// periodic checkpoint restarts the timer and a best one raises the bar.
+    pub fn due(
+        &mut self,
+        ck: &crate::config::CheckpointConfig,
+        updates: u64,
+        eval: &warpzone_policy::weights::EvalSummary,
+    ) -> Due {
+        let by_updates = ck
+            .every_updates
+            .is_some_and(|e| e > 0 && updates.is_multiple_of(e));
+        let by_time = ck
+            .every_seconds
+            .is_some_and(|s| self.last.elapsed().as_secs() >= s);
+        let improved = ck.keep_best && eval.count > self.seen_evals && eval.mean > self.best_eval;
+        if improved {
+            self.best_eval = eval.mean;
+            self.seen_evals = eval.count;
+        }
+        if by_updates || by_time {
+            self.last = std::time::Instant::now();
+        }
+        Due {
+            periodic: by_updates || by_time,
+            best: improved.then_some(eval.mean),
+        }
+    }
+
+    /// Restarts the timer (after a checkpoint written outside the schedule).
+    pub fn wrote(&mut self) {
+        self.last = std::time::Instant::now();
     }
 }
 

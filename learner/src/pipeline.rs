@@ -18,7 +18,7 @@ use crossbeam_channel::{Receiver, Sender, TrySendError, bounded};
 use tch::{Device, Kind};
 use warpzone_common::batch::SampledBatch;
 
-use crate::checkpoint::{CheckpointData, CheckpointDir, CheckpointError};
+use crate::checkpoint::{CheckpointData, CheckpointDir, CheckpointError, CheckpointSchedule};
 use crate::config::LearnerConfig;
 use crate::metrics::Metrics;
 use crate::trainer::{HostBatch, StepOutput, TrainError, Trainer};
@@ -372,9 +372,7 @@ struct TrainingThread<'a> {
     pending: Option<(Vec<u64>, tch::Tensor)>,
     /// When the last progress was logged, with the update and sample counts then.
     last_log: (Instant, u64, u64),
-    last_ckpt: Instant,
-    best_eval: f64,
-    seen_evals: u64,
+    schedule: CheckpointSchedule,
 }
 
 impl<'a> TrainingThread<'a> {
@@ -425,7 +423,6 @@ impl<'a> TrainingThread<'a> {
 
         Ok(Self {
             last_log: (Instant::now(), trainer.updates(), samples),
-            last_ckpt: Instant::now(),
             config,
             shared,
             trainer,
@@ -438,8 +435,7 @@ impl<'a> TrainingThread<'a> {
             workers,
             events,
             pending: None,
-            best_eval: f64::NEG_INFINITY,
-            seen_evals: 0,
+            schedule: CheckpointSchedule::new(ckpt_dir.as_ref(), resumed_from.is_some()),
         })
     }
 
@@ -613,24 +609,14 @@ impl<'a> TrainingThread<'a> {
         if self.workers.checkpoint_thread.is_none() {
             return Ok(());
         }
-        let ck = &self.config.checkpoint;
-        let by_updates = ck
-            .every_updates
-            .is_some_and(|e| e > 0 && updates.is_multiple_of(e));
-        let by_time = ck
-            .every_seconds
-            .is_some_and(|s| self.last_ckpt.elapsed().as_secs() >= s);
         let eval = self.shared.stats.eval_summary();
-        let improved = ck.keep_best && eval.count > self.seen_evals && eval.mean > self.best_eval;
-        if by_updates || by_time || improved {
+        let due = self.schedule.due(&self.config.checkpoint, updates, &eval);
+        if due.periodic || due.best.is_some() {
             let data = self.capture_checkpoint(&eval)?;
-            if improved {
-                self.best_eval = eval.mean;
-                self.seen_evals = eval.count;
+            if due.best.is_some() {
                 let _ = self.workers.checkpoints.send((data.clone(), true));
             }
-            if by_updates || by_time {
-                self.last_ckpt = Instant::now();
+            if due.periodic {
                 let _ = self.workers.checkpoints.send((data, false));
             }
         }

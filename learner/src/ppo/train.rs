@@ -14,8 +14,8 @@ use warpzone_telemetry::EventWriter;
 use super::PpoError;
 use super::update::{PpoLearner, PpoStats};
 use crate::checkpoint::{
-    CheckpointData, CheckpointDir, CheckpointError, CheckpointMeta, PPO_RNG_SCHEME, PpoState,
-    open_checked,
+    CheckpointData, CheckpointDir, CheckpointError, CheckpointMeta, CheckpointSchedule,
+    PPO_RNG_SCHEME, PpoState, open_checked,
 };
 use crate::config::{LearnerConfig, resolve_device};
 use crate::pipeline::{RunSummary, Shared};
@@ -148,9 +148,7 @@ struct RunState {
 struct Checkpoints<'a> {
     dir: Option<CheckpointDir>,
     config: &'a LearnerConfig,
-    last: Instant,
-    best_eval: f64,
-    seen_evals: u64,
+    schedule: CheckpointSchedule,
 }
 
 impl<'a> Checkpoints<'a> {
@@ -162,9 +160,7 @@ impl<'a> Checkpoints<'a> {
                 .as_ref()
                 .map(|d| CheckpointDir::new(d, config.checkpoint.keep_last)),
             config,
-            last: Instant::now(),
-            best_eval: f64::NEG_INFINITY,
-            seen_evals: 0,
+            schedule: CheckpointSchedule::new(None, false),
         }
     }
 
@@ -193,6 +189,7 @@ impl<'a> Checkpoints<'a> {
         let Some((path, meta, ppo)) = restored else {
             return Ok(RunState::default());
         };
+        self.schedule = CheckpointSchedule::new(Some(dir), true);
         tracing::info!(path = %path.display(), updates = meta.updates, version = meta.weights_version, "resumed");
         Ok(RunState {
             updates: meta.updates,
@@ -212,21 +209,14 @@ impl<'a> Checkpoints<'a> {
         let Some(dir) = &self.dir else {
             return Ok(());
         };
-        let ck = &self.config.checkpoint;
-        let by_updates = ck
-            .every_updates
-            .is_some_and(|e| e > 0 && run.updates.is_multiple_of(e));
-        let by_time = ck
-            .every_seconds
-            .is_some_and(|s| self.last.elapsed().as_secs() >= s);
         let eval = shared.stats.eval_summary();
-        let improved = ck.keep_best && eval.count > self.seen_evals && eval.mean > self.best_eval;
-        if improved {
-            self.best_eval = eval.mean;
-            self.seen_evals = eval.count;
-            dir.save_best(&self.capture(learner, run, Some(eval.mean))?)?;
+        let due = self
+            .schedule
+            .due(&self.config.checkpoint, run.updates, &eval);
+        if let Some(best) = due.best {
+            dir.save_best(&self.capture(learner, run, Some(best))?)?;
         }
-        if by_updates || by_time {
+        if due.periodic {
             self.save(learner, run, shared)?;
         }
         Ok(())
@@ -243,7 +233,7 @@ impl<'a> Checkpoints<'a> {
         };
         let eval = shared.stats.eval_summary();
         dir.save(&self.capture(learner, run, (eval.count > 0).then_some(eval.mean))?)?;
-        self.last = Instant::now();
+        self.schedule.wrote();
         Ok(())
     }
 
