@@ -57,7 +57,9 @@ pub struct ReplayConfig {
 pub struct CheckpointConfig {
     /// Folder of `replay.ckpt`; none disables checkpoints.
     pub dir: Option<PathBuf>,
-    /// Seconds between periodic checkpoints; 0 checkpoints only on request and at shutdown.
+    /// Seconds between periodic checkpoints (with a `dir`); 0 checkpoints only on request
+    /// and at shutdown. What a hard kill (SIGKILL, power loss) can lose is what arrived
+    /// since the last one, so the default bounds it to 5 minutes of experience.
     pub period_s: u64,
     /// Restore `replay.ckpt` from `dir` at start when it exists.
     pub restore: bool,
@@ -67,7 +69,7 @@ impl Default for CheckpointConfig {
     fn default() -> Self {
         CheckpointConfig {
             dir: None,
-            period_s: 0,
+            period_s: 300,
             restore: true,
         }
     }
@@ -137,9 +139,6 @@ pub enum ConfigError {
     /// The rate limiter's settings are invalid.
     #[error(transparent)]
     RateLimiter(#[from] RateLimiterError),
-    /// `checkpoint.period_s` is set without `checkpoint.dir`.
-    #[error("checkpoint.period_s is set but checkpoint.dir is not; set a folder for checkpoints")]
-    PeriodWithoutDir,
     /// `max_message_bytes` is below 1 MiB.
     #[error("max_message_bytes {got} is below 1 MiB; one chunk of frames needs more")]
     MessageSize {
@@ -187,9 +186,6 @@ impl ReplayConfig {
             });
         }
         self.rate_limiter.validate()?;
-        if self.checkpoint.period_s > 0 && self.checkpoint.dir.is_none() {
-            return Err(ConfigError::PeriodWithoutDir);
-        }
         if self.max_message_bytes < (1 << 20) {
             return Err(ConfigError::MessageSize {
                 got: self.max_message_bytes,
@@ -214,9 +210,10 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(c.validate(), Err(ConfigError::Gamma(1.5)));
-        let mut c = ReplayConfig::default();
-        c.checkpoint.period_s = 10;
-        assert_eq!(c.validate(), Err(ConfigError::PeriodWithoutDir));
+        // Periodic checkpoints are on by default (a hard kill loses at most a period),
+        // and a period without a folder is simply unused.
+        let c = ReplayConfig::default();
+        assert!((1..=900).contains(&c.checkpoint.period_s));
         let mut c = ReplayConfig {
             capacity: 10,
             ..Default::default()
