@@ -48,9 +48,13 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     );
 
     let mut sup = Supervisor::start(&plan, &rom)?;
+    let replay = if plan.uses_replay() {
+        format!("replay server {}, ", sup.addrs.replay)
+    } else {
+        "no replay server (ppo), ".to_owned()
+    };
     eprintln!(
-        "replay server {}, learner {}; logs in {}",
-        sup.addrs.replay,
+        "{replay}learner {}; logs in {}",
         sup.addrs.learner,
         plan.logs.display()
     );

@@ -205,8 +205,19 @@ impl Progress {
             );
             let _ = w.flush();
         }
+        // PPO has no replay: its segments dropped as stale say more there.
+        let data = match &info {
+            Some(_) => format!(
+                "replay {size} spi {}",
+                ratio.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}"))
+            ),
+            None => format!(
+                "stale {:.0}",
+                metric(&m, "warpzone_learner_stale_segments_total").unwrap_or(0.0)
+            ),
+        };
         let line = format!(
-            "[{}] {:>6.0} steps/s {:>6.0} frames/s | ep {} best x {} flags {} | upd {:.0} loss {:.4} | replay {} spi {} | v{:.0}",
+            "[{}] {:>6.0} steps/s {:>6.0} frames/s | ep {} best x {} flags {} | upd {:.0} loss {:.4} | {data} | v{:.0}",
             self.clock.show(),
             steps_per_s,
             steps_per_s * self.frame_skip as f64,
@@ -215,8 +226,6 @@ impl Progress {
             self.tail.flags,
             metric(&m, "warpzone_learner_updates_total").unwrap_or(0.0),
             metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
-            size,
-            ratio.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}")),
             metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0),
         );
         if self.tty {
