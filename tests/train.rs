@@ -171,3 +171,49 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         .count();
     assert!(episodes_after > episodes_before);
 }
+
+/// `kill -9` of `warpzone train` leaves nothing behind: its children learn of its death
+/// (they run in their own process groups, out of a terminal's reach) and stop.
+#[test]
+fn killing_train_outright_stops_its_children() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().display().to_string();
+    let mut train = warpzone()
+        .args(["train", "--preset", "smoke", "--minutes", "0"])
+        .args([
+            "--set",
+            &format!("run.dir={runs}"),
+            "--set",
+            "run.name=killed",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let config = dir.path().join("killed/config.toml").display().to_string();
+    let wait_until = |what: &str, limit: std::time::Duration, cond: &dyn Fn() -> bool| {
+        let t0 = std::time::Instant::now();
+        while !cond() {
+            assert!(
+                t0.elapsed() < limit,
+                "timed out after {limit:?} waiting for {what}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        t0.elapsed()
+    };
+    // The replay server, the learner, an actor and the evaluator.
+    wait_until(
+        "the run's 4 children",
+        std::time::Duration::from_secs(120),
+        &|| survivors(&config).len() >= 4,
+    );
+    train.kill().unwrap();
+    train.wait().unwrap();
+    let took = wait_until(
+        "the children to stop after train was killed",
+        std::time::Duration::from_secs(30),
+        &|| survivors(&config).is_empty(),
+    );
+    eprintln!("children gone {took:?} after kill -9 of train");
+}

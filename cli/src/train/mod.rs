@@ -47,7 +47,9 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         plan.cfg.learner.device
     );
 
-    let mut sup = Supervisor::start(&plan, &rom)?;
+    // Handlers first: a Ctrl-C during start-up then stops the children started so far.
+    let stop = supervisor::stop_on_signals()?;
+    let mut sup = Supervisor::start(&plan, &rom, &stop)?;
     let replay = if plan.uses_replay() {
         format!("replay server {}, ", sup.addrs.replay)
     } else {
@@ -58,7 +60,6 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         sup.addrs.learner,
         plan.logs.display()
     );
-    let stop = supervisor::stop_on_signals()?;
     let mut progress = Progress::new(&plan, &sup.addrs)?;
     let failed = sup.watch(&stop, &mut progress, plan.cfg.run.max_agent_steps);
     progress.end_line();

@@ -128,13 +128,14 @@ pub(super) struct Supervisor {
 }
 
 impl Supervisor {
-    /// Starts every child of `plan`; if one cannot start, stops those already running.
-    pub(super) fn start(plan: &Plan, rom: &Path) -> Result<Self> {
+    /// Starts every child of `plan`; if one cannot start, or `stop` is set meanwhile (a
+    /// Ctrl-C during start-up), stops those already running.
+    pub(super) fn start(plan: &Plan, rom: &Path, stop: &AtomicBool) -> Result<Self> {
         let mut sup = Supervisor {
             procs: Vec::new(),
             addrs: Addrs::default(),
         };
-        match sup.start_in_order(plan, rom) {
+        match sup.start_in_order(plan, rom, stop) {
             Ok(()) => Ok(sup),
             Err(e) => {
                 sup.stop(|| ());
@@ -144,12 +145,19 @@ impl Supervisor {
     }
 
     /// Each child's command line names the servers started before it.
-    fn start_in_order(&mut self, plan: &Plan, rom: &Path) -> Result<()> {
+    fn start_in_order(&mut self, plan: &Plan, rom: &Path, stop: &AtomicBool) -> Result<()> {
+        let go_on = || {
+            if stopped(stop) {
+                bail!("stopped during start-up");
+            }
+            Ok(())
+        };
         if plan.uses_replay() {
             self.addrs.replay = self
                 .spawn(Role::Replay, plan, rom)?
                 .context("replay address")?;
         }
+        go_on()?;
         self.addrs.metrics = {
             let l = std::net::TcpListener::bind("127.0.0.1:0")?;
             l.local_addr()?.to_string()
@@ -158,8 +166,10 @@ impl Supervisor {
             .spawn(Role::Learner, plan, rom)?
             .context("learner address")?;
         for i in 0..plan.actors {
+            go_on()?;
             self.spawn(Role::Actor(i), plan, rom)?;
         }
+        go_on()?;
         if plan.cfg.run.evaluator {
             self.spawn(Role::Evaluator, plan, rom)?;
         }
@@ -273,15 +283,27 @@ fn spawn(role: Role, args: &[String], log: &Path, rom: &Path) -> Result<(Child, 
         // the children in order.
         .process_group(0);
     let nice = role.nice();
-    if nice != 0 {
-        // SAFETY: the closure runs between fork and exec and only calls nice(2), which is
-        // async-signal-safe; its failure (errno) is ignored: the child then runs unniced.
-        unsafe {
-            cmd.pre_exec(move || {
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: the closure runs between fork and exec and only calls prctl(2), getppid(2)
+    // and nice(2), which are async-signal-safe. With its own process group a child sees
+    // no terminal signal, so it is told of `train`'s death instead (kill -9 included):
+    // SIGTERM, the signal it stops gracefully on. A parent already gone before prctl took
+    // effect is caught by the getppid check. nice's failure only leaves the child unniced.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                return Err(std::io::Error::other(
+                    "warpzone train exited during start-up",
+                ));
+            }
+            if nice != 0 {
                 libc::nice(nice);
-                Ok(())
-            });
-        }
+            }
+            Ok(())
+        });
     }
     let mut child = cmd
         .spawn()
