@@ -217,3 +217,47 @@ fn killing_train_outright_stops_its_children() {
     );
     eprintln!("children gone {took:?} after kill -9 of train");
 }
+
+/// An actor that dies (here: kill -9) is started again and the run goes on to its budget.
+#[test]
+fn a_killed_actor_is_restarted_and_the_run_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().display().to_string();
+    let train = warpzone()
+        .args(["train", "--preset", "smoke", "--minutes", "5"])
+        .args(["--set", &format!("run.dir={runs}"), "--set", "run.name=restart"])
+        .args(["--set", "run.max_agent_steps=3000"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let config = dir.path().join("restart/config.toml").display().to_string();
+    let actor_pids = || -> Vec<u32> {
+        survivors(&config)
+            .iter()
+            .filter(|p| p.contains(" actor "))
+            .filter_map(|p| p.split(':').next()?.parse().ok())
+            .collect()
+    };
+    let t0 = std::time::Instant::now();
+    let first = loop {
+        if let Some(&pid) = actor_pids().first() {
+            break pid;
+        }
+        assert!(t0.elapsed().as_secs() < 120, "no actor started");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    // SAFETY: kill(2) on a pid read from /proc a moment ago, a child of the run.
+    unsafe {
+        libc::kill(first as i32, libc::SIGKILL);
+    }
+    let out = train.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "train failed after an actor was killed: {stderr}");
+    assert!(
+        stderr.contains("actor-0 exited") && stderr.contains("restarting it (1 of 3)"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("took their 3000 agent steps"), "{stderr}");
+    assert!(survivors(&config).is_empty(), "processes left behind");
+}

@@ -61,7 +61,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         plan.logs.display()
     );
     let mut progress = Progress::new(&plan, &sup.addrs)?;
-    let failed = sup.watch(&stop, &mut progress, plan.cfg.run.max_agent_steps);
+    let failed = sup.watch(&stop, &mut progress, &plan, &rom);
     progress.end_line();
 
     eprintln!("stopping: evaluator and actors, then learner and replay server (they checkpoint)");

@@ -73,7 +73,13 @@ struct Proc {
     role: Role,
     log: PathBuf,
     child: Child,
+    /// Times this role was started again after it failed.
+    restarts: u32,
 }
+
+/// Restarts of one actor after it failed, before its failure fails the run: a crash or an
+/// OOM kill of one actor should not end a long run, a crash loop should.
+const ACTOR_RESTARTS: u32 = 3;
 
 impl Proc {
     fn signal(&self, sig: i32) {
@@ -180,8 +186,13 @@ impl Supervisor {
     fn spawn(&mut self, role: Role, plan: &Plan, rom: &Path) -> Result<Option<String>> {
         let log = plan.logs.join(format!("{role}.log"));
         let args = plan.command(role, &self.addrs);
-        let (child, addr) = spawn(role, &args, &log, rom)?;
-        self.procs.push(Proc { role, log, child });
+        let (child, addr) = spawn(role, &args, &log, rom, false)?;
+        self.procs.push(Proc {
+            role,
+            log,
+            child,
+            restarts: 0,
+        });
         Ok(addr)
     }
 
@@ -191,13 +202,15 @@ impl Supervisor {
         &mut self,
         stop: &AtomicBool,
         progress: &mut Progress,
-        budget_steps: Option<u64>,
+        plan: &Plan,
+        rom: &Path,
     ) -> Option<String> {
+        let budget_steps = plan.cfg.run.max_agent_steps;
         while !stop.load(Ordering::SeqCst) {
             if progress.clock.timed_out() {
                 break;
             }
-            match self.check(budget_steps.is_some()) {
+            match self.check(budget_steps.is_some(), plan, rom) {
                 Children::Running => {}
                 Children::BudgetDone => {
                     eprintln!(
@@ -214,9 +227,9 @@ impl Supervisor {
         None
     }
 
-    /// Actors that exit cleanly under an agent-step budget are done; any other exit fails the
-    /// run.
-    fn check(&mut self, budget: bool) -> Children {
+    /// Actors that exit cleanly under an agent-step budget are done; an actor that fails is
+    /// started again, up to [`ACTOR_RESTARTS`] times; any other exit fails the run.
+    fn check(&mut self, budget: bool, plan: &Plan, rom: &Path) -> Children {
         let mut actors = 0;
         let mut actors_done = 0;
         for p in self.procs.iter_mut() {
@@ -224,6 +237,22 @@ impl Supervisor {
             actors += usize::from(is_actor);
             match p.child.try_wait() {
                 Ok(Some(status)) if is_actor && budget && status.success() => actors_done += 1,
+                Ok(Some(status)) if is_actor && p.restarts < ACTOR_RESTARTS => {
+                    p.restarts += 1;
+                    eprintln!(
+                        "\n{} exited ({status}); restarting it ({} of {ACTOR_RESTARTS}); see {}",
+                        p.role,
+                        p.restarts,
+                        p.log.display()
+                    );
+                    let args = plan.command(p.role, &self.addrs);
+                    match spawn(p.role, &args, &p.log, rom, true) {
+                        Ok((child, _)) => p.child = child,
+                        Err(e) => {
+                            return Children::Failed(format!("cannot restart {}: {e:#}", p.role));
+                        }
+                    }
+                }
                 Ok(Some(status)) => {
                     return Children::Failed(format!(
                         "{} exited ({status}); see {}",
@@ -265,10 +294,22 @@ impl Supervisor {
 
 /// Starts `warpzone <args>` as `role` with stderr to `log`; a server's stdout is read until
 /// its `listening on ADDR` line, whose address is returned; other children's go to `log`.
-fn spawn(role: Role, args: &[String], log: &Path, rom: &Path) -> Result<(Child, Option<String>)> {
+/// A restarted child (`append`) adds to its log rather than replacing it.
+fn spawn(
+    role: Role,
+    args: &[String],
+    log: &Path,
+    rom: &Path,
+    append: bool,
+) -> Result<(Child, Option<String>)> {
     let exe = std::env::current_exe().context("cannot find the warpzone binary")?;
-    let log_file =
-        std::fs::File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
+    let log_file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(log)
+        .with_context(|| format!("cannot create {}", log.display()))?;
     let mut cmd = Command::new(exe);
     cmd.args(args)
         .env("WARPZONE_ROM", rom)
