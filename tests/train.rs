@@ -225,7 +225,12 @@ fn a_killed_actor_is_restarted_and_the_run_finishes() {
     let runs = dir.path().display().to_string();
     let train = warpzone()
         .args(["train", "--preset", "smoke", "--minutes", "5"])
-        .args(["--set", &format!("run.dir={runs}"), "--set", "run.name=restart"])
+        .args([
+            "--set",
+            &format!("run.dir={runs}"),
+            "--set",
+            "run.name=restart",
+        ])
         .args(["--set", "run.max_agent_steps=3000"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
@@ -253,7 +258,10 @@ fn a_killed_actor_is_restarted_and_the_run_finishes() {
     }
     let out = train.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "train failed after an actor was killed: {stderr}");
+    assert!(
+        out.status.success(),
+        "train failed after an actor was killed: {stderr}"
+    );
     assert!(
         stderr.contains("actor-0 exited") && stderr.contains("restarting it (1 of 3)"),
         "{stderr}"
