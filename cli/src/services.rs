@@ -417,14 +417,20 @@ pub fn bench_replay(rom: Option<&Path>, a: &BenchReplayArgs) -> Result<()> {
         ..Default::default()
     };
     let r = warpzone_replay::bench::run(&opts)?;
-    let json = serde_json::to_value(&r)?;
-    if let Some(o) = json.as_object() {
-        for (k, v) in o {
-            println!("{k:>28}: {v}");
+    print_report(&r, 28, a.json)
+}
+
+/// Prints a benchmark report as aligned `key: value` lines, and as one JSON line last
+/// when `json` is set (what the peer scripts and `scripts/bench/ab.py` read).
+fn print_report(r: &impl serde::Serialize, width: usize, json: bool) -> Result<()> {
+    let v = serde_json::to_value(r)?;
+    if let Some(o) = v.as_object() {
+        for (k, x) in o {
+            println!("{k:>width$}: {x}");
         }
     }
-    if a.json {
-        println!("{json}");
+    if json {
+        println!("{v}");
     }
     Ok(())
 }
@@ -465,16 +471,7 @@ pub fn bench_learner(a: &BenchLearnerArgs) -> Result<()> {
         ..Default::default()
     };
     let r = warpzone_learner::bench::run(&opts)?;
-    let json = serde_json::to_value(&r)?;
-    if let Some(o) = json.as_object() {
-        for (k, v) in o {
-            println!("{k:>20}: {v}");
-        }
-    }
-    if a.json {
-        println!("{json}");
-    }
-    Ok(())
+    print_report(&r, 20, a.json)
 }
 
 #[derive(Args, Debug)]
@@ -523,16 +520,7 @@ pub fn bench_ppo(a: &BenchPpoArgs) -> Result<()> {
         }
     );
     let r = warpzone_learner::bench::ppo::run(&opts)?;
-    let json = serde_json::to_value(&r)?;
-    if let Some(o) = json.as_object() {
-        for (k, v) in o {
-            println!("{k:>20}: {v}");
-        }
-    }
-    if a.json {
-        println!("{json}");
-    }
-    Ok(())
+    print_report(&r, 20, a.json)
 }
 
 #[derive(Args, Debug)]
