@@ -200,9 +200,34 @@ pub fn current() -> &'static Security {
 /// writes and wake-ups (measured: 16% more replay samples/s on 2 cores).
 pub const MAX_FRAME_BYTES: u32 = 1 << 20;
 
-/// A server builder serving TLS when a certificate is installed.
+/// How often each side of a connection pings the other over HTTP/2, and how long it waits
+/// for the answer before closing the connection. Without them a half-open connection (a
+/// partition, a peer's host gone) is never noticed: an actor would wait for acks and a
+/// learner for batches forever, and a server would keep a vanished client's streams and
+/// their buffers. With them a dead link is closed within about 20 s and the clients'
+/// reconnect logic takes over.
+pub const KEEPALIVE_INTERVAL: std::time::Duration = std::time::Duration::from_secs(10);
+/// See [`KEEPALIVE_INTERVAL`].
+pub const KEEPALIVE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Concurrent HTTP/2 streams one connection may open on a server. A component opens a
+/// handful (an insert stream, sample streams, a weight watch); the bound stops one client
+/// from holding thousands of half-sent requests open.
+pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
+
+/// How long a client waits for a TCP (and TLS) connection before its reconnect loop
+/// backs off and tries again.
+pub const CONNECT_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// A server builder serving TLS when a certificate is installed, with keepalive pings
+/// and a per-connection stream limit.
 pub fn server_builder() -> Result<Server, NetError> {
-    let mut b = Server::builder().max_frame_size(MAX_FRAME_BYTES);
+    let mut b = Server::builder()
+        .max_frame_size(MAX_FRAME_BYTES)
+        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .tcp_keepalive(Some(KEEPALIVE_INTERVAL))
+        .max_concurrent_streams(MAX_STREAMS_PER_CONNECTION);
     if let Some((cert, key)) = &current().tls.server {
         b = b.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
     }
@@ -226,7 +251,12 @@ pub fn endpoint(addr: &str) -> Result<Endpoint, NetError> {
     let tls = uri.starts_with("https://");
     let mut ep = Endpoint::from_shared(uri)
         .map_err(|e| bad(e.to_string()))?
-        .max_frame_size(MAX_FRAME_BYTES);
+        .max_frame_size(MAX_FRAME_BYTES)
+        .connect_timeout(CONNECT_TIMEOUT)
+        .tcp_keepalive(Some(KEEPALIVE_INTERVAL))
+        .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
+        .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+        .keep_alive_while_idle(true);
     if tls {
         let mut cfg = ClientTlsConfig::new();
         cfg = match &sec.tls.ca {
