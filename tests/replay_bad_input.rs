@@ -78,6 +78,7 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
     // the sum tree's total infinite and every sample fail.
     config.num_actions = Some(7);
     config.alpha = 1.0;
+    config.max_sample_streams = 2;
     let server = TestServer::start(config).await;
     let client = ReplayClient::connect(&server.addr).await.unwrap();
     let mut ins = client.insert_stream(4).await.unwrap();
@@ -201,6 +202,36 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
         "{}",
         s.message()
     );
+
+    // More sample streams than the server allows: the extra one is refused, and once
+    // one closes a new one opens.
+    {
+        let mut open = Vec::new();
+        for _ in 0..2 {
+            open.push(client.sample_stream(4, 0.4, 1).await.unwrap());
+        }
+        let e = client.sample_stream(4, 0.4, 1).await.unwrap_err();
+        let s = e.status().unwrap();
+        assert!(
+            s.code() == Code::ResourceExhausted && s.message().contains("max_sample_streams"),
+            "{}",
+            s.message()
+        );
+        drop(open.pop());
+        let t0 = std::time::Instant::now();
+        loop {
+            match client.sample_stream(4, 0.4, 1).await {
+                Ok(s) => {
+                    open.push(s);
+                    break;
+                }
+                Err(_) if t0.elapsed().as_secs() < 10 => {
+                    tokio::time::sleep(std::time::Duration::from_millis(20)).await
+                }
+                Err(e) => panic!("no stream after one closed: {e}"),
+            }
+        }
+    }
 
     // Bad sample requests.
     let e = client.sample_stream(0, 0.4, 1).await.unwrap_err();

@@ -44,6 +44,9 @@ pub struct ReplayConfig {
     pub max_message_bytes: usize,
     /// Most steps one chunk may carry.
     pub max_chunk_steps: usize,
+    /// Sample streams open at once, over all learners; one more is refused with
+    /// RESOURCE_EXHAUSTED. A learner opens one per sampling thread.
+    pub max_sample_streams: usize,
     /// Actions in the run's action set: chunks with other actions are refused. Derived
     /// from `env.actions` when a run config is resolved; `None` accepts any action.
     pub num_actions: Option<u32>,
@@ -97,6 +100,7 @@ impl Default for ReplayConfig {
             max_message_bytes: 16 << 20,
             max_chunk_steps: 1024,
             num_actions: None,
+            max_sample_streams: 32,
             seed: 0x5EED,
         }
     }
@@ -136,6 +140,9 @@ pub enum ConfigError {
         /// The configured `capacity`, in items.
         capacity: usize,
     },
+    /// `max_sample_streams` is 0.
+    #[error("max_sample_streams is 0: allow at least 1 (a learner opens one per sampler)")]
+    SampleStreams,
     /// The rate limiter's settings are invalid.
     #[error(transparent)]
     RateLimiter(#[from] RateLimiterError),
@@ -190,6 +197,9 @@ impl ReplayConfig {
             return Err(ConfigError::MessageSize {
                 got: self.max_message_bytes,
             });
+        }
+        if self.max_sample_streams == 0 {
+            return Err(ConfigError::SampleStreams);
         }
         if !(1..=65536).contains(&self.max_chunk_steps) {
             return Err(ConfigError::ChunkSteps(self.max_chunk_steps));

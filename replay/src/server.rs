@@ -53,6 +53,11 @@ pub enum ServiceError {
     /// A blocking task or thread failed (panicked, could not start or died); carries why.
     #[error("a worker task failed: {0}")]
     Worker(String),
+    /// Every sample stream the server allows is open.
+    #[error(
+        "all {0} sample streams are open: close one, or raise replay.max_sample_streams on the server"
+    )]
+    TooManySampleStreams(usize),
 }
 
 impl From<ServiceError> for Status {
@@ -79,6 +84,7 @@ impl From<ServiceError> for Status {
             ServiceError::Checkpoint(_) | ServiceError::Worker(_) => Status::internal(msg),
             ServiceError::NoCheckpointDir => Status::failed_precondition(msg),
             ServiceError::ShuttingDown => Status::unavailable(msg),
+            ServiceError::TooManySampleStreams(_) => Status::resource_exhausted(msg),
         }
     }
 }
@@ -134,7 +140,15 @@ struct Shared {
     /// finishes before the next one starts writing the same file.
     checkpointing: Arc<tokio::sync::Mutex<()>>,
     shutdown: watch::Receiver<bool>,
+    /// One permit per open sample stream, held by its task.
+    sample_streams: Arc<tokio::sync::Semaphore>,
+    max_sample_streams: usize,
 }
+
+/// Transitions one sample stream may hold in batches made ahead of the learner's reads
+/// (prefetch x batch size): with the stream limit, a bound on what learners can make the
+/// server hold in memory, whatever they ask for.
+pub const MAX_PREFETCHED_TRANSITIONS: usize = 65_536;
 
 /// Makes the calling thread yield the CPU to the server's other threads (Linux: a thread's
 /// nice value is its own). Best effort: without it the checkpoint just competes normally.
@@ -285,16 +299,25 @@ impl Replay for ReplayService {
         if !r.beta.is_finite() || r.beta < 0.0 {
             return Err(ServiceError::from(TableError::Beta(r.beta)).into());
         }
-        let prefetch = if r.prefetch == 0 {
+        let asked = if r.prefetch == 0 {
             2
         } else {
             r.prefetch.min(64) as usize
         };
+        let prefetch = asked.min((MAX_PREFETCHED_TRANSITIONS / batch_size).max(1));
+        let stream_permit = self
+            .shared
+            .sample_streams
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| ServiceError::TooManySampleStreams(self.shared.max_sample_streams))?;
         let timeout = (r.timeout_ms > 0).then(|| Duration::from_millis(u64::from(r.timeout_ms)));
         let (tx, rx) = mpsc::channel(prefetch);
         let shared = self.shared.clone();
         let beta = r.beta;
         tokio::spawn(async move {
+            // Held until the stream ends, whichever way.
+            let _stream_permit = stream_permit;
             let cancel = Arc::new(AtomicBool::new(false));
             loop {
                 // Only start a batch when there is room for it: at most `prefetch` wait.
@@ -447,6 +470,8 @@ pub async fn serve_with(
         checkpoint_dir: config.checkpoint.dir.clone(),
         checkpointing: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: shutdown_rx.clone(),
+        sample_streams: Arc::new(tokio::sync::Semaphore::new(config.max_sample_streams)),
+        max_sample_streams: config.max_sample_streams,
     });
 
     let background = spawn_background(&config, &shared, metrics_listener, &shutdown_rx);
