@@ -103,6 +103,21 @@ impl Compose {
             .unwrap_or_default()
     }
 
+    /// What `ls PATTERNS` lists inside the evaluator's container.
+    fn evaluator_files(&self, patterns: &str) -> Result<String> {
+        let o = self
+            .command(&[
+                "exec",
+                "-T",
+                "evaluator",
+                "sh",
+                "-c",
+                &format!("ls {patterns}"),
+            ])
+            .output()?;
+        Ok(String::from_utf8_lossy(&o.stdout).into_owned())
+    }
+
     fn container_ids(&self, service: &str) -> Result<Vec<String>> {
         Ok(self
             .run(&["ps", "-q", service])?
@@ -269,17 +284,7 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     })?;
     // Continuous evaluation: one report folder per evaluated version, best.json on top.
     wait_for("the evaluator's report", 4 * minute, || {
-        let o = c
-            .command(&[
-                "exec",
-                "-T",
-                "evaluator",
-                "sh",
-                "-c",
-                "ls /runs/eval/best.json /runs/eval/v*/report.json",
-            ])
-            .output()?;
-        let listing = String::from_utf8_lossy(&o.stdout);
+        let listing = c.evaluator_files("/runs/eval/best.json /runs/eval/v*/report.json")?;
         Ok((listing.contains("best.json") && listing.contains("/report.json")).then_some(()))
     })
     .with_context(|| c.logs("evaluator"))?;
@@ -384,19 +389,8 @@ fn ppo_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<(
         num(s, &["learner", "weights_version"]) > num(&first, &["learner", "weights_version"])
     })?;
     wait_for("the evaluator's report of ppo weights", 4 * minute, || {
-        let o = c
-            .command(&[
-                "exec",
-                "-T",
-                "evaluator",
-                "sh",
-                "-c",
-                "ls /runs/eval/v*/report.json",
-            ])
-            .output()?;
-        Ok(String::from_utf8_lossy(&o.stdout)
-            .contains("/report.json")
-            .then_some(()))
+        let listing = c.evaluator_files("/runs/eval/v*/report.json")?;
+        Ok(listing.contains("/report.json").then_some(()))
     })
     .with_context(|| c.logs("evaluator"))?;
     eprintln!("compose: ppo without replay: {first}");

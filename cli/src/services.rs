@@ -435,63 +435,20 @@ fn print_report(r: &impl serde::Serialize, width: usize, json: bool) -> Result<(
     Ok(())
 }
 
+/// What both learner benchmarks (`bench learner`, `bench ppo`) take.
 #[derive(Args, Debug)]
-pub struct BenchLearnerArgs {
+pub struct LearnerBenchCommon {
     /// cpu, cuda, cuda:N or auto.
     #[arg(long, default_value = "cpu")]
     device: String,
-    /// Batch size (32 and 256 are the reported ones).
-    #[arg(long, default_value_t = 32)]
-    batch: usize,
-    /// Seconds to measure.
-    #[arg(long, default_value_t = 10.0)]
-    seconds: f64,
-    /// libtorch intra-op threads (default: all cores).
-    #[arg(long)]
-    threads: Option<i32>,
-    /// Also run the PyTorch peer (scripts/bench/learner_peer.py) with this python.
-    #[arg(long)]
-    peer_python: Option<PathBuf>,
-    /// Mixed precision on CUDA.
-    #[arg(long)]
-    amp: bool,
-    /// Print a JSON object as the last line.
-    #[arg(long)]
-    json: bool,
-}
-
-pub fn bench_learner(a: &BenchLearnerArgs) -> Result<()> {
-    let opts = warpzone_learner::bench::BenchOptions {
-        device: a.device.clone(),
-        batch: a.batch,
-        seconds: a.seconds,
-        threads: a.threads,
-        peer_python: a.peer_python.clone(),
-        amp: a.amp,
-        ..Default::default()
-    };
-    let r = warpzone_learner::bench::run(&opts)?;
-    print_report(&r, 20, a.json)
-}
-
-#[derive(Args, Debug)]
-pub struct BenchPpoArgs {
-    /// cpu, cuda, cuda:N or auto.
-    #[arg(long, default_value = "cpu")]
-    device: String,
-    /// Steps per pass (segments of 128; the ppo preset's 8 envs x 128).
-    #[arg(long, default_value_t = 1024)]
-    steps: usize,
-    /// Steps per minibatch.
-    #[arg(long, default_value_t = 256)]
-    minibatch: usize,
     /// Seconds to measure (at least one pass runs).
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
     /// libtorch intra-op threads (default: all cores).
     #[arg(long)]
     threads: Option<i32>,
-    /// Also run the PyTorch peer (scripts/bench/ppo_peer.py) with this python.
+    /// Also run the PyTorch peer (scripts/bench/learner_peer.py or ppo_peer.py) with this
+    /// python.
     #[arg(long)]
     peer_python: Option<PathBuf>,
     /// Print a JSON object as the last line.
@@ -499,28 +456,68 @@ pub struct BenchPpoArgs {
     json: bool,
 }
 
+#[derive(Args, Debug)]
+pub struct BenchLearnerArgs {
+    #[command(flatten)]
+    common: LearnerBenchCommon,
+    /// Batch size (32 and 256 are the reported ones).
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Mixed precision on CUDA.
+    #[arg(long)]
+    amp: bool,
+}
+
+pub fn bench_learner(a: &BenchLearnerArgs) -> Result<()> {
+    let c = &a.common;
+    let opts = warpzone_learner::bench::BenchOptions {
+        device: c.device.clone(),
+        batch: a.batch,
+        seconds: c.seconds,
+        threads: c.threads,
+        peer_python: c.peer_python.clone(),
+        amp: a.amp,
+        ..Default::default()
+    };
+    let r = warpzone_learner::bench::run(&opts)?;
+    print_report(&r, 20, c.json)
+}
+
+#[derive(Args, Debug)]
+pub struct BenchPpoArgs {
+    #[command(flatten)]
+    common: LearnerBenchCommon,
+    /// Steps per pass (segments of 128; the ppo preset's 8 envs x 128).
+    #[arg(long, default_value_t = 1024)]
+    steps: usize,
+    /// Steps per minibatch.
+    #[arg(long, default_value_t = 256)]
+    minibatch: usize,
+}
+
 pub fn bench_ppo(a: &BenchPpoArgs) -> Result<()> {
+    let c = &a.common;
     let opts = warpzone_learner::bench::ppo::PpoBenchOptions {
-        device: a.device.clone(),
+        device: c.device.clone(),
         steps: a.steps,
         minibatch: a.minibatch,
-        seconds: a.seconds,
-        threads: a.threads,
-        peer_python: a.peer_python.clone(),
+        seconds: c.seconds,
+        threads: c.threads,
+        peer_python: c.peer_python.clone(),
         ..Default::default()
     };
     eprintln!(
         "bench ppo: {} s of one-epoch passes over {} steps{}",
-        a.seconds,
+        c.seconds,
         a.steps,
-        if a.peer_python.is_some() {
+        if c.peer_python.is_some() {
             ", then the pytorch peer for as long"
         } else {
             ""
         }
     );
     let r = warpzone_learner::bench::ppo::run(&opts)?;
-    print_report(&r, 20, a.json)
+    print_report(&r, 20, c.json)
 }
 
 #[derive(Args, Debug)]

@@ -332,6 +332,7 @@ fn spawn(
     // effect is caught by the getppid check. nice's failure only leaves the child unniced.
     unsafe {
         cmd.pre_exec(move || {
+            #[cfg(target_os = "linux")]
             if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
