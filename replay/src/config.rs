@@ -47,6 +47,18 @@ pub struct ReplayConfig {
     /// Sample streams open at once, over all learners; one more is refused with
     /// RESOURCE_EXHAUSTED. A learner opens one per sampling thread.
     pub max_sample_streams: usize,
+    /// Env streams with an episode open at once, over all actors (an actor opens one per
+    /// env). An open episode holds its last `obs.stack + n_step` frames, which count toward
+    /// `byte_budget` and cannot be evicted, so this is capped against the budget. When all
+    /// are taken, the longest-detached one (its actor disconnected) makes room; without one,
+    /// a new episode is refused with RESOURCE_EXHAUSTED.
+    pub max_open_streams: usize,
+    /// Env streams one insert stream (one actor connection) may send; one more is refused
+    /// with RESOURCE_EXHAUSTED.
+    pub max_streams_per_connection: usize,
+    /// Seconds an open episode outlives the insert stream that sent it, waiting for its
+    /// actor to reconnect and continue it; then it is dropped (its stored transitions stay).
+    pub detached_stream_ttl_s: u64,
     /// Actions in the run's action set: chunks with other actions are refused. Derived
     /// from `env.actions` when a run config is resolved; `None` accepts any action.
     pub num_actions: Option<u32>,
@@ -101,6 +113,9 @@ impl Default for ReplayConfig {
             max_chunk_steps: 1024,
             num_actions: None,
             max_sample_streams: 32,
+            max_open_streams: 1024,
+            max_streams_per_connection: 256,
+            detached_stream_ttl_s: 300,
             seed: 0x5EED,
         }
     }
@@ -152,6 +167,27 @@ pub enum ConfigError {
         /// The configured `max_message_bytes`.
         got: usize,
     },
+    /// `max_open_streams` or `max_streams_per_connection` is 0.
+    #[error("{0} is 0: allow at least 1 (an actor opens one stream per env)")]
+    Streams(&'static str),
+    /// Open episodes at `max_open_streams` could hold more than half of `byte_budget`.
+    #[error(
+        "max_open_streams {streams} open episodes could hold {bytes} bytes of frames, more than \
+         half of byte_budget {budget}; lower max_open_streams or raise byte_budget"
+    )]
+    OpenStreamBytes {
+        /// The configured `max_open_streams`.
+        streams: usize,
+        /// What that many open episodes can hold, in bytes.
+        bytes: u64,
+        /// The configured `byte_budget`.
+        budget: u64,
+    },
+    /// `detached_stream_ttl_s` is 0.
+    #[error(
+        "detached_stream_ttl_s is 0: give actors at least a second to reconnect (300 is usual)"
+    )]
+    DetachedTtl,
     /// `max_chunk_steps` is outside 1..=65536.
     #[error("max_chunk_steps must be in 1..=65536, got {0}")]
     ChunkSteps(usize),
@@ -204,7 +240,37 @@ impl ReplayConfig {
         if !(1..=65536).contains(&self.max_chunk_steps) {
             return Err(ConfigError::ChunkSteps(self.max_chunk_steps));
         }
+        self.validate_streams()
+    }
+
+    fn validate_streams(&self) -> Result<(), ConfigError> {
+        if self.max_open_streams == 0 {
+            return Err(ConfigError::Streams("max_open_streams"));
+        }
+        if self.max_streams_per_connection == 0 {
+            return Err(ConfigError::Streams("max_streams_per_connection"));
+        }
+        if self.detached_stream_ttl_s == 0 {
+            return Err(ConfigError::DetachedTtl);
+        }
+        let bytes = self.max_open_streams as u64 * self.open_stream_bytes();
+        if bytes > self.byte_budget / 2 {
+            return Err(ConfigError::OpenStreamBytes {
+                streams: self.max_open_streams,
+                bytes,
+                budget: self.byte_budget,
+            });
+        }
         Ok(())
+    }
+
+    /// Most frame bytes one open episode holds: its window of `stack + n_step` frames (a
+    /// pending step needs its stack and the frames up to its n-step successor), each at
+    /// most a raw frame plus lz4's worst-case growth.
+    pub fn open_stream_bytes(&self) -> u64 {
+        let raw = (self.obs.height * self.obs.width) as u64;
+        let frame = raw + raw / 255 + 16;
+        (self.obs.stack as u64 + u64::from(self.n_step)) * frame
     }
 }
 

@@ -164,6 +164,12 @@ fn streams(m: &mut Exposition<'_>, info: &TableInfo) {
         info.abandoned_steps as f64,
     );
     m.metric(
+        "expired_streams_total",
+        "counter",
+        "Open episodes dropped because their actor disconnected and did not come back in time.",
+        info.expired_streams as f64,
+    );
+    m.metric(
         "duplicate_chunks_total",
         "counter",
         "Exact resends of stored chunks, acknowledged without storing them again.",

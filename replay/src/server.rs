@@ -3,9 +3,10 @@
 //! periodic checkpoint and metrics tasks. All errors become a `tonic::Status` in one place:
 //! `impl From<ServiceError> for Status`.
 
+use std::collections::HashSet;
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -20,7 +21,7 @@ use crate::checkpoint::{self, CheckpointError, Written};
 use crate::chunk::{Chunk, ChunkError, ChunkLimits};
 use crate::config::{ConfigError, ReplayConfig};
 use crate::metrics::{self, Rates};
-use crate::table::{Table, TableError};
+use crate::table::{LOCAL_OWNER, Table, TableError};
 
 /// Largest message the server sends (sample batches).
 const MAX_ENCODED_BYTES: usize = 256 << 20;
@@ -58,6 +59,12 @@ pub enum ServiceError {
         "all {0} sample streams are open: close one, or raise replay.max_sample_streams on the server"
     )]
     TooManySampleStreams(usize),
+    /// An insert stream sends more env streams than one connection may.
+    #[error(
+        "this insert stream already sent {0} env streams, the most one connection may; \
+         split the envs over more actors, or raise replay.max_streams_per_connection on the server"
+    )]
+    TooManyConnectionStreams(usize),
 }
 
 impl From<ServiceError> for Status {
@@ -76,6 +83,7 @@ impl From<ServiceError> for Status {
                 TableError::OutOfOrder { .. } | TableError::UnknownStream { .. } => {
                     Status::failed_precondition(msg)
                 }
+                TableError::TooManyStreams { .. } => Status::resource_exhausted(msg),
                 TableError::Timeout { .. } => Status::deadline_exceeded(msg),
                 TableError::Cancelled => Status::cancelled(msg),
                 TableError::Closed => Status::unavailable(msg),
@@ -84,7 +92,9 @@ impl From<ServiceError> for Status {
             ServiceError::Checkpoint(_) | ServiceError::Worker(_) => Status::internal(msg),
             ServiceError::NoCheckpointDir => Status::failed_precondition(msg),
             ServiceError::ShuttingDown => Status::unavailable(msg),
-            ServiceError::TooManySampleStreams(_) => Status::resource_exhausted(msg),
+            ServiceError::TooManySampleStreams(_) | ServiceError::TooManyConnectionStreams(_) => {
+                Status::resource_exhausted(msg)
+            }
         }
     }
 }
@@ -143,6 +153,9 @@ struct Shared {
     /// One permit per open sample stream, held by its task.
     sample_streams: Arc<tokio::sync::Semaphore>,
     max_sample_streams: usize,
+    max_streams_per_connection: usize,
+    /// The next insert stream's owner number (see `Table::insert_from`).
+    next_owner: AtomicU64,
 }
 
 /// Transitions one sample stream may hold in batches made ahead of the learner's reads
@@ -218,71 +231,16 @@ impl Replay for ReplayService {
         &self,
         request: Request<Streaming<v1::InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
-        let mut inbound = request.into_inner();
+        let inbound = request.into_inner();
         // Bounded: if the actor stops reading acks, this task stops reading chunks, HTTP/2
         // flow control fills up and the actor's sends wait.
         let (tx, rx) = mpsc::channel(ACK_BUFFER);
         let shared = self.shared.clone();
+        let owner = shared.next_owner.fetch_add(1, Ordering::Relaxed);
         tokio::spawn(async move {
-            let mut shutdown = shared.shutdown.clone();
-            let never = Arc::new(AtomicBool::new(false));
-            loop {
-                let msg = tokio::select! {
-                    m = inbound.message() => m,
-                    _ = stopped(&mut shutdown) => {
-                        let _ = tx.send(Err(ServiceError::ShuttingDown.into())).await;
-                        break;
-                    }
-                };
-                let req = match msg {
-                    Ok(Some(r)) => r,
-                    Ok(None) => break,
-                    Err(status) => {
-                        tracing::debug!(%status, "insert stream ended with an error");
-                        let _ = tx.send(Err(status)).await;
-                        break;
-                    }
-                };
-                // Decoding and checking a chunk takes microseconds: here, on the async
-                // thread, and so does storing it unless it has to wait for the lock or the
-                // rate limiter, which a blocking thread does.
-                let table = shared.table.clone();
-                let fast = req
-                    .chunk
-                    .ok_or(ServiceError::MissingChunk)
-                    .and_then(|proto| Ok(Chunk::from_proto(proto, &shared.limits)?))
-                    .and_then(|chunk| Ok(table.try_insert(chunk)?));
-                let result = match fast {
-                    Ok(Ok(ack)) => Ok(ack),
-                    Err(e) => Err(e),
-                    Ok(Err(chunk)) => {
-                        let cancel = never.clone();
-                        tokio::task::spawn_blocking(move || table.insert(chunk, &cancel))
-                            .await
-                            .map_err(|e| ServiceError::Worker(e.to_string()))
-                            .and_then(|r| Ok(r?))
-                    }
-                };
-                match result {
-                    Ok(ack) => {
-                        let resp = v1::InsertResponse {
-                            stream_id: ack.stream_id,
-                            episode_id: ack.episode_id,
-                            next_step: ack.next_step,
-                            items_created: ack.items_created,
-                            duplicate: ack.duplicate,
-                        };
-                        if tx.send(Ok(resp)).await.is_err() {
-                            break;
-                        }
-                    }
-                    Err(e) => {
-                        tracing::warn!(error = %e, "insert refused");
-                        let _ = tx.send(Err(e.into())).await;
-                        break;
-                    }
-                }
-            }
+            let sent = serve_insert_stream(&shared, inbound, tx, owner).await;
+            // Whatever ended it, its open episodes now wait for their actor to reconnect.
+            shared.table.detach(owner, &sent, Instant::now());
         });
         Ok(Response::new(ReceiverStream::new(rx)))
     }
@@ -472,6 +430,8 @@ pub async fn serve_with(
         shutdown: shutdown_rx.clone(),
         sample_streams: Arc::new(tokio::sync::Semaphore::new(config.max_sample_streams)),
         max_sample_streams: config.max_sample_streams,
+        max_streams_per_connection: config.max_streams_per_connection,
+        next_owner: AtomicU64::new(LOCAL_OWNER + 1),
     });
 
     let background = spawn_background(&config, &shared, metrics_listener, &shutdown_rx);
@@ -569,6 +529,84 @@ async fn restore_checkpoint(
     Ok((restored_items, restored_streams))
 }
 
+/// Stores one insert stream's chunks in order and acks each, until the stream ends, a chunk
+/// is refused or the server shuts down; returns the env stream ids it sent.
+async fn serve_insert_stream(
+    shared: &Shared,
+    mut inbound: Streaming<v1::InsertRequest>,
+    tx: mpsc::Sender<Result<v1::InsertResponse, Status>>,
+    owner: u64,
+) -> Vec<u64> {
+    let mut shutdown = shared.shutdown.clone();
+    let never = Arc::new(AtomicBool::new(false));
+    let mut sent: HashSet<u64> = HashSet::new();
+    loop {
+        let msg = tokio::select! {
+            m = inbound.message() => m,
+            _ = stopped(&mut shutdown) => {
+                let _ = tx.send(Err(ServiceError::ShuttingDown.into())).await;
+                break;
+            }
+        };
+        let req = match msg {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(status) => {
+                tracing::debug!(%status, "insert stream ended with an error");
+                let _ = tx.send(Err(status)).await;
+                break;
+            }
+        };
+        // Decoding and checking a chunk takes microseconds: here, on the async thread, and
+        // so does storing it unless it has to wait for the lock or the rate limiter, which a
+        // blocking thread does.
+        let table = shared.table.clone();
+        let max = shared.max_streams_per_connection;
+        let fast = req
+            .chunk
+            .ok_or(ServiceError::MissingChunk)
+            .and_then(|proto| Ok(Chunk::from_proto(proto, &shared.limits)?))
+            .and_then(|chunk| {
+                if sent.len() >= max && !sent.contains(&chunk.stream_id) {
+                    return Err(ServiceError::TooManyConnectionStreams(max));
+                }
+                sent.insert(chunk.stream_id);
+                Ok(table.try_insert_from(chunk, owner)?)
+            });
+        let result = match fast {
+            Ok(Ok(ack)) => Ok(ack),
+            Err(e) => Err(e),
+            Ok(Err(chunk)) => {
+                let cancel = never.clone();
+                tokio::task::spawn_blocking(move || table.insert_from(chunk, owner, &cancel))
+                    .await
+                    .map_err(|e| ServiceError::Worker(e.to_string()))
+                    .and_then(|r| Ok(r?))
+            }
+        };
+        match result {
+            Ok(ack) => {
+                let resp = v1::InsertResponse {
+                    stream_id: ack.stream_id,
+                    episode_id: ack.episode_id,
+                    next_step: ack.next_step,
+                    items_created: ack.items_created,
+                    duplicate: ack.duplicate,
+                };
+                if tx.send(Ok(resp)).await.is_err() {
+                    break;
+                }
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "insert refused");
+                let _ = tx.send(Err(e.into())).await;
+                break;
+            }
+        }
+    }
+    sent.into_iter().collect()
+}
+
 /// Starts the tasks beside the service: the rates ticker, `/metrics` on its listener if any,
 /// and periodic checkpoints if configured. The caller aborts them once the server stopped.
 fn spawn_background(
@@ -596,6 +634,11 @@ fn spawn_background(
             warpzone_telemetry::metrics_http::serve_metrics(l, render, std::future::pending()),
         ));
     }
+    background.push(tokio::spawn(expire_detached_periodically(
+        table.clone(),
+        Duration::from_secs(config.detached_stream_ttl_s),
+        shutdown_rx.clone(),
+    )));
     if config.checkpoint.period_s > 0 && config.checkpoint.dir.is_some() {
         background.push(tokio::spawn(checkpoint_periodically(
             shared.clone(),
@@ -622,6 +665,34 @@ async fn checkpoint_periodically(
                 }
             }
             _ = stopped(&mut stop) => break,
+        }
+    }
+}
+
+/// Drops open episodes detached longer than `ttl`, checking a few times per `ttl` (at most
+/// every 30 s), so an abandoned episode outlives its connection by at most ~1.25 `ttl`.
+async fn expire_detached_periodically(
+    table: Arc<Table>,
+    ttl: Duration,
+    mut stop: watch::Receiver<bool>,
+) {
+    let every = (ttl / 4).clamp(Duration::from_millis(250), Duration::from_secs(30));
+    let mut tick = tokio::time::interval(every);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = stopped(&mut stop) => break,
+        }
+        let Some(before) = Instant::now().checked_sub(ttl) else {
+            continue;
+        };
+        let expired = table.expire_detached(before);
+        if expired > 0 {
+            tracing::info!(
+                expired,
+                ttl_s = ttl.as_secs(),
+                "open episodes expired: their actors did not reconnect"
+            );
         }
     }
 }

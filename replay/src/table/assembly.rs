@@ -42,10 +42,12 @@ impl State {
         })
     }
 
+    /// Stores a chunk `owner` sent into its stream (see `lifetime` for what `owner` is for).
     pub(super) fn apply_chunk(
         &mut self,
         chunk: Chunk,
         fingerprint: u32,
+        owner: u64,
         cfg: &Settings,
     ) -> Result<InsertAck, TableError> {
         let sid = chunk.stream_id;
@@ -56,7 +58,7 @@ impl State {
             fingerprint,
         };
         let mut stream = if chunk.first_step == 0 {
-            self.start_episode(&chunk)?
+            self.start_episode(&chunk, cfg)?
         } else {
             self.continue_episode(&chunk)?
         };
@@ -74,6 +76,7 @@ impl State {
             recent.pop_front();
         }
         recent.push_back(record);
+        self.attach(sid, owner);
         if chunk.ends_episode() {
             for id in stream.window.drain(..) {
                 self.frames.release(id);
@@ -81,13 +84,18 @@ impl State {
         } else {
             self.streams.insert(sid, stream);
         }
+        self.prune_records(cfg);
         self.evict(cfg);
         Ok(ack)
     }
 
     /// The new stream a chunk at step 0 opens, its reset frame stored; an episode the stream
-    /// still had open is abandoned.
-    fn start_episode(&mut self, chunk: &Chunk) -> Result<Stream, TableError> {
+    /// still had open is abandoned. Refused when every open-episode slot is taken.
+    fn start_episode(&mut self, chunk: &Chunk, cfg: &Settings) -> Result<Stream, TableError> {
+        let reset = chunk.reset_frame.clone().ok_or(TableError::Inconsistent(
+            "first_step 0 without a reset frame",
+        ))?;
+        self.admit_stream(chunk.stream_id, cfg)?;
         if let Some(old) = self.streams.remove(&chunk.stream_id) {
             self.abandon(old);
         }
@@ -95,9 +103,6 @@ impl State {
         if let Some(r) = self.recent.get_mut(&chunk.stream_id) {
             r.retain(|c| c.episode_id != chunk.episode_id);
         }
-        let reset = chunk.reset_frame.clone().ok_or(TableError::Inconsistent(
-            "first_step 0 without a reset frame",
-        ))?;
         let id = self.frames.push(reset);
         Ok(Stream {
             episode_id: chunk.episode_id,
@@ -224,7 +229,7 @@ impl State {
         self.stats.inserts_total += 1;
     }
 
-    fn abandon(&mut self, old: Stream) {
+    pub(super) fn abandon(&mut self, old: Stream) {
         self.stats.abandoned_steps += old.pending.len() as u64;
         for id in old.window {
             self.frames.release(id);

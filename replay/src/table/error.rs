@@ -55,6 +55,16 @@ pub enum TableError {
         /// The chunk's first step.
         first_step: u64,
     },
+    /// A chunk would open one more episode while every open-episode slot is held by a stream
+    /// whose insert stream is still connected.
+    #[error(
+        "all {max} open-episode slots are taken by connected actors; raise \
+         replay.max_open_streams on the server or run fewer envs"
+    )]
+    TooManyStreams {
+        /// The server's `max_open_streams`.
+        max: usize,
+    },
     /// A sample request asks for 0 or more than [`MAX_BATCH`] transitions; carries the size.
     #[error("batch_size {0} is out of range; ask for 1..={MAX_BATCH}")]
     BatchSize(usize),

@@ -57,6 +57,9 @@ pub struct TableInfo {
     pub evictions_total: u64,
     /// Steps dropped because their stream started a new episode before ending the old one.
     pub abandoned_steps: u64,
+    /// Open episodes expired since start: their insert stream ended and no actor continued
+    /// them in time, or a new episode needed their slot.
+    pub expired_streams: u64,
     /// Exact resends of stored chunks, acknowledged without storing them again.
     pub duplicate_chunks: u64,
     /// The key the next inserted item gets; every key issued so far is below it.

@@ -23,6 +23,8 @@
 //! - `info`: what operations report ([`InsertAck`], [`UpdateOutcome`], [`TableInfo`]);
 //! - `state`: what the lock guards, and the item bookkeeping and FIFO eviction;
 //! - `assembly`: chunks into open streams, streams into n-step items, resends recognised;
+//! - `lifetime`: which insert stream sends each stream id, detaching and expiring them,
+//!   and the caps on open episodes and chunk records;
 //! - `ops`: [`Table`] itself: the lock, the rate limiter's waits, insert, sample, update,
 //!   info;
 //! - `snapshot`: [`Snapshot`] and its parts, [`Table::snapshot`] and [`Table::restore`].
@@ -30,6 +32,7 @@
 mod assembly;
 mod error;
 mod info;
+mod lifetime;
 mod ops;
 mod snapshot;
 mod state;
@@ -38,4 +41,4 @@ pub use error::{MAX_BATCH, TableError};
 pub use info::{InsertAck, TableInfo, UpdateOutcome, realised_ratio};
 pub use ops::Table;
 pub use snapshot::{RestoreReport, Snapshot, SnapshotItem, SnapshotRecent, SnapshotStream};
-pub use state::{ChunkRecord, RECENT_CHUNKS, SnapshotPending};
+pub use state::{ChunkRecord, LOCAL_OWNER, RECENT_CHUNKS, SnapshotPending};

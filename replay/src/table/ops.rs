@@ -13,7 +13,7 @@ use warpzone_common::rng::Rng;
 
 use super::error::{MAX_BATCH, TableError};
 use super::info::{InsertAck, TableInfo, UpdateOutcome};
-use super::state::{Settings, State, Stats};
+use super::state::{LOCAL_OWNER, Settings, State, Stats};
 use crate::batch::CompressedBatch;
 use crate::chunk::Chunk;
 use crate::config::ReplayConfig;
@@ -52,6 +52,7 @@ impl Table {
             gamma: config.gamma,
             max_times_sampled: config.max_times_sampled,
             selector: config.selector,
+            max_open_streams: config.max_open_streams,
         };
         let state = State {
             items: IdMap::default(),
@@ -62,6 +63,7 @@ impl Table {
             frames: FrameStore::default(),
             streams: HashMap::new(),
             recent: HashMap::new(),
+            attached: HashMap::new(),
             next_key: 0,
             rng: Rng::new(config.seed),
             max_priority: 1.0,
@@ -214,6 +216,17 @@ impl Table {
     /// content) is acknowledged again without storing anything and without waiting on the rate
     /// limiter, so an actor may resend what was in flight when a connection broke.
     pub fn insert(&self, chunk: Chunk, cancel: &AtomicBool) -> Result<InsertAck, TableError> {
+        self.insert_from(chunk, LOCAL_OWNER, cancel)
+    }
+
+    /// [`Table::insert`] of a chunk that insert stream `owner` sent, so that the stream's
+    /// open episode is detached when `owner` ends ([`Table::detach`]).
+    pub fn insert_from(
+        &self,
+        chunk: Chunk,
+        owner: u64,
+        cancel: &AtomicBool,
+    ) -> Result<InsertAck, TableError> {
         self.check_chunk(&chunk)?;
         let fingerprint = chunk.fingerprint();
         let mut g = self.lock();
@@ -225,7 +238,7 @@ impl Table {
         if let Some(ack) = g.duplicate(&chunk, fingerprint) {
             return Ok(ack);
         }
-        self.store(g, chunk, fingerprint)
+        self.store(g, chunk, fingerprint, owner)
     }
 
     /// [`Table::insert`] if it needs no waiting: with the lock free and the rate limiter
@@ -235,6 +248,16 @@ impl Table {
     /// The server calls this on its async threads first: most inserts then skip the handoff
     /// to a blocking thread and back, two context switches per chunk.
     pub fn try_insert(&self, chunk: Chunk) -> Result<Result<InsertAck, Chunk>, TableError> {
+        self.try_insert_from(chunk, LOCAL_OWNER)
+    }
+
+    /// [`Table::try_insert`] of a chunk that insert stream `owner` sent (see
+    /// [`Table::insert_from`]).
+    pub fn try_insert_from(
+        &self,
+        chunk: Chunk,
+        owner: u64,
+    ) -> Result<Result<InsertAck, Chunk>, TableError> {
         self.check_chunk(&chunk)?;
         if self.is_closed() {
             return Err(TableError::Closed);
@@ -251,7 +274,7 @@ impl Table {
         if !g.limiter.can_insert(1) {
             return Ok(Err(chunk));
         }
-        self.store(g, chunk, fingerprint).map(Ok)
+        self.store(g, chunk, fingerprint, owner).map(Ok)
     }
 
     /// Stores an admitted chunk, then wakes samplers if it made items.
@@ -260,8 +283,9 @@ impl Table {
         mut g: MutexGuard<'_, State>,
         chunk: Chunk,
         fingerprint: u32,
+        owner: u64,
     ) -> Result<InsertAck, TableError> {
-        let ack = g.apply_chunk(chunk, fingerprint, &self.settings)?;
+        let ack = g.apply_chunk(chunk, fingerprint, owner, &self.settings)?;
         drop(g);
         if ack.items_created > 0 {
             self.sample_cv.notify_all();
@@ -477,6 +501,7 @@ impl Table {
             samples_total: g.stats.samples_total,
             evictions_total: g.stats.evictions_total,
             abandoned_steps: g.stats.abandoned_steps,
+            expired_streams: g.stats.expired_streams,
             duplicate_chunks: g.stats.duplicate_chunks,
             next_key: g.next_key,
             open_streams: g.streams.len() as u64,
@@ -495,6 +520,21 @@ impl Table {
             samples_waiting: g.stats.samples_waiting,
             rate_limiter: g.limiter.config().clone(),
         }
+    }
+
+    /// Marks the stream ids insert stream `owner` sent as detached at `now`: that insert
+    /// stream ended. Their open episodes wait for the actor to reconnect and continue them
+    /// until [`Table::expire_detached`] drops them; an id another insert stream has sent
+    /// since is left alone.
+    pub fn detach(&self, owner: u64, streams: &[u64], now: Instant) {
+        self.lock().detach(owner, streams, now);
+    }
+
+    /// Expires every stream id detached at or before `before`: its open episode is
+    /// abandoned (frames released, pending steps counted in `abandoned_steps`) and its chunk
+    /// records dropped. Stored items are not touched. Returns the open episodes expired.
+    pub fn expire_detached(&self, before: Instant) -> u64 {
+        self.lock().expire_detached(before)
     }
 
     /// Counts one checkpoint written (for [`TableInfo::checkpoints_total`]).

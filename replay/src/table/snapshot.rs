@@ -12,7 +12,8 @@ use warpzone_common::batch::ObsShape;
 use super::error::TableError;
 use super::ops::Table;
 use super::state::{
-    ChunkRecord, ITEM_OVERHEAD_BYTES, Item, RECENT_CHUNKS, Settings, SnapshotPending, State, Stream,
+    Attachment, ChunkRecord, ITEM_OVERHEAD_BYTES, Item, LOCAL_OWNER, RECENT_CHUNKS, Settings,
+    SnapshotPending, State, Stream,
 };
 use crate::rate_limiter::RateLimiterCounts;
 
@@ -306,8 +307,21 @@ impl Table {
             s.frames.insert_with_id(id, data);
         }
         let (restored, skipped, max_key) = s.restore_items(snap.items, &self.settings);
-        let (streams, skipped_streams) = s.restore_streams(snap.streams, self.settings.shape.stack);
+        let (streams, skipped_streams) = s.restore_streams(snap.streams, &self.settings);
         s.restore_recent(snap.recent);
+        // No insert stream sends them yet: each waits for its actor like after a broken
+        // connection, and expires if none comes back.
+        let now = Instant::now();
+        let ids: Vec<u64> = s.streams.keys().chain(s.recent.keys()).copied().collect();
+        for id in ids {
+            s.attached.insert(
+                id,
+                Attachment {
+                    owner: LOCAL_OWNER,
+                    detached_at: Some(now),
+                },
+            );
+        }
         s.frames.drop_unreferenced();
         s.next_key = snap.next_key.max(max_key.map_or(0, |k| k + 1));
         if snap.max_priority.is_finite() && snap.max_priority > 0.0 {
@@ -429,18 +443,20 @@ impl State {
     }
 
     /// Reopens the consistent streams whose frames are all loaded, each window id holding one
-    /// frame reference; returns how many were restored and skipped.
-    fn restore_streams(&mut self, snap: Vec<SnapshotStream>, stack: usize) -> (u64, u64) {
+    /// frame reference, up to the open-stream cap; returns how many were restored and
+    /// skipped.
+    fn restore_streams(&mut self, snap: Vec<SnapshotStream>, cfg: &Settings) -> (u64, u64) {
         let mut streams = 0u64;
         let mut skipped_streams = 0u64;
         for st in snap {
-            let ok = st.check(stack).is_ok()
+            let ok = self.streams.len() < cfg.max_open_streams
+                && st.check(cfg.shape.stack).is_ok()
                 && !self.streams.contains_key(&st.stream_id)
                 && st.window.iter().all(|&id| self.frames.contains(id));
             if !ok {
                 tracing::warn!(
                     stream = st.stream_id,
-                    "checkpoint stream is inconsistent; not restored"
+                    "checkpoint stream is inconsistent or over replay.max_open_streams; not restored"
                 );
                 skipped_streams += 1;
                 continue;

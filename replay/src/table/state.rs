@@ -5,7 +5,7 @@
 //! `snapshot`'s; both build on the types here, which use neither.
 
 use std::collections::{HashMap, VecDeque};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use warpzone_common::batch::ObsShape;
 use warpzone_common::nstep::StepEnd;
@@ -24,6 +24,10 @@ pub(super) const ITEM_OVERHEAD_BYTES: usize = std::mem::size_of::<Item>() + 112;
 /// unacknowledged, which are the ones it may send again after a broken connection. Kept in
 /// checkpoints, so a restored server recognises resends too.
 pub const RECENT_CHUNKS: usize = 64;
+
+/// Owner of chunks inserted in-process ([`Table::insert`](super::Table::insert)): a caller
+/// that never detaches. Insert streams of the server are numbered from 1.
+pub const LOCAL_OWNER: u64 = 0;
 
 #[derive(Debug, Clone)]
 pub(super) struct Item {
@@ -79,12 +83,21 @@ pub struct SnapshotPending {
     pub priority: Option<f32>,
 }
 
+/// Which insert stream sent a stream id's last chunk, and since when no insert stream has
+/// been sending it (see [`Table::detach`](super::Table::detach)).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Attachment {
+    pub(super) owner: u64,
+    pub(super) detached_at: Option<Instant>,
+}
+
 #[derive(Debug, Default)]
 pub(super) struct Stats {
     pub(super) inserts_total: u64,
     pub(super) samples_total: u64,
     pub(super) evictions_total: u64,
     pub(super) abandoned_steps: u64,
+    pub(super) expired_streams: u64,
     pub(super) duplicate_chunks: u64,
     pub(super) insert_blocked: Duration,
     pub(super) sample_blocked: Duration,
@@ -106,6 +119,8 @@ pub(super) struct State {
     pub(super) streams: HashMap<u64, Stream>,
     /// The last [`RECENT_CHUNKS`] chunks stored per stream, open episode or not.
     pub(super) recent: HashMap<u64, VecDeque<ChunkRecord>>,
+    /// Who sends each stream id in `streams` or `recent`, and whether anyone still does.
+    pub(super) attached: HashMap<u64, Attachment>,
     pub(super) next_key: u64,
     pub(super) rng: Rng,
     pub(super) max_priority: f64,
@@ -123,6 +138,7 @@ pub(super) struct Settings {
     pub(super) gamma: f64,
     pub(super) max_times_sampled: u32,
     pub(super) selector: SelectorKind,
+    pub(super) max_open_streams: usize,
 }
 
 impl State {
