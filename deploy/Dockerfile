@@ -51,9 +51,10 @@ COPY --from=build /usr/local/bin/warpzone /usr/local/bin/warpzone
 ENV LD_LIBRARY_PATH=/opt/libtorch/lib \
     WARPZONE_ROM=/assets/super-mario-bros.nes \
     RUST_LOG=info
-RUN mkdir -p /data /runs /assets \
+# /secrets is where `warpzone certs` writes into a fresh volume, which takes this owner.
+RUN mkdir -p /data /runs /assets /secrets \
  && groupadd -g 10001 warpzone && useradd -u 10001 -g warpzone -d /data -s /usr/sbin/nologin warpzone \
- && chown warpzone:warpzone /data /runs \
+ && chown warpzone:warpzone /data /runs /secrets \
  && warpzone --version
 USER warpzone
 WORKDIR /data

@@ -10,7 +10,7 @@ services:
     command:
       - learner
       - --listen=0.0.0.0:50052
-      - --replay-addr=http://replay-server:50051
+      - --replay-addr=https://replay-server:50051
       - --metrics-listen=0.0.0.0:9102
       - --run-dir=/runs/learner
       - --resume

@@ -5,41 +5,66 @@
 #   cd deploy && docker compose up --build   # trains with the ddqn-1-1 preset
 #   docker compose up --scale actor=8        # more actors; each names itself after its container
 #   docker compose --profile tensorboard up  # also TensorBoard on 127.0.0.1:6006
+#   docker compose run --rm certs && \
 #   WARPZONE_PRESET=ppo-tiles-1-1 docker compose up -d --no-deps learner actor evaluator
 #                                            # PPO: actors stream to the learner, no replay
 #
+# Services talk TLS and demand a token: the one-shot `certs` service makes a CA, a server
+# certificate for the service names and a random token into the `secrets` volume once (kept
+# on later runs), and every service reads them from there. To call the published ports from
+# the host: `docker compose run --rm --entrypoint cat certs /secrets/ca.pem > ca.pem` (and
+# /secrets/token), then WARPZONE_TLS_CA=ca.pem WARPZONE_TOKEN_FILE=token.
+#
 # Settings (environment or deploy/.env): WARPZONE_PRESET (default ddqn-1-1), WARPZONE_ACTORS
-# (epsilon spread, default 4), WARPZONE_TOKEN (shared secret every service demands),
-# WARPZONE_ASSETS (folder with super-mario-bros.nes), WARPZONE_IMAGE, WARPZONE_BASE_IMAGE and
+# (epsilon spread, default 4), WARPZONE_ASSETS (folder with super-mario-bros.nes), WARPZONE_IMAGE, WARPZONE_BASE_IMAGE and
 # WARPZONE_BUILDER_IMAGE (see deploy/base/make-images.sh for machines without a registry).
 # GPU learner: add -f docker-compose.gpu.yml. Ports are published on 127.0.0.1 only.
 #
 # The file uses the Compose Specification without a `version` key, which both `docker compose`
 # (v2) and docker-compose 1.27+ read.
 
+x-build: &build
+  context: ..
+  dockerfile: deploy/Dockerfile
+  args:
+    BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
+    BUILDER_IMAGE: ${WARPZONE_BUILDER_IMAGE:-rust:1.95-bookworm}
+    TORCH_FLAVOUR: ${WARPZONE_TORCH_FLAVOUR:-cpu}
+  target: runtime
+
 x-warpzone: &warpzone
   image: ${WARPZONE_IMAGE:-warpzone:latest}
   environment:
     WARPZONE_PRESET: ${WARPZONE_PRESET:-ddqn-1-1}
     WARPZONE_ROM: /assets/super-mario-bros.nes
-    WARPZONE_TOKEN:
+    WARPZONE_TOKEN_FILE: /secrets/token
+    WARPZONE_TLS_CA: /secrets/ca.pem
+    WARPZONE_TLS_CERT: /secrets/server.pem
+    WARPZONE_TLS_KEY: /secrets/server.key
     RUST_LOG: ${RUST_LOG:-info}
   volumes:
     - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+    - secrets:/secrets:ro
   networks: [warpzone]
   stop_grace_period: 30s
 
 services:
+  certs:
+    image: ${WARPZONE_IMAGE:-warpzone:latest}
+    # Built like the others (one image), so `up` never tries to pull it from a registry.
+    build: *build
+    command:
+      - certs
+      - --out=/secrets
+      - --host=replay-server
+      - --host=learner
+    volumes:
+      - secrets:/secrets
+    network_mode: none
+
   replay-server:
     <<: *warpzone
-    build:
-      context: ..
-      dockerfile: deploy/Dockerfile
-      args:
-        BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
-        BUILDER_IMAGE: ${WARPZONE_BUILDER_IMAGE:-rust:1.95-bookworm}
-        TORCH_FLAVOUR: ${WARPZONE_TORCH_FLAVOUR:-cpu}
-      target: runtime
+    build: *build
     command:
       - replay-server
       - --listen=0.0.0.0:50051
@@ -47,9 +72,13 @@ services:
       - --checkpoint-dir=/data/replay
     volumes:
       - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - secrets:/secrets:ro
       - replay-data:/data
     ports:
       - "127.0.0.1:${WARPZONE_REPLAY_PORT:-50051}:50051"
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     healthcheck:
       test: ["CMD", "warpzone", "health", "127.0.0.1:50051"]
       interval: 5s
@@ -63,12 +92,13 @@ services:
     command:
       - learner
       - --listen=0.0.0.0:50052
-      - --replay-addr=http://replay-server:50051
+      - --replay-addr=https://replay-server:50051
       - --metrics-listen=0.0.0.0:9102
       - --run-dir=/runs/learner
       - --resume
     volumes:
       - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - secrets:/secrets:ro
       - runs:/runs
     ports:
       - "127.0.0.1:${WARPZONE_LEARNER_PORT:-50052}:50052"
@@ -87,8 +117,8 @@ services:
     <<: *warpzone
     command:
       - actor
-      - --replay-addr=http://replay-server:50051
-      - --learner-addr=http://learner:50052
+      - --replay-addr=https://replay-server:50051
+      - --learner-addr=https://learner:50052
       - --index=auto
       - --actors=${WARPZONE_ACTORS:-4}
     depends_on:
@@ -100,12 +130,13 @@ services:
     <<: *warpzone
     command:
       - eval
-      - --from=http://learner:50052
+      - --from=https://learner:50052
       - --continuous=${WARPZONE_EVAL_EVERY:-20}
       - --episodes=${WARPZONE_EVAL_EPISODES:-5}
       - --out=/runs/eval
     volumes:
       - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
+      - secrets:/secrets:ro
       - runs:/runs
     depends_on:
       learner:
@@ -137,5 +168,6 @@ networks:
     driver: bridge
 
 volumes:
+  secrets:
   replay-data:
   runs:

@@ -73,3 +73,72 @@ fn unknown_preset_and_misspelt_key_are_named() {
     let s = String::from_utf8_lossy(&out.stderr);
     assert!(s.contains("lrate"), "{s}");
 }
+
+/// Fail closed: a server refuses a reachable address without a token (before it says it
+/// listens), serves it with --insecure on purpose, and a client never sends its token in
+/// plaintext to another host.
+#[test]
+fn servers_and_clients_fail_closed_without_auth_or_tls() {
+    use std::io::{BufRead, BufReader};
+    let open = |args: &[&str]| {
+        let mut c = warpzone();
+        c.args(args)
+            .env_remove("WARPZONE_TOKEN")
+            .env_remove("WARPZONE_TOKEN_FILE")
+            .env_remove("WARPZONE_INSECURE");
+        c
+    };
+    for server in ["replay-server", "learner"] {
+        let out = open(&[server, "--listen", "0.0.0.0:0"]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{server} served 0.0.0.0 without a token"
+        );
+        assert!(
+            err.contains("without a token")
+                && err.contains("WARPZONE_TOKEN")
+                && err.contains("--insecure"),
+            "{server}: {err}"
+        );
+        assert!(!String::from_utf8_lossy(&out.stdout).contains("listening on"));
+    }
+
+    let mut child = open(&["--insecure", "replay-server", "--listen", "0.0.0.0:0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.contains("listening on 0.0.0.0:"), "{line:?}");
+    // The warning comes once the server is built; read stderr until it does.
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for l in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if l.contains("without a token (--insecure)") {
+                let _ = tx.send(l);
+                return;
+            }
+        }
+    });
+    let warned = rx.recv_timeout(std::time::Duration::from_secs(30));
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(warned.is_ok(), "no warning about serving without a token");
+
+    // 192.0.2.0/24 is TEST-NET-1: never reachable, so only the refusal can answer quickly.
+    let out = open(&["health", "http://192.0.2.1:50051"])
+        .env("WARPZONE_TOKEN", "s3cret")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("refusing to send the token in plaintext") && err.contains("WARPZONE_TLS_CA"),
+        "{err}"
+    );
+}

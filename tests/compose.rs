@@ -139,8 +139,9 @@ impl Compose {
                 "warpzone",
                 "status",
                 "--json",
-                "--replay-addr=http://replay-server:50051",
-                "--learner-addr=http://learner:50052",
+                // TLS (the CA from the secrets volume) and the token, as the services use.
+                "--replay-addr=replay-server:50051",
+                "--learner-addr=learner:50052",
             ])
             .output()
             .context("cannot run compose exec")?;
@@ -372,6 +373,8 @@ fn ppo_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<(
     let mut c = Compose::new(&format!("{project}ppo"), env)?;
     c.status_from = "learner";
     let minute = Duration::from_secs(60);
+    // `--no-deps` skips the certs service: make the secrets first, as the compose file says.
+    c.run(&["run", "--rm", "certs"])?;
     c.run(&["up", "-d", "--no-deps", "learner", "actor", "evaluator"])?;
     let first = status_where(&c, "the ppo learner to publish", 4 * minute, |s| {
         num(s, &["learner", "weights_version"]).unwrap_or(0) >= 3

@@ -88,10 +88,17 @@ fn check_command(where_: &str, args: &[String]) {
     }
 }
 
-/// `http://name:port` addresses in the arguments.
+/// `https://name:port` addresses in the arguments; a plaintext `http://` one fails the test
+/// (services send their token, which must never travel in clear between hosts).
 fn addresses(args: &[String]) -> Vec<(String, u64)> {
+    for a in args {
+        assert!(
+            !a.contains("http://"),
+            "plaintext address in {a:?}: use https://"
+        );
+    }
     args.iter()
-        .filter_map(|a| a.split_once("http://").map(|(_, rest)| rest))
+        .filter_map(|a| a.split_once("https://").map(|(_, rest)| rest))
         .filter_map(|hp| {
             let (h, p) = hp.split_once(':')?;
             Some((h.to_owned(), p.parse().ok()?))
@@ -107,6 +114,76 @@ fn strings(v: Option<&Value>) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+/// Every pod mounts the warpzone-secrets Secret (not optional) and points the token file and
+/// CA at it; servers also serve its certificate, and are probed through TLS (`warpzone
+/// health`), since kubelet's own gRPC probes speak plaintext only.
+fn check_k8s_security(where_: &str, pod: &Value, c: &Value, args: &[String]) {
+    let env: BTreeMap<String, String> = s(c, &["env"])
+        .and_then(Value::as_sequence)
+        .into_iter()
+        .flatten()
+        .filter_map(|e| {
+            Some((
+                str_at(e, &["name"]).to_owned(),
+                s(e, &["value"])?.as_str()?.to_owned(),
+            ))
+        })
+        .collect();
+    assert!(
+        !env.contains_key("WARPZONE_TOKEN") && !env.contains_key("WARPZONE_INSECURE"),
+        "{where_}: the token comes from the secret file, and nothing runs insecure"
+    );
+    let mut want = vec!["WARPZONE_TOKEN_FILE", "WARPZONE_TLS_CA"];
+    let server = matches!(args[0].as_str(), "replay-server" | "learner");
+    if server {
+        want.extend(["WARPZONE_TLS_CERT", "WARPZONE_TLS_KEY"]);
+    }
+    let mount = s(c, &["volumeMounts"])
+        .and_then(Value::as_sequence)
+        .into_iter()
+        .flatten()
+        .find(|m| str_at(m, &["mountPath"]) == "/secrets")
+        .unwrap_or_else(|| panic!("{where_}: nothing mounted at /secrets"));
+    let volume = s(pod, &["volumes"])
+        .and_then(Value::as_sequence)
+        .into_iter()
+        .flatten()
+        .find(|v| str_at(v, &["name"]) == str_at(mount, &["name"]))
+        .unwrap_or_else(|| panic!("{where_}: /secrets is no pod volume"));
+    assert_eq!(
+        str_at(volume, &["secret", "secretName"]),
+        "warpzone-secrets",
+        "{where_}: /secrets is not the warpzone-secrets Secret"
+    );
+    assert!(
+        s(volume, &["secret", "optional"]).and_then(Value::as_bool) != Some(true),
+        "{where_}: the secret must not be optional (pods would serve without auth)"
+    );
+    for k in want {
+        let v = env.get(k).unwrap_or_else(|| panic!("{where_}: no {k}"));
+        assert!(
+            v.starts_with("/secrets/"),
+            "{where_}: {k}={v} is not in the secret"
+        );
+    }
+    if server {
+        for probe in ["readinessProbe", "livenessProbe"] {
+            if let Some(p) = s(c, &[probe]) {
+                assert!(
+                    s(p, &["grpc"]).is_none(),
+                    "{where_}: {probe} is a plaintext gRPC probe"
+                );
+                let cmd = strings(s(p, &["exec", "command"]));
+                assert_eq!(
+                    cmd.get(1).map(String::as_str),
+                    Some("health"),
+                    "{where_}: {probe}"
+                );
+            }
+        }
+    }
 }
 
 #[test]
@@ -253,6 +330,7 @@ fn kubernetes_manifests_hold_together() {
             assert_eq!(str_at(c, &["image"]), "warpzone", "{kind}/{name}: image");
             let args = strings(s(c, &["args"]));
             check_command(&format!("{kind}/{name}"), &args);
+            check_k8s_security(&format!("{kind}/{name}"), pod, c, &args);
             for m in s(c, &["volumeMounts"])
                 .and_then(Value::as_sequence)
                 .into_iter()
@@ -351,6 +429,9 @@ fn compose_commands_are_ones_the_binary_knows() {
             }
             // ${VAR:-default} in values is fine: only flag names are checked.
             check_command(&format!("{file} service {name}"), &args);
+            if file == "docker-compose.yml" && name != "certs" {
+                check_compose_security(&main, name, svc);
+            }
             // Actors must not be pinned to a name or index: `--scale` replicas share them.
             if name == "actor" {
                 assert!(
@@ -370,6 +451,37 @@ fn compose_commands_are_ones_the_binary_knows() {
             }
         }
     }
+}
+
+/// A compose service reads the token file and TLS material from the volume `certs` fills,
+/// with the anchor's environment (merged in by `<<`) unless it sets its own.
+fn check_compose_security(main: &Value, name: &str, svc: &Value) {
+    let anchor = s(main, &["x-warpzone"]).expect("compose has the x-warpzone anchor");
+    let env = s(svc, &["environment"])
+        .or(s(anchor, &["environment"]))
+        .unwrap();
+    for k in [
+        "WARPZONE_TOKEN_FILE",
+        "WARPZONE_TLS_CA",
+        "WARPZONE_TLS_CERT",
+        "WARPZONE_TLS_KEY",
+    ] {
+        let v = s(env, &[k])
+            .and_then(Value::as_str)
+            .unwrap_or_else(|| panic!("compose {name}: no {k}"));
+        assert!(v.starts_with("/secrets/"), "compose {name}: {k}={v}");
+    }
+    assert!(s(env, &["WARPZONE_TOKEN"]).is_none() && s(env, &["WARPZONE_INSECURE"]).is_none());
+    let vols = strings(s(svc, &["volumes"]).or(s(anchor, &["volumes"])));
+    assert!(
+        vols.iter().any(|v| v.starts_with("secrets:/secrets")),
+        "compose {name}: does not mount the secrets volume: {vols:?}"
+    );
+    let certs = strings(s(main, &["services", "certs", "command"]));
+    assert!(
+        certs.first().is_some_and(|c| c == "certs"),
+        "the certs service runs `warpzone certs`"
+    );
 }
 
 /// A JSON-pointer step into a mapping key or a sequence index.
@@ -472,6 +584,8 @@ fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
             workloads += 1;
             let args = strings(s(c, &["args"]));
             check_command(&format!("{kind}/{name}"), &args);
+            let pod = s(obj, &["spec", "template", "spec"]).unwrap();
+            check_k8s_security(&format!("{kind}/{name}"), pod, c, &args);
             for (host, _) in addresses(&args) {
                 assert!(
                     objects.contains_key(&("Service".to_owned(), host.clone())),

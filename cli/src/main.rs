@@ -1,5 +1,6 @@
 //! The `warpzone` binary: one entry point per component, plus set-up checks and benchmarks.
 
+mod certs;
 mod config;
 mod doctor;
 mod env_cmd;
@@ -20,6 +21,11 @@ struct Cli {
     /// Path to the Super Mario Bros ROM (default: WARPZONE_ROM, then .assets/ from set-up).
     #[arg(long, global = true, env = "WARPZONE_ROM")]
     rom: Option<PathBuf>,
+    /// Serve on non-loopback addresses without a token and send the token in plaintext to
+    /// other hosts (both refused otherwise); also WARPZONE_INSECURE=1. For trusted networks
+    /// only.
+    #[arg(long, global = true)]
+    insecure: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -48,6 +54,8 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// Make a CA, a server certificate and a token for a deployment (TLS and auth).
+    Certs(certs::CertsArgs),
     /// Check the set-up: ROM, libtorch, CUDA, Docker.
     Doctor,
     /// gRPC health check of a server: exits 0 when it is serving.
@@ -100,13 +108,19 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     // Token and TLS apply to every server and client this process starts.
-    if let Err(e) = warpzone_proto::net::Security::from_env().and_then(warpzone_proto::net::install)
-    {
+    let security = warpzone_proto::net::Security::from_env()
+        .map(|s| {
+            let insecure = s.is_insecure() || cli.insecure;
+            s.insecure(insecure)
+        })
+        .and_then(warpzone_proto::net::install);
+    if let Err(e) = security {
         eprintln!("error: {e}");
         return ExitCode::FAILURE;
     }
     match cli.command {
         Command::Doctor => doctor::run(cli.rom.as_deref()),
+        Command::Certs(a) => report(certs::run(&a)),
         Command::Health(a) => report(ops::health(&a)),
         Command::Status(a) => report(ops::status(&a)),
         Command::Train(a) => report(train::train(cli.rom.as_deref(), &a)),

@@ -46,6 +46,9 @@ async fn bind(addr: &str, what: &str) -> Result<tokio::net::TcpListener> {
     let l = tokio::net::TcpListener::bind(addr)
         .await
         .with_context(|| format!("cannot listen on {addr} for {what}: is the port in use?"))?;
+    // Refused here, before anyone is told it listens, when it would serve without auth.
+    warpzone_proto::net::check_listen(warpzone_proto::net::current(), l.local_addr()?)
+        .with_context(|| format!("{what} on {addr}"))?;
     Ok(l)
 }
 

@@ -15,25 +15,29 @@ spec:
       labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: actor}
     spec:
       terminationGracePeriodSeconds: 30
-      securityContext: {runAsUser: 10001, runAsGroup: 10001}
+      securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}
       containers:
         - name: actor
           image: warpzone
           args:
             - actor
-            - --replay-addr=http://replay-server:50051
-            - --learner-addr=http://learner:50052
+            - --replay-addr=https://replay-server:50051
+            - --learner-addr=https://learner:50052
             - --index=auto
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
             - {name: WARPZONE_ACTORS, value: "8"}
-            - name: WARPZONE_TOKEN
-              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+            # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
+            - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
+            - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
           resources:
             requests: {cpu: "1", memory: 1Gi}
             limits: {memory: 2Gi}
           volumeMounts:
+            - {name: secrets, mountPath: /secrets, readOnly: true}
             - {name: rom, mountPath: /assets, readOnly: true}
       volumes:
+        - name: secrets
+          secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
         - name: rom
           configMap: {name: warpzone-rom}

@@ -29,20 +29,24 @@ spec:
           image: warpzone
           args:
             - eval
-            - --from=http://learner:50052
+            - --from=https://learner:50052
             - --continuous=50
             - --episodes=10
             - --out=/runs/eval
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
-            - name: WARPZONE_TOKEN
-              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+            # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
+            - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
+            - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
           resources:
             requests: {cpu: "1", memory: 1Gi}
           volumeMounts:
+            - {name: secrets, mountPath: /secrets, readOnly: true}
             - {name: rom, mountPath: /assets, readOnly: true}
             - {name: runs, mountPath: /runs}
       volumes:
+        - name: secrets
+          secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
         - name: rom
           configMap: {name: warpzone-rom}
         - name: runs

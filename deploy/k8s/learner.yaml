@@ -45,26 +45,32 @@ spec:
           args:
             - learner
             - --listen=0.0.0.0:50052
-            - --replay-addr=http://replay-server:50051
+            - --replay-addr=https://replay-server:50051
             - --metrics-listen=0.0.0.0:9102
             - --run-dir=/runs/learner
             - --resume
             - --set=learner.device=cuda
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
-            - name: WARPZONE_TOKEN
-              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+            # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
+            - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
+            - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
+            - {name: WARPZONE_TLS_CERT, value: /secrets/server.pem}
+            - {name: WARPZONE_TLS_KEY, value: /secrets/server.key}
           ports:
             - {name: grpc, containerPort: 50052}
             - {name: metrics, containerPort: 9102}
           readinessProbe:
-            grpc: {port: 50052}
+            exec: {command: [warpzone, health, "127.0.0.1:50052"]}
             periodSeconds: 5
           resources:
             requests: {cpu: "4", memory: 8Gi}
             limits: {nvidia.com/gpu: 1}
           volumeMounts:
+            - {name: secrets, mountPath: /secrets, readOnly: true}
             - {name: runs, mountPath: /runs}
       volumes:
+        - name: secrets
+          secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
         - name: runs
           persistentVolumeClaim: {claimName: warpzone-runs}

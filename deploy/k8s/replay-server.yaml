@@ -37,22 +37,29 @@ spec:
             - --checkpoint-dir=/data/replay
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
-            - name: WARPZONE_TOKEN
-              valueFrom: {secretKeyRef: {name: warpzone-token, key: token, optional: true}}
+            # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
+            - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
+            - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
+            - {name: WARPZONE_TLS_CERT, value: /secrets/server.pem}
+            - {name: WARPZONE_TLS_KEY, value: /secrets/server.key}
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9101}
           readinessProbe:
-            grpc: {port: 50051}
+            exec: {command: [warpzone, health, "127.0.0.1:50051"]}
             periodSeconds: 5
           livenessProbe:
-            grpc: {port: 50051}
+            exec: {command: [warpzone, health, "127.0.0.1:50051"]}
             initialDelaySeconds: 30
             periodSeconds: 10
           resources:
             requests: {cpu: "2", memory: 12Gi}
           volumeMounts:
+            - {name: secrets, mountPath: /secrets, readOnly: true}
             - {name: replay-data, mountPath: /data}
+      volumes:
+        - name: secrets
+          secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
   volumeClaimTemplates:
     - metadata:
         name: replay-data

@@ -67,7 +67,7 @@ pub enum RolloutError {
     #[error("the learner closed the rollout stream")]
     Closed,
     /// TLS or token setup failed.
-    #[error("transport security: {0}")]
+    #[error("transport security")]
     Security(#[from] warpzone_proto::net::NetError),
 }
 

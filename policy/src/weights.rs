@@ -51,7 +51,7 @@ pub enum WeightsError {
     #[error("weight service failed: {0}")]
     Serve(#[from] tonic::transport::Error),
     /// TLS or token setup failed.
-    #[error("transport security: {0}")]
+    #[error("transport security")]
     Security(#[from] warpzone_proto::net::NetError),
 }
 
@@ -364,6 +364,11 @@ pub async fn serve_with_routes(
     extra: tonic::service::Routes,
     shutdown: impl std::future::Future<Output = ()> + Send,
 ) -> Result<(), WeightsError> {
+    let mut builder = warpzone_proto::net::server_builder(
+        listener
+            .local_addr()
+            .map_err(warpzone_proto::net::NetError::Listen)?,
+    )?;
     let weights = pb::weight_service_server::WeightServiceServer::new(service.clone())
         .max_encoding_message_size(MAX_MESSAGE_BYTES)
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
@@ -381,7 +386,7 @@ pub async fn serve_with_routes(
             .set_not_serving::<pb::weight_service_server::WeightServiceServer<WeightService>>()
             .await;
     };
-    warpzone_proto::net::server_builder()?
+    builder
         .add_routes(extra)
         .add_service(health)
         .add_service(InterceptedService::new(weights, check_request))

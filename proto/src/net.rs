@@ -14,6 +14,14 @@
 //!   written `https://...` also means TLS (with the web PKI roots when no CA is given).
 //! - `WARPZONE_TLS_DOMAIN`: the name to check the server certificate against, when the
 //!   address is an IP or a name the certificate doesn't carry.
+//! - `WARPZONE_TOKEN_FILE`: a file holding the token (a mounted secret), instead of
+//!   `WARPZONE_TOKEN`.
+//! - `WARPZONE_INSECURE=1` (`--insecure`): allow what is refused otherwise, with a warning.
+//!
+//! Fail closed: a server refuses to listen on an address other hosts can reach (anything but
+//! loopback) without a token, and a client refuses to send its token in plaintext to a peer
+//! other than loopback (an `http://` address, or one without a scheme while no CA is set),
+//! unless insecure is set on purpose.
 
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -57,6 +65,33 @@ pub enum NetError {
     /// tonic rejected the server or client TLS configuration.
     #[error("tls set-up failed: {0}")]
     Tls(#[from] tonic::transport::Error),
+    /// A server would listen on a non-loopback address without a token.
+    #[error(
+        "refusing to serve on {addr} without a token: anyone who can reach it could insert \
+         data and fetch weights; set WARPZONE_TOKEN (or WARPZONE_TOKEN_FILE) to a shared secret \
+         on every component, listen on 127.0.0.1, or pass --insecure (WARPZONE_INSECURE=1) to \
+         serve without auth on purpose"
+    )]
+    OpenWithoutToken {
+        /// The listen address.
+        addr: std::net::SocketAddr,
+    },
+    /// A client would send its token in plaintext to a non-loopback peer.
+    #[error(
+        "refusing to send the token in plaintext to {addr}: use https:// (set WARPZONE_TLS_CA \
+         to the CA that signed the server's certificate; then host:port means https too), or \
+         pass --insecure (WARPZONE_INSECURE=1) on a network you trust"
+    )]
+    TokenInPlaintext {
+        /// The address as given.
+        addr: String,
+    },
+    /// A server's listener has no local address (the socket is broken).
+    #[error("cannot read the listening socket's address: {0}")]
+    Listen(std::io::Error),
+    /// `WARPZONE_TOKEN_FILE` and `WARPZONE_TOKEN` are both set.
+    #[error("both WARPZONE_TOKEN and WARPZONE_TOKEN_FILE are set: set one")]
+    TwoTokens,
     /// [`install`] was called again with settings different from the installed ones.
     #[error("transport security was already installed with different settings")]
     AlreadyInstalled,
@@ -91,6 +126,7 @@ impl std::fmt::Debug for Tls {
 pub struct Security {
     token: Option<String>,
     tls: Tls,
+    insecure: bool,
 }
 
 impl std::fmt::Debug for Security {
@@ -99,6 +135,7 @@ impl std::fmt::Debug for Security {
         f.debug_struct("Security")
             .field("token", &self.token.as_ref().map(|_| "<set>"))
             .field("tls", &self.tls)
+            .field("insecure", &self.insecure)
             .finish()
     }
 }
@@ -130,6 +167,18 @@ impl Security {
         self
     }
 
+    /// Allows serving without a token on a non-loopback address and sending the token in
+    /// plaintext (each with a warning).
+    pub fn insecure(mut self, insecure: bool) -> Self {
+        self.insecure = insecure;
+        self
+    }
+
+    /// Whether [`Security::insecure`] was set.
+    pub fn is_insecure(&self) -> bool {
+        self.insecure
+    }
+
     /// The bearer token servers require and clients send; `None` when open.
     pub fn token(&self) -> Option<&str> {
         self.token.as_deref()
@@ -152,9 +201,20 @@ impl Security {
     /// [`Security::from_env`] over any variable source (tests use a map).
     pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> Result<Self, NetError> {
         let mut s = Security::none();
+        let file = var("WARPZONE_TOKEN_FILE");
         if let Some(t) = var("WARPZONE_TOKEN") {
+            if file.is_some() {
+                return Err(NetError::TwoTokens);
+            }
             s = s.with_token(t)?;
         }
+        if let Some(f) = file {
+            let bytes = read("WARPZONE_TOKEN_FILE", f.into())?;
+            let text = String::from_utf8(bytes).map_err(|_| NetError::BadToken)?;
+            s = s.with_token(text.trim_end_matches(['\n', '\r']))?;
+        }
+        s.insecure =
+            var("WARPZONE_INSECURE").is_some_and(|v| matches!(v.trim(), "1" | "true" | "yes"));
         let cert = var("WARPZONE_TLS_CERT");
         let key = var("WARPZONE_TLS_KEY");
         s.tls.server = match (cert, key) {
@@ -219,9 +279,64 @@ pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
 /// backs off and tries again.
 pub const CONNECT_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 
-/// A server builder serving TLS when a certificate is installed, with keepalive pings
-/// and a per-connection stream limit.
-pub fn server_builder() -> Result<Server, NetError> {
+/// Whether a host (an IP or a name, IPv6 with or without brackets) is this machine only.
+fn is_loopback_host(host: &str) -> bool {
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Whether `sec` allows serving on `listen`; `Ok(Some(warning))` when it does only because
+/// insecure is set or because the token would travel in plaintext from remote clients.
+pub fn check_listen(
+    sec: &Security,
+    listen: std::net::SocketAddr,
+) -> Result<Option<String>, NetError> {
+    if listen.ip().is_loopback() {
+        return Ok(None);
+    }
+    match (&sec.token, sec.tls.server.is_some()) {
+        (None, _) if sec.insecure => Ok(Some(format!(
+            "serving on {listen} without a token (--insecure): anyone who can reach it can insert data and fetch weights"
+        ))),
+        (None, _) => Err(NetError::OpenWithoutToken { addr: listen }),
+        (Some(_), false) => Ok(Some(format!(
+            "serving on {listen} with a token but without TLS: remote clients refuse to send the token in plaintext unless --insecure; set WARPZONE_TLS_CERT and WARPZONE_TLS_KEY"
+        ))),
+        (Some(_), true) => Ok(None),
+    }
+}
+
+/// Whether `sec` allows a client to call `uri` (already with its scheme): a token goes in
+/// plaintext only to loopback, or with insecure set (then `Ok(Some(warning))`).
+pub fn check_dial(
+    sec: &Security,
+    addr: &str,
+    uri: &tonic::codegen::http::Uri,
+) -> Result<Option<String>, NetError> {
+    let plaintext = uri.scheme_str() != Some("https");
+    let local = uri.host().is_some_and(is_loopback_host);
+    if sec.token.is_none() || !plaintext || local {
+        return Ok(None);
+    }
+    if sec.insecure {
+        return Ok(Some(format!(
+            "sending the token in plaintext to {addr} (--insecure)"
+        )));
+    }
+    Err(NetError::TokenInPlaintext {
+        addr: addr.to_owned(),
+    })
+}
+
+/// A server builder for `listen`, serving TLS when a certificate is installed, with
+/// keepalive pings and a per-connection stream limit; refused by [`check_listen`].
+pub fn server_builder(listen: std::net::SocketAddr) -> Result<Server, NetError> {
+    if let Some(w) = check_listen(current(), listen)? {
+        tracing::warn!("{w}");
+    }
     let mut b = Server::builder()
         .max_frame_size(MAX_FRAME_BYTES)
         .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
@@ -249,8 +364,11 @@ pub fn endpoint(addr: &str) -> Result<Endpoint, NetError> {
         format!("http://{addr}")
     };
     let tls = uri.starts_with("https://");
-    let mut ep = Endpoint::from_shared(uri)
-        .map_err(|e| bad(e.to_string()))?
+    let ep = Endpoint::from_shared(uri).map_err(|e| bad(e.to_string()))?;
+    if let Some(w) = check_dial(sec, addr, ep.uri())? {
+        tracing::warn!("{w}");
+    }
+    let mut ep = ep
         .max_frame_size(MAX_FRAME_BYTES)
         .connect_timeout(CONNECT_TIMEOUT)
         .tcp_keepalive(Some(KEEPALIVE_INTERVAL))
@@ -392,6 +510,92 @@ mod tests {
         assert!(!same(b"abc", b"abd"));
         assert!(!same(b"abc", b"abcd"));
         assert!(!same(b"", b"a"));
+    }
+
+    fn uri(s: &str) -> tonic::codegen::http::Uri {
+        s.parse().unwrap()
+    }
+
+    #[test]
+    fn servers_fail_closed_on_reachable_addresses() {
+        let open = Security::none();
+        let token = Security::none().with_token("t").unwrap();
+        let any: std::net::SocketAddr = "0.0.0.0:50051".parse().unwrap();
+        let lan: std::net::SocketAddr = "10.0.0.5:50051".parse().unwrap();
+        let local: std::net::SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        let local6: std::net::SocketAddr = "[::1]:50051".parse().unwrap();
+        for addr in [any, lan] {
+            let e = check_listen(&open, addr).unwrap_err();
+            assert!(matches!(e, NetError::OpenWithoutToken { .. }), "{e}");
+            assert!(e.to_string().contains("WARPZONE_TOKEN"), "{e}");
+            assert!(
+                check_listen(&open.clone().insecure(true), addr)
+                    .unwrap()
+                    .is_some()
+            );
+            // A token without TLS is served, with a warning about remote clients.
+            assert!(check_listen(&token, addr).unwrap().is_some());
+        }
+        assert_eq!(check_listen(&open, local).unwrap(), None);
+        assert_eq!(check_listen(&open, local6).unwrap(), None);
+        let tls = token.clone().with_tls(Tls {
+            server: Some((b"c".to_vec(), b"k".to_vec())),
+            ..Tls::default()
+        });
+        assert_eq!(check_listen(&tls, any).unwrap(), None);
+    }
+
+    #[test]
+    fn a_token_never_travels_in_plaintext_to_another_host() {
+        let token = Security::none().with_token("t").unwrap();
+        for remote in ["http://replay-server:50051", "http://10.0.0.5:1"] {
+            let e = check_dial(&token, remote, &uri(remote)).unwrap_err();
+            assert!(matches!(e, NetError::TokenInPlaintext { .. }), "{e}");
+            assert!(e.to_string().contains("WARPZONE_TLS_CA"), "{e}");
+            assert!(
+                check_dial(&token.clone().insecure(true), remote, &uri(remote))
+                    .unwrap()
+                    .is_some()
+            );
+            assert_eq!(
+                check_dial(&Security::none(), remote, &uri(remote)).unwrap(),
+                None
+            );
+        }
+        for fine in [
+            "https://replay-server:50051",
+            "http://127.0.0.1:5",
+            "http://localhost:5",
+            "http://[::1]:5",
+        ] {
+            assert_eq!(
+                check_dial(&token, fine, &uri(fine)).unwrap(),
+                None,
+                "{fine}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_token_comes_from_a_file_and_insecure_from_its_variable() {
+        let dir = std::env::temp_dir().join(format!("wz-token-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("token");
+        std::fs::write(&f, "fromfile\n").unwrap();
+        let path = f.display().to_string();
+        let s = Security::from_vars(vars(&[("WARPZONE_TOKEN_FILE", &path)])).unwrap();
+        assert_eq!(s.token(), Some("fromfile"));
+        assert!(!s.is_insecure());
+        assert!(matches!(
+            Security::from_vars(vars(&[
+                ("WARPZONE_TOKEN_FILE", &path),
+                ("WARPZONE_TOKEN", "x")
+            ])),
+            Err(NetError::TwoTokens)
+        ));
+        let s = Security::from_vars(vars(&[("WARPZONE_INSECURE", "1")])).unwrap();
+        assert!(s.is_insecure());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

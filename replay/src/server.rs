@@ -123,7 +123,7 @@ pub enum ServerError {
     #[error("gRPC transport failed: {0}")]
     Transport(#[from] tonic::transport::Error),
     /// TLS or token setup failed.
-    #[error("transport security: {0}")]
+    #[error("transport security")]
     Security(#[from] warpzone_proto::net::NetError),
     /// A startup task (checkpoint restore) failed or panicked; carries why.
     #[error("a startup task failed: {0}")]
@@ -413,6 +413,12 @@ pub async fn serve_with(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<ServeSummary, ServerError> {
     config.validate()?;
+    // Refused before anything else when it would serve a reachable address without auth.
+    let builder = warpzone_proto::net::server_builder(
+        listener
+            .local_addr()
+            .map_err(warpzone_proto::net::NetError::Listen)?,
+    )?;
     let table = Arc::new(Table::new(&config));
     let (restored_items, restored_streams) = restore_checkpoint(&config, &table).await?;
 
@@ -459,7 +465,7 @@ pub async fn serve_with(
             .set_not_serving::<ReplayServer<ReplayService>>()
             .await;
     };
-    let result = warpzone_proto::net::server_builder()?
+    let result = builder
         .tcp_nodelay(true)
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))

@@ -22,13 +22,13 @@ patches:
     patch: |-
       - {op: test, path: /spec/template/spec/containers/0/env/0/name, value: WARPZONE_PRESET}
       - {op: replace, path: /spec/template/spec/containers/0/env/0/value, value: ppo-1-1}
-      - {op: test, path: /spec/template/spec/containers/0/args/2, value: "--replay-addr=http://replay-server:50051"}
+      - {op: test, path: /spec/template/spec/containers/0/args/2, value: "--replay-addr=https://replay-server:50051"}
       - {op: remove, path: /spec/template/spec/containers/0/args/2}
   - target: {kind: Deployment, name: actor}
     patch: |-
       - {op: test, path: /spec/template/spec/containers/0/env/0/name, value: WARPZONE_PRESET}
       - {op: replace, path: /spec/template/spec/containers/0/env/0/value, value: ppo-1-1}
-      - {op: test, path: /spec/template/spec/containers/0/args/1, value: "--replay-addr=http://replay-server:50051"}
+      - {op: test, path: /spec/template/spec/containers/0/args/1, value: "--replay-addr=https://replay-server:50051"}
       - {op: remove, path: /spec/template/spec/containers/0/args/1}
   - target: {kind: Deployment, name: evaluator}
     patch: |-
