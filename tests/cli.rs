@@ -142,3 +142,80 @@ fn servers_and_clients_fail_closed_without_auth_or_tls() {
         "{err}"
     );
 }
+
+/// Out of file descriptors, a server's accept loop backs off instead of spinning a core, and
+/// serves again once descriptors are free: the replay server under a low RLIMIT_NOFILE, with
+/// more connections waiting in its backlog than it may open.
+#[test]
+fn a_server_out_of_file_descriptors_backs_off_and_recovers() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::process::CommandExt;
+    use std::time::Instant;
+    let mut cmd = warpzone();
+    cmd.args(["replay-server", "--listen", "127.0.0.1:0"])
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    // SAFETY: setrlimit only reads its argument; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: 48,
+                rlim_max: 48,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line.trim().rsplit(' ').next().unwrap().to_owned();
+    assert!(line.contains("listening on"), "{line:?}");
+    // More than the server may hold open: the rest wait in the kernel's backlog, and each
+    // accept the server tries fails with EMFILE.
+    let socks: Vec<std::net::TcpStream> = (0..80)
+        .map(|_| std::net::TcpStream::connect(&addr).unwrap())
+        .collect();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for l in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if l.contains("cannot accept a connection") && tx.send(Instant::now()).is_err() {
+                return;
+            }
+        }
+    });
+    let wait = std::time::Duration::from_secs(60);
+    let first = rx
+        .recv_timeout(wait)
+        .expect("the server never ran out of descriptors");
+    let mut last = first;
+    for _ in 0..10 {
+        last = rx
+            .recv_timeout(wait)
+            .expect("accept failures stopped being logged");
+    }
+    // Ten more failures take at least ten back-offs; a spinning loop logs them in microseconds.
+    let spent = last - first;
+    assert!(
+        spent >= warpzone_proto::net::ACCEPT_BACKOFF * 9,
+        "ten failed accepts in {spent:?}: the accept loop spins"
+    );
+    drop(socks);
+    let out = warpzone()
+        .args(["health", &addr, "--timeout", "20"])
+        .output()
+        .unwrap();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        out.status.success(),
+        "the server did not serve again: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -282,3 +282,92 @@ async fn bad_input_is_refused_and_nothing_is_lost() {
     drop(batches);
     server.stop().await;
 }
+
+/// Passes bytes through unchanged: lets a test put what no typed client can on the wire.
+#[derive(Debug, Clone, Default)]
+struct RawCodec;
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Vec<u8>;
+    type Decode = Vec<u8>;
+    type Encoder = RawCodec;
+    type Decoder = RawCodec;
+    fn encoder(&mut self) -> Self::Encoder {
+        RawCodec
+    }
+    fn decoder(&mut self) -> Self::Decoder {
+        RawCodec
+    }
+}
+
+impl tonic::codec::Encoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn encode(
+        &mut self,
+        item: Vec<u8>,
+        dst: &mut tonic::codec::EncodeBuf<'_>,
+    ) -> Result<(), tonic::Status> {
+        use bytes::BufMut;
+        dst.put_slice(&item);
+        Ok(())
+    }
+}
+
+impl tonic::codec::Decoder for RawCodec {
+    type Item = Vec<u8>;
+    type Error = tonic::Status;
+    fn decode(
+        &mut self,
+        src: &mut tonic::codec::DecodeBuf<'_>,
+    ) -> Result<Option<Vec<u8>>, tonic::Status> {
+        use bytes::Buf;
+        let n = src.remaining();
+        Ok(Some(src.copy_to_bytes(n).to_vec()))
+    }
+}
+
+/// Bytes that are no protobuf are refused as INVALID_ARGUMENT (an actor drops what it sent)
+/// rather than INTERNAL (which an actor reads as "resend", forever), on a stream and on a
+/// unary call, and the server keeps serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn undecodable_messages_are_invalid_arguments() {
+    let server = TestServer::start(small_config(H, W)).await;
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    // Field 1 (the chunk) as a length-delimited value longer than the message.
+    let garbage = vec![0x0a, 0xff, 0x01, 0x02];
+    let version = warpzone_proto::PROTOCOL_VERSION.to_string();
+    let mut grpc = tonic::client::Grpc::new(channel.clone());
+    grpc.ready().await.unwrap();
+    let req = with_version(tokio_stream::iter(vec![garbage.clone()]), Some(&version));
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static("/warpzone.v1.Replay/Insert");
+    let status = match grpc.streaming(req, path, RawCodec).await {
+        Err(s) => s,
+        Ok(r) => r
+            .into_inner()
+            .message()
+            .await
+            .expect_err("garbage was acknowledged"),
+    };
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(status.message().contains("cannot decode"), "{status:?}");
+
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.unwrap();
+    let path = tonic::codegen::http::uri::PathAndQuery::from_static(
+        "/warpzone.v1.Replay/UpdatePriorities",
+    );
+    let status = grpc
+        .unary(with_version(garbage, Some(&version)), path, RawCodec)
+        .await
+        .expect_err("a garbage update was accepted");
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+
+    let client = ReplayClient::connect(&server.addr).await.unwrap();
+    assert_eq!(client.info().await.unwrap().size, 0);
+    server.stop().await;
+}

@@ -79,7 +79,14 @@ impl<U: Message + Default> Decoder for PlainDecoder<U> {
     fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
         U::decode(buf)
             .map(Some)
-            .map_err(|e| Status::internal(format!("cannot decode the message: {e}")))
+            // INVALID_ARGUMENT, not gRPC's customary INTERNAL: a peer reads INTERNAL as "try
+            // again", and a message that does not decode never will.
+            .map_err(|e| {
+                Status::invalid_argument(format!(
+                    "cannot decode the message: {e}; send protobuf of warpzone protocol {}",
+                    crate::PROTOCOL_VERSION
+                ))
+            })
     }
 
     fn buffer_settings(&self) -> BufferSettings {

@@ -331,6 +331,33 @@ pub fn check_dial(
     })
 }
 
+/// Pause after a failed accept (out of file descriptors, say) before the next one.
+pub const ACCEPT_BACKOFF: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// The connections `listener` accepts, for `serve_with_incoming`: a failed accept (EMFILE
+/// when the process is out of file descriptors, ENOBUFS) is logged and retried after
+/// [`ACCEPT_BACKOFF`] instead of at once, which would spin a core for as long as the
+/// condition lasts; accepted sockets get TCP_NODELAY (the builder's own setting does not
+/// reach sockets accepted here).
+pub fn incoming(
+    listener: tokio::net::TcpListener,
+) -> impl futures::Stream<Item = Result<tokio::net::TcpStream, std::io::Error>> {
+    futures::stream::unfold(listener, |listener| async move {
+        loop {
+            match listener.accept().await {
+                Ok((sock, _)) => {
+                    let _ = sock.set_nodelay(true);
+                    return Some((Ok(sock), listener));
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "cannot accept a connection; retrying shortly");
+                    tokio::time::sleep(ACCEPT_BACKOFF).await;
+                }
+            }
+        }
+    })
+}
+
 /// A server builder for `listen`, serving TLS when a certificate is installed, with
 /// keepalive pings and a per-connection stream limit; refused by [`check_listen`].
 pub fn server_builder(listen: std::net::SocketAddr) -> Result<Server, NetError> {

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use tokio::net::TcpListener;
 use tokio::sync::{mpsc, watch};
-use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 use warpzone_proto::v1::replay_server::{Replay, ReplayServer};
 use warpzone_proto::v1::{self};
@@ -471,7 +471,7 @@ pub async fn serve_with(
         .initial_connection_window_size(Some(16 << 20))
         .add_service(health)
         .add_service(service)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), signal)
+        .serve_with_incoming_shutdown(warpzone_proto::net::incoming(listener), signal)
         .await;
     for task in background {
         task.abort();
