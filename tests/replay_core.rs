@@ -802,3 +802,34 @@ fn a_restored_stream_missing_a_frame_is_skipped_but_its_records_kept() {
     let other = after.iter().find(|c| c.stream_id != victim).unwrap();
     assert!(restored.insert(other.clone(), &never).is_ok());
 }
+
+/// A checkpoint frame that does not decode to one frame of the table's shape is left out on
+/// restore, with every item that needs it; what is restored samples and decodes cleanly.
+#[test]
+fn restore_leaves_out_frames_that_do_not_decode() {
+    let config = cfg(2, 1);
+    let t = table_with(config.clone(), 3, 6);
+    let mut snap = t.snapshot(1000);
+    let items = snap.items.len() as u64;
+    // One frame that decodes to the wrong size, one that is not lz4 at all.
+    snap.frames[0].1 = warpzone_replay::frames::compress(&[7u8; 15]);
+    snap.frames[1].1 = bytes::Bytes::from_static(&[0xff; 9]);
+    let restored = Table::new(&config);
+    let report = restored.restore(snap).unwrap();
+    assert_eq!(report.bad_frames, 2);
+    assert!(
+        report.skipped > 0 && report.items + report.skipped == items,
+        "{report:?}"
+    );
+    let n = restored.info().size as usize;
+    assert_eq!(n as u64, report.items);
+    let batch = restored
+        .sample(
+            n,
+            0.0,
+            Some(Duration::from_secs(5)),
+            &AtomicBool::new(false),
+        )
+        .unwrap();
+    batch.decode().unwrap();
+}

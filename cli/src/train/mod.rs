@@ -99,8 +99,7 @@ fn resolve_run(a: &TrainArgs) -> Result<(RunConfig, PathBuf)> {
         }
         None => {
             let c = RunConfig::load(&a.config, Some("ddqn-1-1"))?;
-            let name = c.run.name.clone().unwrap_or_else(|| run_name(&a.config));
-            let dir = c.run.dir.join(name);
+            let dir = claim_run_dir(&c.run.dir, c.run.name.as_deref(), &a.config)?;
             (c, dir)
         }
     };
@@ -273,6 +272,50 @@ fn split_cores(cores: usize, actors: usize, gpu: bool) -> (usize, i32) {
     (actors, learner as i32)
 }
 
+/// The new run's directory under `runs`, claimed by creating its `config.toml` (atomically,
+/// so two runs started at once never share one): the given name, refused when a run is
+/// already there, or the preset and the start second, with `-2`, `-3`, ... when taken.
+fn claim_run_dir(runs: &Path, name: Option<&str>, args: &ConfigArgs) -> Result<PathBuf> {
+    let claim = |dir: &Path| -> Result<bool> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(dir.join("config.toml"))
+        {
+            Ok(_) => Ok(true),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+            Err(e) => Err(e).with_context(|| format!("cannot create {}", dir.display())),
+        }
+    };
+    if let Some(name) = name {
+        let dir = runs.join(name);
+        if !claim(&dir)? {
+            bail!(
+                "{} already holds a run: continue it with --resume {}, or set another run.name",
+                dir.display(),
+                dir.display()
+            );
+        }
+        return Ok(dir);
+    }
+    let base = run_name(args);
+    for n in 1..=1000 {
+        let dir = if n == 1 {
+            runs.join(&base)
+        } else {
+            runs.join(format!("{base}-{n}"))
+        };
+        if claim(&dir)? {
+            return Ok(dir);
+        }
+    }
+    bail!(
+        "1000 runs named {base} already exist under {}; set run.name",
+        runs.display()
+    )
+}
+
 fn run_name(args: &ConfigArgs) -> String {
     let base = args
         .preset
@@ -286,4 +329,32 @@ fn run_name(args: &ConfigArgs) -> String {
         .unwrap_or_else(|| "ddqn-1-1".to_owned());
     let secs = warpzone_common::time::unix_ms() / 1000;
     format!("{base}-{secs}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_started_together_get_their_own_directories() {
+        let runs = tempfile::tempdir().unwrap();
+        let args = ConfigArgs {
+            preset: Some("smoke".into()),
+            ..ConfigArgs::default()
+        };
+        // Started in the same second: the second gets a suffix, not the first's folder.
+        let a = claim_run_dir(runs.path(), None, &args).unwrap();
+        let b = claim_run_dir(runs.path(), None, &args).unwrap();
+        assert_ne!(a, b);
+        // A named run that is already there is refused, naming --resume.
+        let c = claim_run_dir(runs.path(), Some("mine"), &args).unwrap();
+        let e = claim_run_dir(runs.path(), Some("mine"), &args).unwrap_err();
+        assert!(e.to_string().contains("--resume"), "{e}");
+        // A folder made beforehand without a run in it (an experiment's log folder) is used.
+        let pre = runs.path().join("pre");
+        std::fs::create_dir_all(&pre).unwrap();
+        std::fs::write(pre.join("train.log"), "").unwrap();
+        assert_eq!(claim_run_dir(runs.path(), Some("pre"), &args).unwrap(), pre);
+        assert!(c.join("config.toml").exists());
+    }
 }

@@ -163,6 +163,8 @@ pub struct RestoreReport {
     pub items: u64,
     /// Frames the snapshot carried.
     pub frames: u64,
+    /// Frames left out because they do not decode to one frame of the table's shape.
+    pub bad_frames: u64,
     /// Items dropped because they referenced frames the snapshot lacks or did not fit.
     pub skipped: u64,
     /// Open streams restored: their next chunks continue them.
@@ -303,8 +305,23 @@ impl Table {
         }
         let s = &mut *g;
         let n_frames = snap.frames.len() as u64;
+        // A frame that would not decompress to one frame of the table's shape is left out,
+        // and so is every item and stream that needs it: served, it would fail the
+        // learner's batch decoding.
+        let frame_len = self.settings.shape.height * self.settings.shape.width;
+        let mut bad_frames = 0u64;
         for (id, data) in snap.frames {
-            s.frames.insert_with_id(id, data);
+            if crate::frames::validate(&data, frame_len).is_ok() {
+                s.frames.insert_with_id(id, data);
+            } else {
+                bad_frames += 1;
+            }
+        }
+        if bad_frames > 0 {
+            tracing::warn!(
+                bad_frames,
+                "checkpoint frames do not decode to {frame_len} bytes; left out with what uses them"
+            );
         }
         let (restored, skipped, max_key) = s.restore_items(snap.items, &self.settings);
         let (streams, skipped_streams) = s.restore_streams(snap.streams, &self.settings);
@@ -339,6 +356,7 @@ impl Table {
         Ok(RestoreReport {
             items: restored - evicted,
             frames: n_frames,
+            bad_frames,
             skipped: skipped + evicted,
             streams,
             skipped_streams,
