@@ -2,6 +2,11 @@
 # Builds the image with libtorch's CUDA libraries (TORCH_FLAVOUR=cuda, about 4 GB more) and
 # gives the learner one NVIDIA GPU (needs the NVIDIA Container Toolkit on the host).
 services:
+  # Both build the one image: both with the CUDA flavour, or the last one built would win.
+  certs:
+    build:
+      args:
+        TORCH_FLAVOUR: cuda
   replay-server:
     build:
       args:

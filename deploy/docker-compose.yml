@@ -32,16 +32,25 @@ x-build: &build
     TORCH_FLAVOUR: ${WARPZONE_TORCH_FLAVOUR:-cpu}
   target: runtime
 
+x-env: &env
+  WARPZONE_PRESET: ${WARPZONE_PRESET:-ddqn-1-1}
+  WARPZONE_ROM: /assets/super-mario-bros.nes
+  WARPZONE_TOKEN_FILE: /secrets/token
+  WARPZONE_TLS_CA: /secrets/ca.pem
+  WARPZONE_TLS_CERT: /secrets/server.pem
+  WARPZONE_TLS_KEY: /secrets/server.key
+  RUST_LOG: ${RUST_LOG:-info}
+
+# The learner and the evaluator also hold the evaluators' token: only they exchange
+# evaluation reports (which choose best.safetensors). On one Docker host every container
+# could read the volume anyway; Kubernetes keeps it in a Secret of its own.
+x-eval-env: &eval-env
+  <<: *env
+  WARPZONE_EVAL_TOKEN_FILE: /secrets/evaluators/eval-token
+
 x-warpzone: &warpzone
   image: ${WARPZONE_IMAGE:-warpzone:latest}
-  environment:
-    WARPZONE_PRESET: ${WARPZONE_PRESET:-ddqn-1-1}
-    WARPZONE_ROM: /assets/super-mario-bros.nes
-    WARPZONE_TOKEN_FILE: /secrets/token
-    WARPZONE_TLS_CA: /secrets/ca.pem
-    WARPZONE_TLS_CERT: /secrets/server.pem
-    WARPZONE_TLS_KEY: /secrets/server.key
-    RUST_LOG: ${RUST_LOG:-info}
+  environment: *env
   volumes:
     - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
     - secrets:/secrets:ro
@@ -89,6 +98,7 @@ services:
 
   learner:
     <<: *warpzone
+    environment: *eval-env
     command:
       - learner
       - --listen=0.0.0.0:50052
@@ -128,6 +138,7 @@ services:
 
   evaluator:
     <<: *warpzone
+    environment: *eval-env
     command:
       - eval
       - --from=https://learner:50052

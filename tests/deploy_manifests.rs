@@ -168,6 +168,30 @@ fn check_k8s_security(where_: &str, pod: &Value, c: &Value, args: &[String]) {
             "{where_}: {k}={v} is not in the secret"
         );
     }
+    // Evaluation reports choose the best checkpoint: only the learner and the evaluator
+    // hold the evaluators' token, from a Secret of its own.
+    let reports = matches!(args[0].as_str(), "learner" | "eval");
+    assert_eq!(
+        env.contains_key("WARPZONE_EVAL_TOKEN_FILE"),
+        reports,
+        "{where_}: WARPZONE_EVAL_TOKEN_FILE"
+    );
+    if let Some(f) = env.get("WARPZONE_EVAL_TOKEN_FILE") {
+        let dir = f.rsplit_once('/').map_or("", |(d, _)| d);
+        let m = s(c, &["volumeMounts"])
+            .and_then(Value::as_sequence)
+            .into_iter()
+            .flatten()
+            .find(|m| str_at(m, &["mountPath"]) == dir)
+            .unwrap_or_else(|| panic!("{where_}: nothing mounted at {dir}"));
+        let v = s(pod, &["volumes"])
+            .and_then(Value::as_sequence)
+            .into_iter()
+            .flatten()
+            .find(|v| str_at(v, &["name"]) == str_at(m, &["name"]))
+            .unwrap_or_else(|| panic!("{where_}: {dir} is no pod volume"));
+        assert_eq!(str_at(v, &["secret", "secretName"]), "warpzone-eval-token");
+    }
     if server {
         for probe in ["readinessProbe", "livenessProbe"] {
             if let Some(p) = s(c, &[probe]) {
@@ -460,18 +484,29 @@ fn check_compose_security(main: &Value, name: &str, svc: &Value) {
     let env = s(svc, &["environment"])
         .or(s(anchor, &["environment"]))
         .unwrap();
+    // A key of the mapping itself, or of the one it merges in (`<<: *env`).
+    let var = |k: &str| {
+        s(env, &[k])
+            .or_else(|| s(env, &["<<", k]))
+            .and_then(Value::as_str)
+    };
     for k in [
         "WARPZONE_TOKEN_FILE",
         "WARPZONE_TLS_CA",
         "WARPZONE_TLS_CERT",
         "WARPZONE_TLS_KEY",
     ] {
-        let v = s(env, &[k])
-            .and_then(Value::as_str)
-            .unwrap_or_else(|| panic!("compose {name}: no {k}"));
+        let v = var(k).unwrap_or_else(|| panic!("compose {name}: no {k}"));
         assert!(v.starts_with("/secrets/"), "compose {name}: {k}={v}");
     }
-    assert!(s(env, &["WARPZONE_TOKEN"]).is_none() && s(env, &["WARPZONE_INSECURE"]).is_none());
+    assert!(var("WARPZONE_TOKEN").is_none() && var("WARPZONE_INSECURE").is_none());
+    // Only the learner and the evaluator exchange evaluation reports.
+    let eval = var("WARPZONE_EVAL_TOKEN_FILE");
+    assert_eq!(
+        eval.is_some(),
+        matches!(name, "learner" | "evaluator"),
+        "compose {name}: WARPZONE_EVAL_TOKEN_FILE = {eval:?}"
+    );
     let vols = strings(s(svc, &["volumes"]).or(s(anchor, &["volumes"])));
     assert!(
         vols.iter().any(|v| v.starts_with("secrets:/secrets")),

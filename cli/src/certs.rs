@@ -1,7 +1,9 @@
-//! `warpzone certs`: the TLS material and token a deployment needs, made once into a folder
+//! `warpzone certs`: the TLS material and tokens a deployment needs, made once into a folder
 //! (a Compose volume, or files to load into Kubernetes Secrets): a CA, a server certificate
-//! it signed for the services' host names, the server's key and a random token. Servers then
-//! serve TLS and demand the token; clients trust the CA and send it.
+//! it signed for the services' host names, the server's key, a random token, and in
+//! `evaluators/` a second token for the learner and its evaluators only (evaluation reports
+//! choose the best checkpoint, so actors must not be able to send them). Servers then serve
+//! TLS and demand the token; clients trust the CA and send it.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -14,10 +16,12 @@ const CA: &str = "ca.pem";
 const CERT: &str = "server.pem";
 const KEY: &str = "server.key";
 const TOKEN: &str = "token";
+/// The evaluators' token, in its own folder so it can be its own Secret.
+const EVAL_TOKEN: &str = "evaluators/eval-token";
 
 #[derive(Args, Debug)]
 pub struct CertsArgs {
-    /// Folder to write ca.pem, server.pem, server.key and token into.
+    /// Folder to write ca.pem, server.pem, server.key, token and evaluators/eval-token into.
     #[arg(long)]
     out: PathBuf,
     /// Host names (or IPs) clients dial the servers by, e.g. replay-server; repeatable.
@@ -31,7 +35,7 @@ pub struct CertsArgs {
 
 /// Writes the set, or keeps a complete one already in `--out`.
 pub fn run(a: &CertsArgs) -> Result<()> {
-    let paths = [CA, CERT, KEY, TOKEN].map(|n| a.out.join(n));
+    let paths = [CA, CERT, KEY, TOKEN, EVAL_TOKEN].map(|n| a.out.join(n));
     let present = paths.iter().filter(|p| p.exists()).count();
     if present == paths.len() && !a.force {
         println!("certs: kept the set in {}", a.out.display());
@@ -43,15 +47,17 @@ pub fn run(a: &CertsArgs) -> Result<()> {
             a.out.display()
         );
     }
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let evaluators = a.out.join("evaluators");
+    std::fs::create_dir_all(&evaluators)
+        .with_context(|| format!("cannot create {}", evaluators.display()))?;
     let set = generate(&a.hosts)?;
     write(&paths[0], set.ca.as_bytes(), 0o644)?;
     write(&paths[1], set.cert.as_bytes(), 0o644)?;
     write(&paths[2], set.key.as_bytes(), 0o600)?;
     write(&paths[3], set.token.as_bytes(), 0o600)?;
+    write(&paths[4], random_token()?.as_bytes(), 0o600)?;
     println!(
-        "certs: wrote a CA, a server certificate for {} and a token into {}",
+        "certs: wrote a CA, a server certificate for {}, a token and an evaluators' token into {}",
         set.hosts.join(", "),
         a.out.display()
     );

@@ -38,15 +38,20 @@ spec:
             # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
             - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
             - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
+            # Only the learner and its evaluators hold this one (evaluation reports).
+            - {name: WARPZONE_EVAL_TOKEN_FILE, value: /eval-secrets/eval-token}
           resources:
             requests: {cpu: "1", memory: 1Gi}
           volumeMounts:
             - {name: secrets, mountPath: /secrets, readOnly: true}
+            - {name: eval-secrets, mountPath: /eval-secrets, readOnly: true}
             - {name: rom, mountPath: /assets, readOnly: true}
             - {name: runs, mountPath: /runs}
       volumes:
         - name: secrets
           secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
+        - name: eval-secrets
+          secret: {secretName: warpzone-eval-token, defaultMode: 288}
         - name: rom
           configMap: {name: warpzone-rom}
         - name: runs

@@ -55,6 +55,8 @@ spec:
             # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).
             - {name: WARPZONE_TOKEN_FILE, value: /secrets/token}
             - {name: WARPZONE_TLS_CA, value: /secrets/ca.pem}
+            # Only the learner and its evaluators hold this one (evaluation reports).
+            - {name: WARPZONE_EVAL_TOKEN_FILE, value: /eval-secrets/eval-token}
             - {name: WARPZONE_TLS_CERT, value: /secrets/server.pem}
             - {name: WARPZONE_TLS_KEY, value: /secrets/server.key}
           ports:
@@ -68,9 +70,12 @@ spec:
             limits: {nvidia.com/gpu: 1}
           volumeMounts:
             - {name: secrets, mountPath: /secrets, readOnly: true}
+            - {name: eval-secrets, mountPath: /eval-secrets, readOnly: true}
             - {name: runs, mountPath: /runs}
       volumes:
         - name: secrets
           secret: {secretName: warpzone-secrets, defaultMode: 288}  # 0440: owner and fsGroup
+        - name: eval-secrets
+          secret: {secretName: warpzone-eval-token, defaultMode: 288}
         - name: runs
           persistentVolumeClaim: {claimName: warpzone-runs}

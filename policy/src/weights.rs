@@ -334,6 +334,13 @@ impl pb::learner_stats_service_server::LearnerStatsService for WeightService {
         &self,
         req: Request<pb::ReportEpisodesRequest>,
     ) -> Result<Response<pb::ReportEpisodesReply>, Status> {
+        // Evaluation episodes choose `best.safetensors`: only evaluators may send them.
+        if req.get_ref().episodes.iter().any(|e| e.evaluation) {
+            warpzone_proto::net::check_evaluation_report(
+                warpzone_proto::net::current(),
+                req.metadata(),
+            )?;
+        }
         let r = req.into_inner();
         self.stats.record(&r.episodes);
         let latest_version = self.store.latest().map_or(0, |s| s.version);

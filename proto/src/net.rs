@@ -17,6 +17,10 @@
 //! - `WARPZONE_TOKEN_FILE`: a file holding the token (a mounted secret), instead of
 //!   `WARPZONE_TOKEN`.
 //! - `WARPZONE_INSECURE=1` (`--insecure`): allow what is refused otherwise, with a warning.
+//! - `WARPZONE_EVAL_TOKEN` (or `WARPZONE_EVAL_TOKEN_FILE`): the evaluators' own secret. A
+//!   learner that has a token takes evaluation reports (which choose `best.safetensors`)
+//!   only with this one too, so an actor's token cannot forge them; set it on the learner
+//!   and the evaluators only.
 //!
 //! Fail closed: a server refuses to listen on an address other hosts can reach (anything but
 //! loopback) without a token, and a client refuses to send its token in plaintext to a peer
@@ -89,9 +93,9 @@ pub enum NetError {
     /// A server's listener has no local address (the socket is broken).
     #[error("cannot read the listening socket's address: {0}")]
     Listen(std::io::Error),
-    /// `WARPZONE_TOKEN_FILE` and `WARPZONE_TOKEN` are both set.
-    #[error("both WARPZONE_TOKEN and WARPZONE_TOKEN_FILE are set: set one")]
-    TwoTokens,
+    /// A token is given directly and as a file: (the variable, the file variable).
+    #[error("both {0} and {1} are set: set one")]
+    TwoTokens(&'static str, &'static str),
     /// [`install`] was called again with settings different from the installed ones.
     #[error("transport security was already installed with different settings")]
     AlreadyInstalled,
@@ -125,6 +129,7 @@ impl std::fmt::Debug for Tls {
 #[derive(Clone, Default, PartialEq, Eq)]
 pub struct Security {
     token: Option<String>,
+    eval_token: Option<String>,
     tls: Tls,
     insecure: bool,
 }
@@ -134,6 +139,7 @@ impl std::fmt::Debug for Security {
         // The token is a secret: never in logs.
         f.debug_struct("Security")
             .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("eval_token", &self.eval_token.as_ref().map(|_| "<set>"))
             .field("tls", &self.tls)
             .field("insecure", &self.insecure)
             .finish()
@@ -142,6 +148,24 @@ impl std::fmt::Debug for Security {
 
 fn read(what: &'static str, path: PathBuf) -> Result<Vec<u8>, NetError> {
     std::fs::read(&path).map_err(|source| NetError::Read { what, path, source })
+}
+
+/// A secret given directly in `direct` or in the file `file` names (one line), not both.
+fn token_var(
+    var: &impl Fn(&str) -> Option<String>,
+    direct: &'static str,
+    file: &'static str,
+) -> Result<Option<String>, NetError> {
+    match (var(direct), var(file)) {
+        (Some(_), Some(_)) => Err(NetError::TwoTokens(direct, file)),
+        (Some(t), None) => Ok(Some(t)),
+        (None, Some(f)) => {
+            let bytes = read(file, f.into())?;
+            let text = String::from_utf8(bytes).map_err(|_| NetError::BadToken)?;
+            Ok(Some(text.trim_end_matches(['\n', '\r']).to_owned()))
+        }
+        (None, None) => Ok(None),
+    }
 }
 
 impl Security {
@@ -158,6 +182,18 @@ impl Security {
         }
         MetadataValue::try_from(format!("Bearer {token}")).map_err(|_| NetError::BadToken)?;
         self.token = Some(token);
+        Ok(self)
+    }
+
+    /// Requires `token` on evaluation reports (servers) and sends it with every request
+    /// (clients: evaluators).
+    pub fn with_eval_token(mut self, token: impl Into<String>) -> Result<Self, NetError> {
+        let token = token.into();
+        if token.is_empty() {
+            return Err(NetError::EmptyToken);
+        }
+        MetadataValue::try_from(token.as_str()).map_err(|_| NetError::BadToken)?;
+        self.eval_token = Some(token);
         Ok(self)
     }
 
@@ -201,17 +237,11 @@ impl Security {
     /// [`Security::from_env`] over any variable source (tests use a map).
     pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> Result<Self, NetError> {
         let mut s = Security::none();
-        let file = var("WARPZONE_TOKEN_FILE");
-        if let Some(t) = var("WARPZONE_TOKEN") {
-            if file.is_some() {
-                return Err(NetError::TwoTokens);
-            }
+        if let Some(t) = token_var(&var, "WARPZONE_TOKEN", "WARPZONE_TOKEN_FILE")? {
             s = s.with_token(t)?;
         }
-        if let Some(f) = file {
-            let bytes = read("WARPZONE_TOKEN_FILE", f.into())?;
-            let text = String::from_utf8(bytes).map_err(|_| NetError::BadToken)?;
-            s = s.with_token(text.trim_end_matches(['\n', '\r']))?;
+        if let Some(t) = token_var(&var, "WARPZONE_EVAL_TOKEN", "WARPZONE_EVAL_TOKEN_FILE")? {
+            s = s.with_eval_token(t)?;
         }
         s.insecure =
             var("WARPZONE_INSECURE").is_some_and(|v| matches!(v.trim(), "1" | "true" | "yes"));
@@ -318,7 +348,7 @@ pub fn check_dial(
 ) -> Result<Option<String>, NetError> {
     let plaintext = uri.scheme_str() != Some("https");
     let local = uri.host().is_some_and(is_loopback_host);
-    if sec.token.is_none() || !plaintext || local {
+    if (sec.token.is_none() && sec.eval_token.is_none()) || !plaintext || local {
         return Ok(None);
     }
     if sec.insecure {
@@ -453,6 +483,36 @@ pub fn authorize<T>(req: &Request<T>) -> Result<(), Status> {
     }
 }
 
+/// Header an evaluator's requests carry its token in.
+pub const EVAL_TOKEN_HEADER: &str = "warpzone-eval-token";
+
+/// Whether a request may report evaluation episodes under `sec`: with an evaluator token,
+/// only when it carries that token; with only the general token, never (any actor could
+/// forge them); without any token (a loopback run), always.
+#[allow(clippy::result_large_err)]
+pub fn check_evaluation_report(
+    sec: &Security,
+    metadata: &tonic::metadata::MetadataMap,
+) -> Result<(), Status> {
+    match (&sec.eval_token, &sec.token) {
+        (Some(want), _) => {
+            let got = metadata
+                .get(EVAL_TOKEN_HEADER)
+                .and_then(|v| v.to_str().ok());
+            match got {
+                Some(t) if same(t.as_bytes(), want.as_bytes()) => Ok(()),
+                _ => Err(Status::permission_denied(
+                    "evaluation reports need the evaluators' token: set WARPZONE_EVAL_TOKEN on the evaluator to the learner's",
+                )),
+            }
+        }
+        (None, Some(_)) => Err(Status::permission_denied(
+            "this learner takes no evaluation reports: it has a token but no WARPZONE_EVAL_TOKEN; set the same WARPZONE_EVAL_TOKEN on the learner and its evaluators",
+        )),
+        (None, None) => Ok(()),
+    }
+}
+
 /// Server side, as an interceptor: refuses a request without the installed token or one
 /// that speaks another protocol version (the one place every server decides both).
 #[allow(clippy::result_large_err)]
@@ -484,6 +544,11 @@ impl Interceptor for ClientHeaders {
         req.metadata_mut()
             .insert(PROTOCOL_HEADER, MetadataValue::from(PROTOCOL_VERSION));
         attach_token(&mut req);
+        if let Some(t) = &current().eval_token
+            && let Ok(v) = MetadataValue::try_from(t.as_str())
+        {
+            req.metadata_mut().insert(EVAL_TOKEN_HEADER, v);
+        }
         Ok(req)
     }
 }
@@ -618,11 +683,37 @@ mod tests {
                 ("WARPZONE_TOKEN_FILE", &path),
                 ("WARPZONE_TOKEN", "x")
             ])),
-            Err(NetError::TwoTokens)
+            Err(NetError::TwoTokens(..))
         ));
+        let s = Security::from_vars(vars(&[("WARPZONE_EVAL_TOKEN_FILE", &path)])).unwrap();
+        assert!(s.eval_token.as_deref() == Some("fromfile") && s.token.is_none());
         let s = Security::from_vars(vars(&[("WARPZONE_INSECURE", "1")])).unwrap();
         assert!(s.is_insecure());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_the_evaluators_token_reports_evaluations() {
+        use tonic::metadata::MetadataMap;
+        let with = |t: &str| {
+            let mut m = MetadataMap::new();
+            m.insert(EVAL_TOKEN_HEADER, MetadataValue::try_from(t).unwrap());
+            m
+        };
+        let none = MetadataMap::new();
+        assert!(check_evaluation_report(&Security::none(), &none).is_ok());
+        let actors_only = Security::none().with_token("t").unwrap();
+        let e = check_evaluation_report(&actors_only, &with("t")).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::PermissionDenied);
+        assert!(e.message().contains("WARPZONE_EVAL_TOKEN"), "{e:?}");
+        let both = actors_only.with_eval_token("e").unwrap();
+        assert!(check_evaluation_report(&both, &with("e")).is_ok());
+        for bad in [with("t"), with("ee"), none] {
+            assert_eq!(
+                check_evaluation_report(&both, &bad).unwrap_err().code(),
+                tonic::Code::PermissionDenied
+            );
+        }
     }
 
     #[test]
