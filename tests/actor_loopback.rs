@@ -354,10 +354,7 @@ async fn weights_for_another_model_are_refused_naming_both() -> Result<()> {
     let store = WeightStore::new();
     let wrong = model(2);
     store.publish(warpzone_actor::bench::initial_weights(&wrong).map_err(anyhow::Error::msg)?);
-    let svc = WeightService {
-        store,
-        stats: StatsTracker::new(Arc::new(())),
-    };
+    let svc = WeightService::new(store, StatsTracker::new(Arc::new(())));
     let l = TcpListener::bind("127.0.0.1:0").await?;
     let addr = l.local_addr()?;
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -416,10 +413,7 @@ async fn static_weights(
 )> {
     let store = WeightStore::new();
     store.publish(warpzone_actor::bench::initial_weights(&model(5)).map_err(anyhow::Error::msg)?);
-    let svc = WeightService {
-        store,
-        stats: StatsTracker::new(Arc::new(())),
-    };
+    let svc = WeightService::new(store, StatsTracker::new(Arc::new(())));
     let l = TcpListener::bind("127.0.0.1:0").await?;
     let addr = l.local_addr()?;
     Ok((

@@ -50,10 +50,7 @@ async fn only_evaluators_report_evaluations() {
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(warpzone_policy::weights::serve(
         listener,
-        WeightService {
-            store: WeightStore::new(),
-            stats: stats.clone(),
-        },
+        WeightService::new(WeightStore::new(), stats.clone()),
         async {
             let _ = stop_rx.await;
         },

@@ -67,10 +67,7 @@ async fn weight_service_poll_newer_than_and_watch() {
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(warpzone_policy::weights::serve(
         listener,
-        WeightService {
-            store: store.clone(),
-            stats,
-        },
+        WeightService::new(store.clone(), stats).with_max_watchers(2),
         async {
             let _ = stop_rx.await;
         },
@@ -128,6 +125,15 @@ async fn weight_service_poll_newer_than_and_watch() {
     );
     let mut ahead = client.watch(7).await.unwrap();
     assert_eq!(ahead.next().await.unwrap().unwrap().version, 2);
+    // Two watches are open, the most this service allows: a third is refused, and once one
+    // ends its slot is free again.
+    let e = match client.watch(0).await {
+        Err(e) => e.to_string(),
+        Ok(mut w) => w.next().await.unwrap().map(|_| ()).unwrap_err().to_string(),
+    };
+    assert!(e.contains("max_weight_watchers"), "{e}");
+    drop(ahead);
+    wait_for_watch_slot(&mut client).await;
 
     // A client without the protocol header is refused with FAILED_PRECONDITION.
     let ch = tonic::transport::Channel::from_shared(format!("http://{addr}"))
@@ -144,6 +150,24 @@ async fn weight_service_poll_newer_than_and_watch() {
     assert!(s.message().contains("protocol"), "{}", s.message());
     let _ = stop_tx.send(());
     server.await.unwrap().unwrap();
+}
+
+/// Opens watches until one is accepted (a dropped watch frees its slot once the server sees
+/// the stream reset), failing after 10 s.
+async fn wait_for_watch_slot(client: &mut WeightsClient) {
+    let start = std::time::Instant::now();
+    loop {
+        if let Ok(mut w) = client.watch(0).await
+            && w.next().await.is_some_and(|r| r.is_ok())
+        {
+            return;
+        }
+        assert!(
+            start.elapsed().as_secs() < 10,
+            "a dropped watch never freed its slot"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
 }
 
 async fn scrape(addr: std::net::SocketAddr) -> String {

@@ -285,10 +285,10 @@ impl BenchServices {
         ));
         let store = WeightStore::new();
         store.publish(initial_weights(mc).map_err(|e| setup(&e))?);
-        let svc = WeightService {
+        let svc = WeightService::new(
             store,
-            stats: warpzone_policy::weights::StatsTracker::new(Arc::new(())),
-        };
+            warpzone_policy::weights::StatsTracker::new(Arc::new(())),
+        );
         let wl = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .map_err(|e| setup(&e))?;

@@ -74,9 +74,15 @@ pub async fn run_with(
     match config.algorithm {
         Algorithm::Dqn => {
             let routes = tonic::service::Routes::default();
-            serve_and_train(listeners, shared, routes, shutdown, move |shared| {
-                Ok(train(&config, connector, shared)?)
-            })
+            let watchers = config.max_weight_watchers;
+            serve_and_train(
+                listeners,
+                shared,
+                routes,
+                watchers,
+                shutdown,
+                move |shared| Ok(train(&config, connector, shared)?),
+            )
             .await
         }
         Algorithm::Ppo => run_ppo(config, listeners, shared, shutdown).await,
@@ -119,10 +125,12 @@ pub async fn run_ppo(
         counters,
         runtime: tokio::runtime::Handle::current(),
     };
+    let watchers = config.max_weight_watchers;
     serve_and_train(
         listeners,
         shared,
         rollouts.routes(),
+        watchers,
         shutdown,
         move |shared| {
             let trained = train_ppo(&config, &shared, inputs);
@@ -140,14 +148,13 @@ async fn serve_and_train(
     listeners: Listeners,
     shared: Shared,
     extra: tonic::service::Routes,
+    max_watchers: usize,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     train: impl FnOnce(Shared) -> Result<RunSummary, LearnerError> + Send + 'static,
 ) -> Result<RunSummary, LearnerError> {
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let svc = WeightService {
-        store: shared.weights.clone(),
-        stats: shared.stats.clone(),
-    };
+    let svc = WeightService::new(shared.weights.clone(), shared.stats.clone())
+        .with_max_watchers(max_watchers);
     let mut rx = stop_rx.clone();
     let server = tokio::spawn(warpzone_policy::weights::serve_with_routes(
         listeners.weights,

@@ -273,6 +273,9 @@ impl StatsTracker {
     }
 }
 
+/// Weight watches one learner serves at once by default (an actor or evaluator holds one).
+pub const DEFAULT_MAX_WATCHERS: usize = 256;
+
 /// The service implementation.
 #[derive(Debug, Clone)]
 pub struct WeightService {
@@ -280,6 +283,31 @@ pub struct WeightService {
     pub store: WeightStore,
     /// Episode statistics the stats RPC records.
     pub stats: StatsTracker,
+    /// One permit per open watch. A watcher that stops reading keeps one encoded copy of
+    /// the weights (megabytes) in its stream's send buffer, so their number is bounded.
+    watchers: Arc<tokio::sync::Semaphore>,
+    max_watchers: usize,
+}
+
+impl WeightService {
+    /// Serves `store` and records into `stats`, with at most [`DEFAULT_MAX_WATCHERS`]
+    /// watches open.
+    pub fn new(store: WeightStore, stats: StatsTracker) -> Self {
+        Self {
+            store,
+            stats,
+            watchers: Arc::new(tokio::sync::Semaphore::new(DEFAULT_MAX_WATCHERS)),
+            max_watchers: DEFAULT_MAX_WATCHERS,
+        }
+    }
+
+    /// The same with at most `max` watches open at once; one more is refused with
+    /// RESOURCE_EXHAUSTED.
+    pub fn with_max_watchers(mut self, max: usize) -> Self {
+        self.watchers = Arc::new(tokio::sync::Semaphore::new(max));
+        self.max_watchers = max;
+        self
+    }
 }
 
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::WeightsReply, Status>> + Send + 'static>>;
@@ -316,6 +344,12 @@ impl pb::weight_service_server::WeightService for WeightService {
         req: Request<pb::WatchWeightsRequest>,
     ) -> Result<Response<Self::WatchWeightsStream>, Status> {
         let newer_than = req.into_inner().newer_than;
+        let max = self.max_watchers;
+        let permit = self.watchers.clone().try_acquire_owned().map_err(|_| {
+            Status::resource_exhausted(format!(
+                "all {max} weight watches are open: stop some actors or evaluators, or raise learner.max_weight_watchers"
+            ))
+        })?;
         // A watch channel holds only the newest value, so a slow client skips versions
         // instead of building an unbounded backlog of 7 MB messages.
         let s = WatchStream::new(self.store.subscribe())
@@ -323,7 +357,12 @@ impl pb::weight_service_server::WeightService for WeightService {
                 s.filter(|s| s.version != newer_than)
                     .map(|s| Ok(s.to_reply()))
             })
-            .take_until(self.store.closed());
+            .take_until(self.store.closed())
+            // The permit goes back when the stream is dropped, however it ends.
+            .map(move |r| {
+                let _held = &permit;
+                r
+            });
         Ok(Response::new(Box::pin(s)))
     }
 }

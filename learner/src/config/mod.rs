@@ -108,6 +108,10 @@ pub struct LearnerConfig {
     pub max_updates: Option<u64>,
     /// Publish weights to the weight service every this many updates.
     pub publish_every: u64,
+    /// Weight watches (actors and evaluators following new versions) served at once; one
+    /// more is refused with RESOURCE_EXHAUSTED. A watcher that stops reading holds one
+    /// encoded copy of the weights, so this bounds what slow clients can pin.
+    pub max_weight_watchers: usize,
     /// Periodic checkpoints and resume.
     pub checkpoint: CheckpointConfig,
     /// TensorBoard and Prometheus.
@@ -358,6 +362,7 @@ fn base(name: &str, model: ModelConfig) -> LearnerConfig {
         seed: 0,
         max_updates: None,
         publish_every: 100,
+        max_weight_watchers: warpzone_policy::weights::DEFAULT_MAX_WATCHERS,
         checkpoint: CheckpointConfig::default(),
         metrics: MetricsConfig::default(),
     }
@@ -642,6 +647,12 @@ impl LearnerConfig {
         }
         if self.publish_every == 0 {
             return Err(invalid("publish_every", "is 0, must be at least 1"));
+        }
+        if self.max_weight_watchers == 0 {
+            return Err(invalid(
+                "max_weight_watchers",
+                "is 0: allow at least 1 (each actor and evaluator holds one watch)",
+            ));
         }
         if let Some(t) = self.threads
             && t < 1
