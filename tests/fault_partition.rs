@@ -104,7 +104,11 @@ async fn actors_and_learner_recover_from_a_partition_without_restarting() {
     // What was in flight has landed by now; from here on nothing may get through.
     let frozen = counters(&replay).await;
     tokio::time::sleep(Duration::from_secs(15)).await;
-    assert_eq!(counters(&replay).await, frozen, "data crossed the frozen proxy");
+    assert_eq!(
+        counters(&replay).await,
+        frozen,
+        "data crossed the frozen proxy"
+    );
     freeze.send(false).unwrap();
     let healed = counters(&replay).await;
     let took = wait_for_growth(&replay, healed, Duration::from_secs(30)).await;
