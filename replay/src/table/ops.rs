@@ -36,6 +36,12 @@ pub struct Table {
     packed_per_transition: AtomicUsize,
 }
 
+/// Transitions one sample takes per hold of the table lock. A batch of `MAX_BATCH` copies
+/// tens of megabytes of frames; held for all of it, the lock would stall every insert and
+/// every other learner for that long. Each transition is picked and copied whole under the
+/// lock, so a batch is still made of consistent items.
+const SAMPLE_SLICE: usize = 1024;
+
 enum Waiter {
     Insert,
     Sample,
@@ -374,7 +380,12 @@ impl Table {
         let prioritized = self.settings.selector == SelectorKind::Prioritized;
 
         let mut g = self.lock();
-        for _ in 0..batch_size {
+        for i in 0..batch_size {
+            if i > 0 && i % SAMPLE_SLICE == 0 {
+                // Let waiting inserts and other samplers in between slices of a big batch.
+                drop(g);
+                g = self.lock();
+            }
             g = self.wait(g, Waiter::Sample, deadline, cancel)?;
             let s = &mut *g;
             let pick = s.selector.sample(&mut s.rng)?;
