@@ -437,7 +437,10 @@ pub async fn serve_with_routes(
         .add_service(health)
         .add_service(InterceptedService::new(weights, check_request))
         .add_service(InterceptedService::new(stats, check_request))
-        .serve_with_incoming_shutdown(warpzone_proto::net::incoming(listener), shutdown)
+        .serve_with_incoming_shutdown(
+            warpzone_proto::net::incoming(listener, warpzone_proto::net::MAX_CONNECTIONS),
+            shutdown,
+        )
         .await?;
     Ok(())
 }

@@ -471,7 +471,10 @@ pub async fn serve_with(
         .initial_connection_window_size(Some(16 << 20))
         .add_service(health)
         .add_service(service)
-        .serve_with_incoming_shutdown(warpzone_proto::net::incoming(listener), signal)
+        .serve_with_incoming_shutdown(
+            warpzone_proto::net::incoming(listener, warpzone_proto::net::MAX_CONNECTIONS),
+            signal,
+        )
         .await;
     for task in background {
         task.abort();
