@@ -203,7 +203,7 @@ fn a_server_out_of_file_descriptors_backs_off_and_recovers() {
     // Ten more failures take at least ten back-offs; a spinning loop logs them in microseconds.
     let spent = last - first;
     assert!(
-        spent >= warpzone_proto::net::ACCEPT_BACKOFF * 9,
+        spent >= warpzone_proto::conn::ACCEPT_BACKOFF * 9,
         "ten failed accepts in {spent:?}: the accept loop spins"
     );
     drop(socks);

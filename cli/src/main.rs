@@ -80,6 +80,9 @@ enum EnvCommand {
 enum BenchCommand {
     /// Replay server insert and sample rates.
     Replay(services::BenchReplayArgs),
+    /// Replay server soak: actors and a sampler for minutes, then beside 1,000 idle
+    /// connections; rates against the unloaded run, peak RSS, no acknowledged insert lost.
+    Soak(services::BenchSoakArgs),
     /// Learner updates per second.
     Learner(services::BenchLearnerArgs),
     /// PPO learner samples per second: one epoch pass on the Nature CNN actor-critic.
@@ -137,6 +140,7 @@ fn main() -> ExitCode {
         },
         Command::Bench { command } => match command {
             BenchCommand::Replay(a) => report(services::bench_replay(cli.rom.as_deref(), &a)),
+            BenchCommand::Soak(a) => report(services::bench_soak(&a)),
             BenchCommand::Learner(a) => report(services::bench_learner(&a)),
             BenchCommand::Ppo(a) => report(services::bench_ppo(&a)),
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),

@@ -423,6 +423,191 @@ pub fn bench_replay(rom: Option<&Path>, a: &BenchReplayArgs) -> Result<()> {
     print_report(&r, 28, a.json)
 }
 
+#[derive(Args, Debug)]
+pub struct BenchSoakArgs {
+    /// Concurrent inserting actor clients.
+    #[arg(long, default_value_t = 64)]
+    actors: usize,
+    /// Env streams each actor sends over its one insert stream.
+    #[arg(long, default_value_t = 4)]
+    envs: usize,
+    /// Idle gRPC connections held open during the loaded phase.
+    #[arg(long, default_value_t = 1000)]
+    idle: usize,
+    /// Seconds of the loaded phase (with the idle connections).
+    #[arg(long, default_value_t = 600.0)]
+    seconds: f64,
+    /// Seconds of the unloaded phase before it, the rates' baseline.
+    #[arg(long, default_value_t = 60.0)]
+    baseline_seconds: f64,
+    /// Most seconds of warm-up before the baseline (it ends once the table is full).
+    #[arg(long, default_value_t = 60.0)]
+    warmup_seconds: f64,
+    /// Transitions per sampled batch.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// The server's table capacity in transitions.
+    #[arg(long, default_value_t = 200_000)]
+    capacity: usize,
+    /// Print a JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `warpzone bench soak`: starts the replay server as a child process (so its memory is
+/// its own), runs [`warpzone_replay::soak`] against it, prints the report and fails when an
+/// acknowledged transition was lost.
+pub fn bench_soak(a: &BenchSoakArgs) -> Result<()> {
+    // Both ends hold one descriptor per connection; the child inherits the raised limit.
+    let limit = warpzone_replay::soak::raise_open_files_limit()?;
+    let needed = (a.idle + a.actors) as u64 + 256;
+    anyhow::ensure!(
+        limit >= needed,
+        "the open-file limit is {limit}, but {} idle connections and {} actors need about \
+         {needed}: raise the hard limit (ulimit -Hn) or pass a smaller --idle",
+        a.idle,
+        a.actors
+    );
+    let server = SoakServer::spawn(a)?;
+    eprintln!(
+        "bench soak: replay server pid {} on {}; {} actors x {} envs and a sampler, \
+         {:.0} s alone, then {:.0} s beside {} idle connections",
+        server.child.id(),
+        server.addr,
+        a.actors,
+        a.envs,
+        a.baseline_seconds,
+        a.seconds,
+        a.idle
+    );
+    let opts = warpzone_replay::soak::SoakOptions {
+        actors: a.actors,
+        envs_per_actor: a.envs,
+        idle: a.idle,
+        baseline_s: a.baseline_seconds,
+        loaded_s: a.seconds,
+        warmup_s: a.warmup_seconds,
+        batch_size: a.batch,
+        ..Default::default()
+    };
+    let target = warpzone_replay::soak::SoakTarget {
+        addr: server.addr.clone(),
+        pid: Some(server.child.id()),
+    };
+    let r = warpzone_replay::soak::run(&target, &opts);
+    server.stop()?;
+    let r = r?;
+    print_report(&r, 20, a.json)?;
+    anyhow::ensure!(
+        r.pass_no_loss,
+        "the server acknowledged {} transitions but counts {} inserts: {} accepted transitions \
+         were lost; see the server's log above",
+        r.acked_transitions,
+        r.server_inserts,
+        r.lost_transitions
+    );
+    Ok(())
+}
+
+/// The soak's replay server: this binary's `replay-server`, a child process on a free port.
+struct SoakServer {
+    child: std::process::Child,
+    addr: String,
+}
+
+impl SoakServer {
+    /// Starts it with 84x84 pixel frames (the ddqn-1-1 preset's env), prioritised sampling
+    /// and no ratio between inserts and samples (an error buffer nothing reaches: the
+    /// MinSize limiter `bench replay` uses), and waits for its `listening on` line.
+    fn spawn(a: &BenchSoakArgs) -> Result<Self> {
+        use std::io::BufRead as _;
+        let exe = std::env::current_exe().context("finding this binary to run replay-server")?;
+        let settings = [
+            format!("replay.capacity={}", a.capacity),
+            format!("replay.max_open_streams={}", (a.actors * a.envs).max(1024)),
+            format!("replay.max_streams_per_connection={}", a.envs.max(256)),
+            "sampling.prioritized=true".into(),
+            format!("sampling.min_size={}", a.capacity.min(1000)),
+            "sampling.samples_per_insert=1.0".into(),
+            "sampling.error_buffer=1.0e15".into(),
+        ];
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args([
+            "replay-server",
+            "--listen",
+            "127.0.0.1:0",
+            "--preset",
+            "ddqn-1-1",
+        ]);
+        for s in &settings {
+            cmd.arg("--set").arg(s);
+        }
+        if std::env::var_os("RUST_LOG").is_none() {
+            // Its warnings and errors only: the soak's progress is what the terminal shows.
+            cmd.env("RUST_LOG", "warn");
+        }
+        cmd.stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit());
+        let mut child = cmd.spawn().context("starting the replay server")?;
+        let stdout = child
+            .stdout
+            .take()
+            .context("the replay server has no stdout")?;
+        let (tx, rx) = std::sync::mpsc::channel();
+        // Reads its stdout to the end, so it never blocks writing there.
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if let Some(addr) = line.strip_prefix("replay-server listening on ") {
+                    let _ = tx.send(addr.trim().to_owned());
+                }
+            }
+        });
+        let mut server = SoakServer {
+            child,
+            addr: String::new(),
+        };
+        server.addr = rx
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .map_err(|_| match server.child.try_wait() {
+                Ok(Some(status)) => anyhow::anyhow!(
+                    "the replay server exited ({status}) before listening; its error is above"
+                ),
+                _ => anyhow::anyhow!("the replay server did not report its address in 120 s"),
+            })?;
+        Ok(server)
+    }
+
+    /// Stops it as Ctrl-C would (SIGTERM), killing it if it is not gone within 30 s.
+    fn stop(mut self) -> Result<()> {
+        let pid = self.child.id() as libc::pid_t;
+        // SAFETY: kill only sends a signal, to the child this struct owns and has not reaped.
+        unsafe { libc::kill(pid, libc::SIGTERM) };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        while std::time::Instant::now() < deadline {
+            if let Some(status) = self.child.try_wait()? {
+                anyhow::ensure!(status.success(), "the replay server stopped with {status}");
+                return Ok(());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        anyhow::bail!("the replay server did not stop within 30 s of SIGTERM; killed it")
+    }
+}
+
+impl Drop for SoakServer {
+    fn drop(&mut self) {
+        // However the soak ends, the server does not outlive it.
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 /// Prints a benchmark report as aligned `key: value` lines, and as one JSON line last
 /// when `json` is set (what the peer scripts and `scripts/bench/ab.py` read).
 fn print_report(r: &impl serde::Serialize, width: usize, json: bool) -> Result<()> {

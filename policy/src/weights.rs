@@ -438,7 +438,7 @@ pub async fn serve_with_routes(
         .add_service(InterceptedService::new(weights, check_request))
         .add_service(InterceptedService::new(stats, check_request))
         .serve_with_incoming_shutdown(
-            warpzone_proto::net::incoming(listener, warpzone_proto::net::MAX_CONNECTIONS),
+            warpzone_proto::conn::incoming(listener, warpzone_proto::conn::MAX_CONNECTIONS),
             shutdown,
         )
         .await?;

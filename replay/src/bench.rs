@@ -15,7 +15,7 @@ use anyhow::Context as _;
 use tokio::net::TcpListener;
 use warpzone_common::batch::ObsShape;
 
-use crate::chunk::{Chunk, Step};
+use crate::chunk::{Chunk, ChunkError, Step};
 use crate::client::ReplayClient;
 use crate::config::ReplayConfig;
 use crate::rate_limiter::RateLimiterConfig;
@@ -529,56 +529,101 @@ impl Actor {
         } = self;
         let client = ReplayClient::connect(&addr).await?;
         let mut ins = client.insert_stream(8).await?;
-        let mut rng = Rng::new(a as u64 + 1);
-        let frame = |x: u64| frames[(base + x as usize) % frames.len()].as_slice();
+        let mut walk = Walk::new(a as u64, a as u64 + 1, frames, base);
         let (mut raw, mut packed) = (0u64, 0u64);
-        let mut episode = 0u64;
         let mut last_send = Instant::now();
-        'episodes: while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-            let len = 200 + rng.below(1800) as u64;
-            let mut x = rng.below(10_000) as u64;
-            let mut step = 0u64;
-            while step < len {
-                let mut chunk = Chunk::new(a as u64, episode, step, 84, 84, episode);
-                if step == 0 {
-                    chunk.set_reset_frame(frame(x))?;
-                }
-                // Each step compresses its frame, which is an actor's real per-step cost.
-                for _ in 0..chunk_steps.min((len - step) as usize) {
-                    x += 1 + rng.below(2) as u64;
-                    let f = frame(x);
-                    let last = step + 1 == len;
-                    chunk.push_step(Step {
-                        action: rng.below(7) as u32,
-                        reward: (rng.next_f64() * 2.0 - 0.5) as f32,
-                        next_frame: f,
-                        terminated: last && episode.is_multiple_of(2),
-                        truncated: last && episode % 2 == 1,
-                        priority: None,
-                    })?;
-                    step += 1;
-                    raw += f.len() as u64;
-                }
-                packed += chunk.frames.iter().map(|b| b.len() as u64).sum::<u64>();
-                if let Err(e) = ins.send(chunk).await {
-                    // Once the bench is over the server closes and refuses waiting inserts.
-                    if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                        break 'episodes;
-                    }
-                    return Err(e.into());
-                }
-                // A send returns once the server acknowledged enough earlier chunks.
-                let now = Instant::now();
-                probe.record_insert(now - last_send);
-                last_send = now;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let (chunk, chunk_raw) = walk.next_chunk(chunk_steps)?;
+            raw += chunk_raw;
+            packed += chunk.frames.iter().map(|b| b.len() as u64).sum::<u64>();
+            if let Err(e) = ins.send(chunk).await {
+                // Once the bench is over the server closes and refuses waiting inserts.
                 if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    break 'episodes;
+                    break;
                 }
+                return Err(e.into());
             }
-            episode += 1;
+            // A send returns once the server acknowledged enough earlier chunks.
+            let now = Instant::now();
+            probe.record_insert(now - last_send);
+            last_send = now;
         }
         let _ = ins.flush().await;
         Ok::<_, anyhow::Error>((raw, packed))
+    }
+}
+
+/// One env stream's made-up game, chunk by chunk: episodes of random length (200-2,000
+/// steps) walking forward through a shared frame pool from a place of their own, with random
+/// actions and rewards; even episodes end terminated, odd ones truncated. Both the replay
+/// bench's actors and the soak's (`soak.rs`) send these.
+pub(crate) struct Walk {
+    stream_id: u64,
+    rng: Rng,
+    frames: Arc<Vec<Vec<u8>>>,
+    /// Where this stream starts its walk through the pool.
+    base: usize,
+    episode: u64,
+    /// Steps of the current episode; 0 before the first one.
+    len: u64,
+    /// Steps of the current episode already sent.
+    step: u64,
+    /// Position in the level (which pool frame comes next).
+    x: u64,
+}
+
+impl Walk {
+    /// A walk on env stream `stream_id`, drawing from `Rng::new(seed)`.
+    pub(crate) fn new(stream_id: u64, seed: u64, frames: Arc<Vec<Vec<u8>>>, base: usize) -> Self {
+        Walk {
+            stream_id,
+            rng: Rng::new(seed),
+            frames,
+            base,
+            episode: 0,
+            len: 0,
+            step: 0,
+            x: 0,
+        }
+    }
+
+    /// The next chunk, of at most `chunk_steps` steps (the first of an episode carries its
+    /// reset frame), and the raw frame bytes it holds. Each step compresses its frame, which
+    /// is an actor's real per-step cost.
+    pub(crate) fn next_chunk(&mut self, chunk_steps: usize) -> Result<(Chunk, u64), ChunkError> {
+        if self.step >= self.len {
+            if self.len > 0 {
+                self.episode += 1;
+            }
+            self.len = 200 + self.rng.below(1800) as u64;
+            self.x = self.rng.below(10_000) as u64;
+            self.step = 0;
+        }
+        let frames = self.frames.clone();
+        let base = self.base;
+        let frame = |x: u64| frames[(base + x as usize) % frames.len()].as_slice();
+        let (episode, len) = (self.episode, self.len);
+        let mut chunk = Chunk::new(self.stream_id, episode, self.step, 84, 84, episode);
+        if self.step == 0 {
+            chunk.set_reset_frame(frame(self.x))?;
+        }
+        let mut raw = 0u64;
+        for _ in 0..chunk_steps.max(1).min((len - self.step) as usize) {
+            self.x += 1 + self.rng.below(2) as u64;
+            let f = frame(self.x);
+            let last = self.step + 1 == len;
+            chunk.push_step(Step {
+                action: self.rng.below(7) as u32,
+                reward: (self.rng.next_f64() * 2.0 - 0.5) as f32,
+                next_frame: f,
+                terminated: last && episode.is_multiple_of(2),
+                truncated: last && episode % 2 == 1,
+                priority: None,
+            })?;
+            self.step += 1;
+            raw += f.len() as u64;
+        }
+        Ok((chunk, raw))
     }
 }
 

@@ -472,7 +472,7 @@ pub async fn serve_with(
         .add_service(health)
         .add_service(service)
         .serve_with_incoming_shutdown(
-            warpzone_proto::net::incoming(listener, warpzone_proto::net::MAX_CONNECTIONS),
+            warpzone_proto::conn::incoming(listener, warpzone_proto::conn::MAX_CONNECTIONS),
             signal,
         )
         .await;

@@ -645,6 +645,12 @@ impl LearnerConfig {
         if !(0.0..=1.0).contains(&r.beta_start) || !(0.0..=1.0).contains(&r.beta_end) {
             return Err(invalid("replay.beta_start/beta_end", "must be in [0, 1]"));
         }
+        self.validate_service()
+    }
+
+    /// The settings of what the learner serves and writes: weights, checkpoints, metrics,
+    /// threads and device.
+    fn validate_service(&self) -> Result<(), ConfigError> {
         if self.publish_every == 0 {
             return Err(invalid("publish_every", "is 0, must be at least 1"));
         }
