@@ -14,3 +14,26 @@ pub fn warpzone() -> Command {
     }
     c
 }
+
+/// Reads a started server's stdout up to its `... listening on ADDR` line and returns ADDR;
+/// the rest of its stdout is drained on a thread, so the child never blocks on a full pipe.
+pub fn listen_addr(child: &mut std::process::Child) -> String {
+    use std::io::{BufRead, BufReader, Read};
+    let mut out = BufReader::new(child.stdout.take().expect("stdout is piped"));
+    let mut line = String::new();
+    while !line.contains("listening on") {
+        line.clear();
+        let n = out
+            .read_line(&mut line)
+            .expect("reading the server's stdout");
+        assert!(n > 0, "the server exited before it listened");
+    }
+    std::thread::spawn(move || {
+        let _ = out.read_to_end(&mut Vec::new());
+    });
+    line.trim()
+        .rsplit(' ')
+        .next()
+        .unwrap_or_default()
+        .to_owned()
+}

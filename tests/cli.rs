@@ -2,6 +2,10 @@
 
 use std::process::Command;
 
+#[path = "bin_support.rs"]
+#[allow(dead_code)]
+mod bin_support;
+
 fn warpzone() -> Command {
     Command::new(env!("CARGO_BIN_EXE_warpzone"))
 }

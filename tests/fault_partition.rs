@@ -8,15 +8,13 @@ mod bin_support;
 #[path = "proxy_support.rs"]
 mod proxy_support;
 
-use std::io::{BufRead, BufReader, Read};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use bin_support::warpzone;
+use bin_support::{listen_addr, warpzone};
 use warpzone_replay::client::ReplayClient;
 
-/// Starts `args`, returns it with the address from its `... listening on ADDR` line; the
-/// rest of its output is drained so it never blocks on a full pipe.
+/// Starts `args`, returns it with the address it listens on.
 fn start(args: &[&str]) -> (Child, String) {
     let mut child = warpzone()
         .args(args)

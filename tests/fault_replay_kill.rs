@@ -3,14 +3,16 @@
 //! the loss is bounded by what arrived after that checkpoint, and chunks an actor resends
 //! after reconnecting are recognised, not stored twice. The real binary, real sockets.
 
+#[path = "bin_support.rs"]
+mod bin_support;
 #[path = "replay_support.rs"]
 mod support;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::Duration;
 
+use bin_support::{listen_addr, warpzone};
 use support::{episode_chunks, wait_until};
 use warpzone_common::nstep::StepEnd;
 use warpzone_replay::chunk::Chunk;
@@ -24,7 +26,7 @@ const ACTIONS: u32 = 5;
 /// A replay server with the smoke preset, checkpointing into `dir` every second; returns it
 /// with the address it printed.
 fn start(dir: &Path) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_warpzone"))
+    let mut child = warpzone()
         .args([
             "replay-server",
             "--preset",
@@ -47,12 +49,7 @@ fn start(dir: &Path) -> (Child, String) {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(line.contains("listening on"), "{line:?}");
-    let addr = line.trim().rsplit(' ').next().unwrap().to_owned();
+    let addr = listen_addr(&mut child);
     (child, addr)
 }
 
