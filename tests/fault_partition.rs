@@ -22,19 +22,7 @@ fn start(args: &[&str]) -> (Child, String) {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("listening on") {
-        line.clear();
-        assert!(
-            out.read_line(&mut line).unwrap() > 0,
-            "{args:?} exited before listening"
-        );
-    }
-    std::thread::spawn(move || {
-        let _ = out.read_to_end(&mut Vec::new());
-    });
-    let addr = line.trim().rsplit(' ').next().unwrap().to_owned();
+    let addr = listen_addr(&mut child);
     (child, addr)
 }
 
