@@ -1,5 +1,6 @@
 //! The real `warpzone` binary for the tests of the cli package, with the ROM that
 //! scripts/setup.sh fetched unless `WARPZONE_ROM` names another. Included with `#[path]`.
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 use std::process::Command;

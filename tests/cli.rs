@@ -3,7 +3,6 @@
 use std::process::Command;
 
 #[path = "bin_support.rs"]
-#[allow(dead_code)]
 mod bin_support;
 
 fn warpzone() -> Command {
