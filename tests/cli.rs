@@ -222,3 +222,89 @@ fn a_server_out_of_file_descriptors_backs_off_and_recovers() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `warpzone certs` makes a set a server and a client can use as is (a TLS health check and
+/// a token-protected status call), keeps it on a second run, fills in a missing evaluators'
+/// token, and refuses a partial set without --force.
+#[test]
+fn certs_make_a_working_tls_set_and_keep_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("certs");
+    let certs = |extra: &[&str]| {
+        warpzone()
+            .arg("certs")
+            .arg("--out")
+            .arg(&out)
+            .args(["--host", "replay-server"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    assert!(certs(&[]).status.success());
+    let ca = std::fs::read(out.join("ca.pem")).unwrap();
+    let mode = |f: &str| {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::metadata(out.join(f)).unwrap().permissions().mode() & 0o777
+    };
+    assert_eq!(
+        (
+            mode("server.key"),
+            mode("token"),
+            mode("evaluators/eval-token")
+        ),
+        (0o600, 0o600, 0o600)
+    );
+
+    let env = |c: &mut Command| {
+        c.env("WARPZONE_TLS_CERT", out.join("server.pem"))
+            .env("WARPZONE_TLS_KEY", out.join("server.key"))
+            .env("WARPZONE_TLS_CA", out.join("ca.pem"))
+            .env("WARPZONE_TOKEN_FILE", out.join("token"))
+            .env_remove("WARPZONE_TOKEN");
+    };
+    let mut server = warpzone();
+    env(&mut server);
+    let mut server = server
+        .args(["replay-server", "--listen", "127.0.0.1:0"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let addr = bin_support::listen_addr(&mut server);
+    let port = addr.rsplit(':').next().unwrap();
+    // TLS to the name in the certificate, and the token on a protected call.
+    let mut status = warpzone();
+    env(&mut status);
+    let status = status
+        .args([
+            "status",
+            "--json",
+            "--replay-addr",
+            &format!("https://localhost:{port}"),
+        ])
+        .args(["--learner-addr", "https://localhost:1"])
+        .output()
+        .unwrap();
+    let _ = server.kill();
+    let _ = server.wait();
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        text.contains("\"replay\""),
+        "status over TLS failed: {text} {}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert!(!text.contains("replay_error"), "{text}");
+
+    // Kept on a second run; a missing evaluators' token is added beside the kept set.
+    std::fs::remove_file(out.join("evaluators/eval-token")).unwrap();
+    assert!(certs(&[]).status.success());
+    assert_eq!(std::fs::read(out.join("ca.pem")).unwrap(), ca);
+    assert!(out.join("evaluators/eval-token").exists());
+    // A partial set is refused unless replaced on purpose.
+    std::fs::remove_file(out.join("token")).unwrap();
+    let o = certs(&[]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert!(certs(&["--force"]).status.success());
+    assert_ne!(std::fs::read(out.join("ca.pem")).unwrap(), ca);
+}

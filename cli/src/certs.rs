@@ -33,12 +33,23 @@ pub struct CertsArgs {
     force: bool,
 }
 
-/// Writes the set, or keeps a complete one already in `--out`.
+/// Writes the set, or keeps a complete one already in `--out`; an evaluators' token missing
+/// beside a kept set (one made before there was one) is added.
 pub fn run(a: &CertsArgs) -> Result<()> {
-    let paths = [CA, CERT, KEY, TOKEN, EVAL_TOKEN].map(|n| a.out.join(n));
+    let paths = [CA, CERT, KEY, TOKEN].map(|n| a.out.join(n));
+    let eval = a.out.join(EVAL_TOKEN);
     let present = paths.iter().filter(|p| p.exists()).count();
     if present == paths.len() && !a.force {
-        println!("certs: kept the set in {}", a.out.display());
+        if !eval.exists() {
+            make_dir(&a.out.join("evaluators"))?;
+            write(&eval, random_token()?.as_bytes(), 0o600)?;
+            println!(
+                "certs: kept the set in {} and added an evaluators' token",
+                a.out.display()
+            );
+        } else {
+            println!("certs: kept the set in {}", a.out.display());
+        }
         return Ok(());
     }
     if present > 0 && !a.force {
@@ -47,21 +58,23 @@ pub fn run(a: &CertsArgs) -> Result<()> {
             a.out.display()
         );
     }
-    let evaluators = a.out.join("evaluators");
-    std::fs::create_dir_all(&evaluators)
-        .with_context(|| format!("cannot create {}", evaluators.display()))?;
+    make_dir(&a.out.join("evaluators"))?;
     let set = generate(&a.hosts)?;
     write(&paths[0], set.ca.as_bytes(), 0o644)?;
     write(&paths[1], set.cert.as_bytes(), 0o644)?;
     write(&paths[2], set.key.as_bytes(), 0o600)?;
     write(&paths[3], set.token.as_bytes(), 0o600)?;
-    write(&paths[4], random_token()?.as_bytes(), 0o600)?;
+    write(&eval, random_token()?.as_bytes(), 0o600)?;
     println!(
         "certs: wrote a CA, a server certificate for {}, a token and an evaluators' token into {}",
         set.hosts.join(", "),
         a.out.display()
     );
     Ok(())
+}
+
+fn make_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
 /// PEM texts and the token of one deployment.
