@@ -38,3 +38,15 @@ pub fn listen_addr(child: &mut std::process::Child) -> String {
         .unwrap_or_default()
         .to_owned()
 }
+
+/// Spawns `cmd` (a server subcommand) with stdout piped for [`listen_addr`] and stderr
+/// discarded; returns it with the address it listens on.
+pub fn spawn_listening(cmd: &mut Command) -> (std::process::Child, String) {
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("cannot start the warpzone binary");
+    let addr = listen_addr(&mut child);
+    (child, addr)
+}

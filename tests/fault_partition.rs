@@ -11,19 +11,12 @@ mod proxy_support;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use bin_support::{listen_addr, warpzone};
+use bin_support::{spawn_listening, warpzone};
 use warpzone_replay::client::ReplayClient;
 
 /// Starts `args`, returns it with the address it listens on.
 fn start(args: &[&str]) -> (Child, String) {
-    let mut child = warpzone()
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let addr = listen_addr(&mut child);
-    (child, addr)
+    spawn_listening(warpzone().args(args))
 }
 
 /// The replay server's insert and sample counters, asked directly (not through the proxy).

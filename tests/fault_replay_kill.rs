@@ -9,10 +9,10 @@ mod bin_support;
 mod support;
 
 use std::path::Path;
-use std::process::{Child, Stdio};
+use std::process::Child;
 use std::time::Duration;
 
-use bin_support::{listen_addr, warpzone};
+use bin_support::{spawn_listening, warpzone};
 use support::{episode_chunks, wait_until};
 use warpzone_common::nstep::StepEnd;
 use warpzone_replay::chunk::Chunk;
@@ -26,31 +26,27 @@ const ACTIONS: u32 = 5;
 /// A replay server with the smoke preset, checkpointing into `dir` every second; returns it
 /// with the address it printed.
 fn start(dir: &Path) -> (Child, String) {
-    let mut child = warpzone()
-        .args([
-            "replay-server",
-            "--preset",
-            "smoke",
-            "--listen",
-            "127.0.0.1:0",
-        ])
-        .arg("--checkpoint-dir")
-        .arg(dir)
-        .args([
-            "--set",
-            "replay.checkpoint.period_s=1",
-            // Inserts must not wait for samples: this test only inserts.
-            "--set",
-            "sampling.error_buffer=1e9",
-            "--set",
-            "sampling.min_size=32",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let addr = listen_addr(&mut child);
-    (child, addr)
+    spawn_listening(
+        warpzone()
+            .args([
+                "replay-server",
+                "--preset",
+                "smoke",
+                "--listen",
+                "127.0.0.1:0",
+            ])
+            .arg("--checkpoint-dir")
+            .arg(dir)
+            .args([
+                "--set",
+                "replay.checkpoint.period_s=1",
+                // Inserts must not wait for samples: this test only inserts.
+                "--set",
+                "sampling.error_buffer=1e9",
+                "--set",
+                "sampling.min_size=32",
+            ]),
+    )
 }
 
 /// Whole episodes of 20 steps in chunks of 5 on `streams`, actions within the action set.
