@@ -12,7 +12,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use futures::{Stream, StreamExt};
+use futures::Stream;
 use prost::bytes::Bytes;
 use tokio::sync::mpsc;
 use tonic::service::interceptor::InterceptedService;
@@ -245,6 +245,9 @@ pub struct RolloutServer {
     version: Arc<AtomicU64>,
     counters: Arc<RolloutCounters>,
     closed: tokio::sync::watch::Receiver<bool>,
+    /// How long a stream may take to deliver its next segment (see
+    /// [`warpzone_proto::limits::next_message`]).
+    message_timeout: std::time::Duration,
 }
 
 /// Ends every open rollout stream of its [`RolloutServer`] (the learner is stopping), so
@@ -280,8 +283,17 @@ impl RolloutServer {
             version,
             counters,
             closed,
+            message_timeout: warpzone_proto::limits::MESSAGE_TIMEOUT,
         };
         (server, RolloutCloser(tx))
+    }
+
+    /// The same server, ending a stream that takes longer than `within` to deliver its next
+    /// segment (default [`warpzone_proto::limits::MESSAGE_TIMEOUT`]).
+    #[must_use]
+    pub fn with_message_timeout(mut self, within: std::time::Duration) -> Self {
+        self.message_timeout = within;
+        self
     }
 
     /// The gRPC routes to mount next to the weight service (token and protocol checked).
@@ -334,7 +346,7 @@ impl pb::rollout_service_server::RolloutService for RolloutServer {
         tokio::spawn(async move {
             loop {
                 let next = tokio::select! {
-                    m = inbound.next() => Some(m),
+                    m = warpzone_proto::limits::next_message(&mut inbound, this.message_timeout) => Some(m),
                     _ = closed.wait_for(|c| *c) => None,
                 };
                 let Some(msg) = next else {
@@ -345,9 +357,9 @@ impl pb::rollout_service_server::RolloutService for RolloutServer {
                         .await;
                     return;
                 };
-                let Some(msg) = msg else { return };
                 let req = match msg {
-                    Ok(r) => r,
+                    Ok(Some(r)) => r,
+                    Ok(None) => return,
                     Err(e) => {
                         let _ = ack_tx.send(Err(e)).await;
                         return;

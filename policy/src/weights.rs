@@ -283,8 +283,9 @@ pub struct WeightService {
     pub store: WeightStore,
     /// Episode statistics the stats RPC records.
     pub stats: StatsTracker,
-    /// One permit per open watch. A watcher that stops reading keeps one encoded copy of
-    /// the weights (megabytes) in its stream's send buffer, so their number is bounded.
+    /// One permit per open watch and per GetWeights answer not yet sent in full. A client
+    /// that stops reading keeps one encoded copy of the weights (megabytes) in its stream's
+    /// send buffer, so their number is bounded.
     watchers: Arc<tokio::sync::Semaphore>,
     max_watchers: usize,
 }
@@ -301,14 +302,28 @@ impl WeightService {
         }
     }
 
-    /// The same with at most `max` watches open at once; one more is refused with
-    /// RESOURCE_EXHAUSTED.
+    /// The same with at most `max` watches open and GetWeights answers unread at once; one
+    /// more is refused with RESOURCE_EXHAUSTED.
     pub fn with_max_watchers(mut self, max: usize) -> Self {
         self.watchers = Arc::new(tokio::sync::Semaphore::new(max));
         self.max_watchers = max;
         self
     }
+
+    /// The layer that makes each GetWeights answer hold one of the watch permits until it
+    /// is sent or dropped.
+    fn reply_budget(&self) -> warpzone_proto::limits::ReplyBudget {
+        warpzone_proto::limits::ReplyBudget::new(
+            &[GET_WEIGHTS_PATH],
+            self.watchers.clone(),
+            self.max_watchers,
+            "learner.max_weight_watchers",
+        )
+    }
 }
+
+/// The gRPC path of GetWeights, whose answers [`WeightService::reply_budget`] bounds.
+const GET_WEIGHTS_PATH: &str = "/warpzone.v1.WeightService/GetWeights";
 
 type ReplyStream = Pin<Box<dyn Stream<Item = Result<pb::WeightsReply, Status>> + Send + 'static>>;
 
@@ -347,7 +362,7 @@ impl pb::weight_service_server::WeightService for WeightService {
         let max = self.max_watchers;
         let permit = self.watchers.clone().try_acquire_owned().map_err(|_| {
             Status::resource_exhausted(format!(
-                "all {max} weight watches are open: stop some actors or evaluators, or raise learner.max_weight_watchers"
+                "all {max} weight watches and unread weight answers are taken: stop some actors or evaluators, or raise learner.max_weight_watchers"
             ))
         })?;
         // A watch channel holds only the newest value, so a slow client skips versions
@@ -414,7 +429,8 @@ pub async fn serve_with_routes(
         listener
             .local_addr()
             .map_err(warpzone_proto::net::NetError::Listen)?,
-    )?;
+    )?
+    .layer(service.reply_budget());
     let weights = pb::weight_service_server::WeightServiceServer::new(service.clone())
         .max_encoding_message_size(MAX_MESSAGE_BYTES)
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
@@ -422,6 +438,7 @@ pub async fn serve_with_routes(
     let stats = pb::learner_stats_service_server::LearnerStatsServiceServer::new(service);
     // Health stays outside the token check so container and Kubernetes probes need no secret.
     let (reporter, health) = tonic_health::server::health_reporter();
+    let health = health.max_decoding_message_size(warpzone_proto::limits::HEALTH_MAX_REQUEST_BYTES);
     reporter
         .set_serving::<pb::weight_service_server::WeightServiceServer<WeightService>>()
         .await;

@@ -362,7 +362,9 @@ pub fn check_dial(
 }
 
 /// A server builder for `listen`, serving TLS when a certificate is installed, with
-/// keepalive pings and a per-connection stream limit; refused by [`check_listen`].
+/// keepalive pings, a per-connection stream limit, a header size limit and the unary
+/// deadline of [`crate::limits::REQUEST_TIMEOUT`] (a caller may set another with
+/// `.timeout`); refused by [`check_listen`].
 pub fn server_builder(listen: std::net::SocketAddr) -> Result<Server, NetError> {
     if let Some(w) = check_listen(current(), listen)? {
         tracing::warn!("{w}");
@@ -372,7 +374,9 @@ pub fn server_builder(listen: std::net::SocketAddr) -> Result<Server, NetError> 
         .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
         .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
         .tcp_keepalive(Some(KEEPALIVE_INTERVAL))
-        .max_concurrent_streams(MAX_STREAMS_PER_CONNECTION);
+        .max_concurrent_streams(MAX_STREAMS_PER_CONNECTION)
+        .http2_max_header_list_size(crate::limits::MAX_HEADER_LIST_BYTES)
+        .timeout(crate::limits::REQUEST_TIMEOUT);
     if let Some((cert, key)) = &current().tls.server {
         b = b.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
     }

@@ -59,6 +59,14 @@ pub struct ReplayConfig {
     /// Seconds an open episode outlives the insert stream that sent it, waiting for its
     /// actor to reconnect and continue it; then it is dropped (its stored transitions stay).
     pub detached_stream_ttl_s: u64,
+    /// Seconds an insert stream may take to deliver its next complete chunk; then it is
+    /// ended with DEADLINE_EXCEEDED and what it had half sent is dropped (its actor
+    /// reconnects). Time the server itself holds a chunk back (the rate limiter) does not
+    /// count.
+    pub message_timeout_s: u64,
+    /// Seconds a unary request (sample set-up, priority update, checkpoint, health check)
+    /// may take from its headers to its answer, reading the request included.
+    pub request_timeout_s: u64,
     /// Actions in the run's action set: chunks with other actions are refused. Derived
     /// from `env.actions` when a run config is resolved; `None` accepts any action.
     pub num_actions: Option<u32>,
@@ -116,6 +124,8 @@ impl Default for ReplayConfig {
             max_open_streams: 1024,
             max_streams_per_connection: 256,
             detached_stream_ttl_s: 300,
+            message_timeout_s: warpzone_proto::limits::MESSAGE_TIMEOUT.as_secs(),
+            request_timeout_s: warpzone_proto::limits::REQUEST_TIMEOUT.as_secs(),
             seed: 0x5EED,
         }
     }
@@ -188,6 +198,9 @@ pub enum ConfigError {
         "detached_stream_ttl_s is 0: give actors at least a second to reconnect (300 is usual)"
     )]
     DetachedTtl,
+    /// `message_timeout_s` or `request_timeout_s` is 0.
+    #[error("{0} is 0: give clients at least a second ({1} is usual)")]
+    Timeout(&'static str, u64),
     /// `max_chunk_steps` is outside 1..=65536.
     #[error("max_chunk_steps must be in 1..=65536, got {0}")]
     ChunkSteps(usize),
@@ -252,6 +265,14 @@ impl ReplayConfig {
         }
         if self.detached_stream_ttl_s == 0 {
             return Err(ConfigError::DetachedTtl);
+        }
+        if self.message_timeout_s == 0 {
+            let usual = warpzone_proto::limits::MESSAGE_TIMEOUT.as_secs();
+            return Err(ConfigError::Timeout("message_timeout_s", usual));
+        }
+        if self.request_timeout_s == 0 {
+            let usual = warpzone_proto::limits::REQUEST_TIMEOUT.as_secs();
+            return Err(ConfigError::Timeout("request_timeout_s", usual));
         }
         let bytes = self.max_open_streams as u64 * self.open_stream_bytes();
         if bytes > self.byte_budget / 2 {

@@ -154,6 +154,8 @@ struct Shared {
     sample_streams: Arc<tokio::sync::Semaphore>,
     max_sample_streams: usize,
     max_streams_per_connection: usize,
+    /// How long an insert stream may take to deliver its next chunk.
+    message_timeout: Duration,
     /// The next insert stream's owner number (see `Table::insert_from`).
     next_owner: AtomicU64,
 }
@@ -437,12 +439,14 @@ pub async fn serve_with(
         sample_streams: Arc::new(tokio::sync::Semaphore::new(config.max_sample_streams)),
         max_sample_streams: config.max_sample_streams,
         max_streams_per_connection: config.max_streams_per_connection,
+        message_timeout: Duration::from_secs(config.message_timeout_s),
         next_owner: AtomicU64::new(LOCAL_OWNER + 1),
     });
 
     let background = spawn_background(&config, &shared, metrics_listener, &shutdown_rx);
 
     let (reporter, health) = tonic_health::server::health_reporter();
+    let health = health.max_decoding_message_size(warpzone_proto::limits::HEALTH_MAX_REQUEST_BYTES);
     reporter.set_serving::<ReplayServer<ReplayService>>().await;
     let service = ReplayServer::new(ReplayService {
         shared: shared.clone(),
@@ -467,6 +471,7 @@ pub async fn serve_with(
     };
     let result = builder
         .tcp_nodelay(true)
+        .timeout(Duration::from_secs(config.request_timeout_s))
         .initial_stream_window_size(Some(8 << 20))
         .initial_connection_window_size(Some(16 << 20))
         .add_service(health)
@@ -551,7 +556,7 @@ async fn serve_insert_stream(
     let mut sent: HashSet<u64> = HashSet::new();
     loop {
         let msg = tokio::select! {
-            m = inbound.message() => m,
+            m = warpzone_proto::limits::next_message(&mut inbound, shared.message_timeout) => m,
             _ = stopped(&mut shutdown) => {
                 let _ = tx.send(Err(ServiceError::ShuttingDown.into())).await;
                 break;
