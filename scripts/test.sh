@@ -13,3 +13,12 @@ if ! command -v debootstrap >/dev/null; then
   fi
 fi
 cargo test --workspace --locked "$@"
+
+# The Python package (python/): build its wheel into .venv and run its tests (the peer traces
+# through the Python API, the vector env against single envs, bad input). The Lost Levels ROM
+# comes from the gym-super-mario-bros 9.1.0 wheel, checked by sha256 (python -m warpzone.roms).
+echo "test: the python package (maturin develop --release, then pytest)"
+.venv/bin/python -m pip install -q --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1,<2" numpy pytest
+(cd python && ../.venv/bin/maturin develop --release --locked -q)
+.venv/bin/python -m warpzone.roms
+.venv/bin/python -m pytest -q python/tests

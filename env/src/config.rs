@@ -19,6 +19,42 @@ pub enum GameMode {
     RandomStages,
 }
 
+/// Which cartridge is played: both share the RAM layout the env reads, and differ in the
+/// worlds they have and in which stages have an intro area.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Game {
+    /// Super Mario Bros: worlds 1-8.
+    #[default]
+    Smb1,
+    /// Super Mario Bros 2 (Japan), "The Lost Levels": worlds 1-9 and A-D (10-13).
+    LostLevels,
+}
+
+impl Game {
+    /// Number of worlds: 8, or 13 for the Lost Levels.
+    pub fn worlds(&self) -> u8 {
+        match self {
+            Game::Smb1 => 8,
+            Game::LostLevels => 13,
+        }
+    }
+
+    /// The area number the game uses for `stage` (one further on after an intro area:
+    /// worlds 1, 2, 4 and 7 of Super Mario Bros, worlds 1 and 3 of the Lost Levels).
+    pub fn area(&self, stage: Stage) -> u8 {
+        let intro = match self {
+            Game::Smb1 => matches!(stage.world, 1 | 2 | 4 | 7),
+            Game::LostLevels => matches!(stage.world, 1 | 3),
+        };
+        if intro && stage.stage >= 2 {
+            stage.stage + 1
+        } else {
+            stage.stage
+        }
+    }
+}
+
 /// A built-in action set by name, or a list of button combinations.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -61,9 +97,16 @@ pub enum ObsKind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardKind {
-    /// The peer's reward summed over the skipped frames.
+    /// The peer's (gym-super-mario-bros 7.4) reward summed over the skipped frames; also
+    /// spelled `peer-v7`.
     #[default]
+    #[serde(alias = "peer-v7")]
     Peer,
+    /// gym-super-mario-bros 9.1's default reward (progress beyond the best x, clock, death,
+    /// score / 100, coins x 5, power-up +-5, flag once; the `peer_v9` module), clipped per
+    /// NES step and summed over the skipped frames.
+    #[serde(rename = "peer-v9")]
+    PeerV9,
     /// The clipped table of the DQN-vs-NEAT seed (+2 flag, -3 death, +1/+0.5/-0.1/-1/-1.5
     /// by the summed peer reward).
     Clipped,
@@ -119,6 +162,8 @@ impl Default for ShapedReward {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
+    /// Which cartridge: `smb1` (default) or `lost-levels` (needs that game's ROM).
+    pub game: Game,
     /// Which part of the game an episode plays.
     pub mode: GameMode,
     /// The stage of `mode = "stage"`, as W-S.
@@ -163,6 +208,7 @@ pub struct EnvConfig {
 impl Default for EnvConfig {
     fn default() -> Self {
         Self {
+            game: Game::Smb1,
             mode: GameMode::Stage,
             stage: Stage { world: 1, stage: 1 },
             stages: vec![],
@@ -211,6 +257,16 @@ impl EnvConfig {
         }
         if self.mode == GameMode::RandomStages && self.stages.is_empty() {
             return bad("mode = \"random-stages\" needs a non-empty stages list".into());
+        }
+        let worlds = self.game.worlds();
+        if let Some(s) = std::iter::once(&self.stage)
+            .chain(&self.stages)
+            .find(|s| s.world == 0 || s.world > worlds || !(1..=4).contains(&s.stage))
+        {
+            return bad(format!(
+                "stage {s} is not in game {:?}: worlds are 1..={worlds}, stages 1..=4",
+                self.game
+            ));
         }
         if self.observation == ObsKind::Tiles && !self.grayscale {
             return bad("grayscale = false has no meaning for observation = \"tiles\"".into());
@@ -266,6 +322,36 @@ mod tests {
         assert!(err.to_string().contains("framskip"), "{err}");
         let err = toml::from_str::<EnvConfig>("stage = \"9-9\"\n").unwrap_err();
         assert!(err.to_string().contains("9-9"), "{err}");
+    }
+
+    #[test]
+    fn reward_names_and_games() {
+        let c: EnvConfig = toml::from_str("reward = \"peer-v9\"\n").unwrap();
+        assert_eq!(c.reward, RewardKind::PeerV9);
+        let c: EnvConfig = toml::from_str("reward = \"peer-v7\"\n").unwrap();
+        assert_eq!(c.reward, RewardKind::Peer);
+        let c: EnvConfig = toml::from_str("reward = \"peer\"\ngame = \"lost-levels\"\n").unwrap();
+        assert_eq!((c.reward, c.game), (RewardKind::Peer, Game::LostLevels));
+        assert_eq!(EnvConfig::default().reward, RewardKind::Peer);
+        assert!(toml::from_str::<EnvConfig>("reward = \"peer-v8\"\n").is_err());
+        let s = |w, st| Stage {
+            world: w,
+            stage: st,
+        };
+        assert_eq!(Game::Smb1.area(s(1, 2)), 3);
+        assert_eq!(Game::Smb1.area(s(3, 2)), 2);
+        assert_eq!(Game::LostLevels.area(s(3, 2)), 3);
+        assert_eq!(Game::LostLevels.area(s(2, 2)), 2);
+        let c = EnvConfig {
+            stage: s(10, 1),
+            ..EnvConfig::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("10-1"));
+        let c = EnvConfig {
+            game: Game::LostLevels,
+            ..c
+        };
+        c.validate().unwrap();
     }
 
     #[test]

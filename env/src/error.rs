@@ -52,6 +52,9 @@ pub enum EnvError {
     /// The emulated CPU jammed; carries the emulator's message.
     #[error("the emulated CPU stopped: {0}")]
     CpuHalted(String),
+    /// A saved state could not be decoded or belongs to another ROM.
+    #[error("saved state: {0}")]
+    State(String),
     /// A vectorised env's worker thread failed to start, panicked or did not answer.
     #[error("vectorised env: {0}")]
     Thread(String),

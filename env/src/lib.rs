@@ -6,6 +6,7 @@
 //! - [`smb`]: the peer-exact game (one NES step a `step`, reward, `done`, `info`, hidden
 //!   frames, start-screen skip, reset by snapshot restore);
 //! - [`pipeline`]: the agent-facing env with wrappers from [`config::EnvConfig`];
+//! - [`peer_v9`]: gym-super-mario-bros 9.1's reward and extra `info` fields;
 //! - [`vec_env`]: N envs stepped in parallel with one contiguous observation buffer.
 
 #![warn(missing_docs)]
@@ -15,6 +16,7 @@ pub mod bench;
 pub mod config;
 mod error;
 pub mod media;
+pub mod peer_v9;
 pub mod pipeline;
 pub mod preprocess;
 pub mod ram;

@@ -7,6 +7,7 @@
 
 use crate::actions::{ActionSet, button};
 use crate::config::{EnvConfig, GameMode, ObsKind, RewardKind, ShapedReward};
+use crate::peer_v9::{ExtraInfo, V9Sum};
 use crate::preprocess::{Preprocessor, SRC_H, SRC_W};
 use crate::ram::{self, Info, Stage};
 use crate::smb::{EnvState, SmbEnv};
@@ -174,6 +175,8 @@ impl Episode {
 struct Played {
     /// The peer's reward summed over the NES steps.
     peer_reward: f32,
+    /// gym-super-mario-bros 9.1's reward of the NES steps.
+    v9: V9Sum,
     /// The game ended on the last of them.
     done: bool,
     /// The game's `info` after the last of them.
@@ -208,6 +211,8 @@ pub struct MarioEnv {
     stack: Vec<u8>,
     episode: Episode,
     needs_reset: bool,
+    /// 9.1's reward of the last step (zero after a reset).
+    last_v9: V9Sum,
 }
 
 impl std::fmt::Debug for MarioEnv {
@@ -229,7 +234,7 @@ impl MarioEnv {
             GameMode::FullGame => vec![None],
             GameMode::RandomStages => cfg.stages.iter().copied().map(Some).collect(),
         };
-        let game = SmbEnv::new(rom, stages[0])?;
+        let game = SmbEnv::for_game(rom, stages[0], cfg.game)?;
         let saved = game.save();
         let mut env = Self {
             game,
@@ -263,6 +268,7 @@ impl MarioEnv {
                 y_pos: 0,
             }),
             needs_reset: true,
+            last_v9: V9Sum::default(),
             cfg,
         };
         env.reset()?;
@@ -303,6 +309,21 @@ impl MarioEnv {
         self.stages[self.current]
     }
 
+    /// gym-super-mario-bros 9.1's reward of the last step, whatever `reward` is
+    /// configured (zero after a reset).
+    pub fn last_v9(&self) -> &V9Sum {
+        &self.last_v9
+    }
+    /// The `info` fields 9.1 adds, as of the last step's last NES step (or the reset).
+    pub fn v9_extra(&self) -> ExtraInfo {
+        self.game.last_v9().extra
+    }
+    /// Reseeds the random-stage draws, as building with `seed` would have (the next
+    /// `reset` draws with the new seed).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed ^ 0x5EED);
+    }
+
     fn game(&self) -> &SmbEnv {
         &self.game
     }
@@ -314,7 +335,7 @@ impl MarioEnv {
         }
         let next = match self.parked[i].take() {
             Some(g) => g,
-            None => SmbEnv::new(&self.rom, self.stages[i])?,
+            None => SmbEnv::for_game(&self.rom, self.stages[i], self.cfg.game)?,
         };
         let prev = std::mem::replace(&mut self.game, next);
         self.parked[self.current] = Some(prev);
@@ -331,6 +352,7 @@ impl MarioEnv {
         self.game.reset();
         let info = self.game.info();
         self.episode = Episode::new(&info);
+        self.last_v9 = V9Sum::default();
         let n = self.cfg.frame_len();
         let mut first = std::mem::take(&mut self.frame);
         self.process(&mut first, false);
@@ -374,12 +396,14 @@ impl MarioEnv {
         let terminated = played.done || (self.cfg.one_life && life_lost);
         let reward = match self.cfg.reward {
             RewardKind::Peer => played.peer_reward,
+            RewardKind::PeerV9 => played.v9.clipped as f32,
             RewardKind::Clipped => clipped_reward(played.peer_reward, info.flag_get, died),
             RewardKind::Shaped => {
                 ep.shaped_reward(&self.cfg.shaped, pad, played.peer_reward, &info, died)
             }
         };
         ep.record_progress(&info, reward);
+        self.last_v9 = played.v9;
         let truncated = !terminated && ep.cut_off(&self.cfg);
         let episode = (terminated || truncated).then_some(ep.stats(&info, terminated, truncated));
         if episode.is_some() {
@@ -408,6 +432,7 @@ impl MarioEnv {
             k - 1
         };
         let mut peer_reward = 0.0f32;
+        let mut v9 = V9Sum::default();
         let mut done = false;
         let mut info = self.info();
         let mut have_prev = false;
@@ -432,6 +457,7 @@ impl MarioEnv {
                 out = self.game.step(pad, true)?;
             }
             peer_reward += out.reward;
+            v9.add(&self.game.last_v9().components);
             frames += out.frames as u64;
             info = out.info;
             if render && i + 1 < k && !out.done {
@@ -449,6 +475,7 @@ impl MarioEnv {
         self.saved_valid = false;
         Ok(Played {
             peer_reward,
+            v9,
             done,
             info,
             have_prev,

@@ -7,6 +7,8 @@
 //! a view of its screen buffer.
 
 use crate::EnvError;
+use crate::config::Game;
+use crate::peer_v9::{self, V9Step};
 use crate::ram::{self, Info, Ram, Stage};
 use warpzone_emu::{Nes, Rom, Snapshot};
 
@@ -44,6 +46,11 @@ pub struct SmbEnv {
     x_last: u32,
     done: bool,
     frames: u64,
+    game: Game,
+    /// 9.1's reward state, tracked beside 7.4's (a few RAM reads a step).
+    v9: peer_v9::Tracker,
+    /// 9.1's report of the last step (or reset).
+    last_v9: V9Step,
 }
 
 impl std::fmt::Debug for SmbEnv {
@@ -60,9 +67,17 @@ impl SmbEnv {
     /// Builds the env the way the peer's constructor does: hard reset, start-screen skip,
     /// then an in-memory snapshot that every `reset` restores.
     pub fn new(rom: &Rom, target: Option<Stage>) -> Result<Self, EnvError> {
+        Self::for_game(rom, target, Game::Smb1)
+    }
+
+    /// Like [`SmbEnv::new`] for `game`, whose stage-to-area map the start-screen skip uses
+    /// (`rom` must be that game's ROM).
+    pub fn for_game(rom: &Rom, target: Option<Stage>, game: Game) -> Result<Self, EnvError> {
         let mut nes = Nes::new(rom)?;
         nes.power_on();
         let start = nes.snapshot();
+        let v9 = peer_v9::Tracker::at(nes.ram());
+        let last_v9 = V9Step::at_reset(nes.ram(), &v9);
         let mut env = Self {
             nes,
             target,
@@ -71,6 +86,9 @@ impl SmbEnv {
             x_last: 0,
             done: true,
             frames: 0,
+            game,
+            v9,
+            last_v9,
         };
         // The peer's constructor calls reset() before it has a backup: a hard reset, then
         // `_did_reset` reads time and x from RAM.
@@ -91,6 +109,8 @@ impl SmbEnv {
         let r = self.nes.ram();
         self.time_last = ram::time(r);
         self.x_last = ram::x_pos(r);
+        self.v9 = peer_v9::Tracker::at(r);
+        self.last_v9 = V9Step::at_reset(r, &self.v9);
     }
 
     fn frame_advance(&mut self, pad: u8, render: bool) -> Result<(), EnvError> {
@@ -118,7 +138,9 @@ impl SmbEnv {
         while ram::time(self.nes.ram()) == 0 {
             self.frame_advance(0x08, false)?;
             if let Some(stage) = self.target {
+                let area = self.game.area(stage);
                 ram::write_stage(self.nes.ram_mut(), stage);
+                self.nes.ram_mut()[0x0760] = area - 1;
             }
             self.frame_advance(0, false)?;
             self.nes.ram_mut()[0x07A0] = 0;
@@ -219,6 +241,11 @@ impl SmbEnv {
         let before = self.frames;
         self.frame_advance(pad, render)?;
         let reward = self.reward();
+        let components = self.v9.step(self.nes.ram());
+        self.last_v9 = V9Step {
+            components,
+            extra: peer_v9::ExtraInfo::read(self.nes.ram(), self.v9.x_max()),
+        };
         self.done = self.episode_over();
         let info = ram::info(self.nes.ram());
         if !self.done {
@@ -248,6 +275,15 @@ impl SmbEnv {
     pub fn info(&self) -> Info {
         ram::info(self.nes.ram())
     }
+    /// gym-super-mario-bros 9.1's reward components and extra `info` of the last step,
+    /// read when [`StepOutcome::info`] is (zero reward after a reset).
+    pub fn last_v9(&self) -> &V9Step {
+        &self.last_v9
+    }
+    /// The game this env plays.
+    pub fn game(&self) -> Game {
+        self.game
+    }
     /// 256x240 palette indices of the last drawn frame.
     pub fn frame(&self) -> &[u8] {
         self.nes.frame()
@@ -273,6 +309,8 @@ impl SmbEnv {
             x_last: self.x_last,
             done: self.done,
             frames: self.frames,
+            v9: self.v9,
+            last_v9: self.last_v9,
         }
     }
 
@@ -283,6 +321,17 @@ impl SmbEnv {
         s.x_last = self.x_last;
         s.done = self.done;
         s.frames = self.frames;
+        s.v9 = self.v9;
+        s.last_v9 = self.last_v9;
+    }
+
+    /// Like [`SmbEnv::load`], but refuses a state saved on another ROM.
+    pub fn try_load(&mut self, s: &EnvState) -> Result<(), EnvError> {
+        self.nes
+            .try_restore(&s.nes)
+            .map_err(|e| EnvError::State(e.to_string()))?;
+        self.load(s);
+        Ok(())
     }
 
     /// Restores a state from [`SmbEnv::save`]; it must come from an env on the same ROM (unchecked).
@@ -292,6 +341,65 @@ impl SmbEnv {
         self.x_last = s.x_last;
         self.done = s.done;
         self.frames = s.frames;
+        self.v9 = s.v9;
+        self.last_v9 = s.last_v9;
+    }
+}
+
+/// Leads [`EnvState::to_bytes`]: a name and a format version.
+const STATE_MAGIC: &[u8; 8] = b"WZSTATE1";
+
+impl EnvState {
+    /// Encodes the state: the emulator's snapshot bytes, then the reward trackers.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let nes = self.nes.to_bytes();
+        let t = &self.v9;
+        let mut out = Vec::with_capacity(nes.len() + 64);
+        out.extend_from_slice(STATE_MAGIC);
+        for v in [self.time_last, self.x_last] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.push(self.done as u8);
+        out.extend_from_slice(&self.frames.to_le_bytes());
+        out.extend_from_slice(&t.to_bytes());
+        out.extend_from_slice(&nes);
+        out
+    }
+
+    /// Decodes bytes made by [`EnvState::to_bytes`]; anything else is an error.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, EnvError> {
+        let bad = |what: &str| {
+            EnvError::State(format!(
+                "{what}: pass bytes that save_state() returned, unmodified"
+            ))
+        };
+        let head = STATE_MAGIC.len() + 4 + 4 + 1 + 8 + peer_v9::Tracker::BYTES;
+        if bytes.len() < head || &bytes[..STATE_MAGIC.len()] != STATE_MAGIC {
+            return Err(bad("not a saved warpzone state"));
+        }
+        let u32_at =
+            |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        let o = STATE_MAGIC.len();
+        let done = match bytes[o + 8] {
+            0 => false,
+            1 => true,
+            _ => return Err(bad("corrupt saved state (done flag)")),
+        };
+        let mut frames = [0u8; 8];
+        frames.copy_from_slice(&bytes[o + 9..o + 17]);
+        let v9 = peer_v9::Tracker::from_bytes(&bytes[o + 17..head])
+            .ok_or_else(|| bad("corrupt saved state (reward tracker)"))?;
+        let nes = Snapshot::from_bytes(&bytes[head..]).map_err(|e| bad(&e.to_string()))?;
+        let last_v9 = V9Step::at_reset(nes.ram(), &v9);
+        Ok(Self {
+            nes,
+            time_last: u32_at(o),
+            x_last: u32_at(o + 4),
+            done,
+            frames: u64::from_le_bytes(frames),
+            v9,
+            last_v9,
+        })
     }
 }
 
@@ -303,6 +411,8 @@ pub struct EnvState {
     x_last: u32,
     done: bool,
     frames: u64,
+    v9: peer_v9::Tracker,
+    last_v9: V9Step,
 }
 
 impl std::fmt::Debug for EnvState {

@@ -73,6 +73,11 @@ struct Slot {
     final_obs: Option<Vec<u8>>,
     /// Set when stepping this env panicked: its state is unknown from then on.
     broken: bool,
+    /// Gymnasium's next-step autoreset: an ended episode resets on the env's next step
+    /// (which ignores its action) instead of at once.
+    next_step: bool,
+    /// In next-step mode, the episode ended in the last step: reset in this one.
+    reset_due: bool,
 }
 
 impl Slot {
@@ -85,10 +90,24 @@ impl Slot {
         }
         let action = self.action;
         let env = &mut self.env;
+        let (next_step, reset_due) = (self.next_step, self.reset_due);
         let run = catch_unwind(AssertUnwindSafe(
             || -> Result<(AgentStep, Option<Vec<u8>>), EnvError> {
+                if reset_due {
+                    env.reset()?;
+                    let reset = AgentStep {
+                        reward: 0.0,
+                        terminated: false,
+                        truncated: false,
+                        info: env.info(),
+                        episode: None,
+                    };
+                    return Ok((reset, None));
+                }
                 let s = env.step(action)?;
-                if s.done() {
+                if s.done() && next_step {
+                    Ok((s, None))
+                } else if s.done() {
                     let last = env.obs().to_vec();
                     env.reset()?;
                     Ok((s, Some(last)))
@@ -100,6 +119,7 @@ impl Slot {
         self.result = Some(match run {
             Ok(Ok((s, last))) => {
                 self.final_obs = last;
+                self.reset_due = next_step && !reset_due && s.done();
                 Ok(s)
             }
             Ok(Err(e)) => Err(e),
@@ -244,6 +264,8 @@ fn build(rom: &Rom, cfg: &EnvConfig, first: usize, end: usize) -> Result<Vec<Slo
                 result: None,
                 final_obs: None,
                 broken: false,
+                next_step: false,
+                reset_due: false,
             })
         })
         .collect()
@@ -365,6 +387,59 @@ impl VecEnv {
     /// The results of the last [`VecEnv::step`] (empty before the first).
     pub fn last_step(&self) -> &VecStep {
         &self.last
+    }
+
+    /// Chooses Gymnasium's next-step autoreset (`true`): the step that ends an episode
+    /// leaves its final observation in `obs()`, and the env's next step resets it instead
+    /// of stepping (reward 0, not done, action ignored). The default (`false`) resets at
+    /// once and keeps the final observation in [`VecStep::final_obs`].
+    pub fn set_next_step_autoreset(&mut self, on: bool) {
+        for s in &self.shared.slots {
+            let mut s = lock(&s.0);
+            s.next_step = on;
+            s.reset_due = false;
+        }
+    }
+
+    /// Envs whose next step is the reset of next-step autoreset (see
+    /// [`VecEnv::set_next_step_autoreset`]).
+    pub fn reset_due(&self) -> Vec<bool> {
+        self.shared
+            .slots
+            .iter()
+            .map(|s| lock(&s.0).reset_due)
+            .collect()
+    }
+
+    /// Calls `f` with env `i` (for reading its state between steps); `None` if out of range.
+    pub fn with_env<T>(&self, i: usize, f: impl FnOnce(&MarioEnv) -> T) -> Option<T> {
+        self.shared.slots.get(i).map(|s| f(&lock(&s.0).env))
+    }
+
+    /// Resets every env (on the calling thread); with `seed`, env i's random-stage draws
+    /// are reseeded with `seed + i` first. `obs()` then holds the first observations.
+    pub fn reset_all(&mut self, seed: Option<u64>) -> Result<&[u8], EnvError> {
+        for (i, (o, s)) in self
+            .obs
+            .chunks_exact_mut(self.obs_len)
+            .zip(&self.shared.slots)
+            .enumerate()
+        {
+            let mut s = lock(&s.0);
+            if s.broken {
+                return Err(EnvError::Thread(format!(
+                    "env {i} panicked in an earlier step"
+                )));
+            }
+            if let Some(seed) = seed {
+                s.env.reseed(seed.wrapping_add(i as u64));
+            }
+            s.env.reset()?;
+            s.reset_due = false;
+            s.final_obs = None;
+            o.copy_from_slice(s.env.obs());
+        }
+        Ok(&self.obs)
     }
 
     /// Steps every env with its action; finished episodes reset automatically.
