@@ -833,3 +833,24 @@ fn restore_leaves_out_frames_that_do_not_decode() {
         .unwrap();
     batch.decode().unwrap();
 }
+
+#[test]
+fn a_giant_sample_holds_the_table_lock_per_slice_not_for_the_whole_batch() {
+    let config = ReplayConfig {
+        selector: SelectorKind::Uniform,
+        max_times_sampled: 0,
+        ..cfg(4, 1)
+    };
+    // 100 episodes of 30 steps: 3,000 transitions to pick the batch from.
+    let t = table_with(config, 100, 30);
+    let never = AtomicBool::new(false);
+    let max = warpzone_replay::table::MAX_BATCH;
+    let b = t.sample(max, 0.0, None, &never).unwrap();
+    assert_eq!(b.keys.len(), max);
+    // Held for the whole batch this would be 16,384.
+    assert_eq!(t.info().sample_longest_hold, 1024);
+    // A small batch fits in one hold.
+    let u = table_with(cfg(4, 1), 2, 30);
+    u.sample(40, 0.0, None, &never).unwrap();
+    assert_eq!(u.info().sample_longest_hold, 40);
+}

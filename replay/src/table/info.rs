@@ -60,6 +60,9 @@ pub struct TableInfo {
     /// Open episodes expired since start: their insert stream ended and no actor continued
     /// them in time, or a new episode needed their slot.
     pub expired_streams: u64,
+    /// Most transitions one sample picked and copied in one hold of the table lock since
+    /// start: at most 1,024, so a giant batch lets inserts and other samplers in between.
+    pub sample_longest_hold: u64,
     /// Exact resends of stored chunks, acknowledged without storing them again.
     pub duplicate_chunks: u64,
     /// The key the next inserted item gets; every key issued so far is below it.

@@ -380,10 +380,16 @@ impl Table {
         let prioritized = self.settings.selector == SelectorKind::Prioritized;
 
         let mut g = self.lock();
+        let mut in_hold = 0u64;
         for i in 0..batch_size {
             if i > 0 && i % SAMPLE_SLICE == 0 {
                 // Let waiting inserts and other samplers in between slices of a big batch.
+                g.stats.sample_longest_hold = g.stats.sample_longest_hold.max(in_hold);
+                in_hold = 0;
                 drop(g);
+                // std's mutex lets the thread that released it take it straight back;
+                // yielding first gives a waiting insert its turn.
+                std::thread::yield_now();
                 g = self.lock();
             }
             g = self.wait(g, Waiter::Sample, deadline, cancel)?;
@@ -428,10 +434,12 @@ impl Table {
                 && item.times_sampled >= self.settings.max_times_sampled;
             s.limiter.on_sample();
             s.stats.samples_total += 1;
+            in_hold += 1;
             if done {
                 s.remove_item(pick.key);
             }
         }
+        g.stats.sample_longest_hold = g.stats.sample_longest_hold.max(in_hold);
         drop(g);
         self.insert_cv.notify_all();
         self.packed_per_transition
@@ -513,6 +521,7 @@ impl Table {
             evictions_total: g.stats.evictions_total,
             abandoned_steps: g.stats.abandoned_steps,
             expired_streams: g.stats.expired_streams,
+            sample_longest_hold: g.stats.sample_longest_hold,
             duplicate_chunks: g.stats.duplicate_chunks,
             next_key: g.next_key,
             open_streams: g.streams.len() as u64,

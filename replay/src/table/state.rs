@@ -98,6 +98,7 @@ pub(super) struct Stats {
     pub(super) evictions_total: u64,
     pub(super) abandoned_steps: u64,
     pub(super) expired_streams: u64,
+    pub(super) sample_longest_hold: u64,
     pub(super) duplicate_chunks: u64,
     pub(super) insert_blocked: Duration,
     pub(super) sample_blocked: Duration,
