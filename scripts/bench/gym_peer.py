@@ -10,7 +10,7 @@ Measures, each for --seconds, random SIMPLE_MOVEMENT actions on 1-1:
              threads; the peer under gymnasium.vector.AsyncVectorEnv with 2 workers
 
 Set-up: the peer venv of scripts/peer/record_trace.py plus opencv-python-headless<4.11 and
-gymnasium (for AsyncVectorEnv); warpzone installed into .venv (see python/INTEGRATION.md).
+gymnasium (for AsyncVectorEnv); warpzone installed into .venv (the README, "Python: a Gymnasium package").
 Usage:  .venv/bin/python scripts/bench/gym_peer.py [--seconds 10] [--peer-python .peer-venv/bin/python]
 The peer's half runs in a subprocess of the peer's interpreter (`--peer MODE`).
 """
