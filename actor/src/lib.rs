@@ -22,7 +22,6 @@ pub mod episode_log;
 pub mod error;
 pub mod eval;
 pub mod net;
-pub mod plot;
 pub mod ppo;
 pub mod stats;
 pub mod transitions;

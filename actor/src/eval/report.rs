@@ -12,8 +12,8 @@ use super::EvalError;
 use super::config::EvalConfig;
 use super::curves::read_curves;
 use super::play::{EpisodeResult, replay_screens};
-use crate::plot;
 use crate::welch::{WelchResult, mean_std};
+use warpzone_plot::{self as plot, ChartText};
 
 /// Mean and standard deviation of one statistic.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -233,12 +233,15 @@ pub(super) fn write_report(
         if pts.is_empty() {
             continue;
         }
-        let file = format!("{name}.png");
-        let mut buf = Vec::new();
-        plot::line_chart(&mut buf, pts, (pts.len() / 20).clamp(1, 100))
+        let chart = plot::line_chart(&curve_text(name), pts, (pts.len() / 20).clamp(1, 100))
             .map_err(|e| EvalError::Media(e.to_string()))?;
-        write_file(&dir.join(&file), &buf)?;
-        files.push(file);
+        for (file, bytes) in [
+            (format!("{name}.png"), chart.png.as_slice()),
+            (format!("{name}.svg"), chart.svg.as_bytes()),
+        ] {
+            write_file(&dir.join(&file), bytes)?;
+            files.push(file);
+        }
     }
     if cfg.record && !report.per_episode.is_empty() {
         let best = report
@@ -274,6 +277,31 @@ pub(super) fn write_report(
     write_file(&dir.join("report.json"), &json)?;
     write_file(&dir.join("report.md"), markdown(report).as_bytes())?;
     Ok(())
+}
+
+/// Title and axis names of a training curve of the report.
+fn curve_text(name: &str) -> ChartText<'_> {
+    let (title, x, y) = match name {
+        "reward" => (
+            "episode return over training",
+            "episode (in time order)",
+            "return",
+        ),
+        "length" => (
+            "episode length over training",
+            "episode (in time order)",
+            "length (agent steps)",
+        ),
+        "loss" => ("learner loss", "learner step", "loss"),
+        "mean_q" => ("mean Q value", "learner step", "mean Q"),
+        "eval_reward" => (
+            "evaluation return per weights version",
+            "weights version",
+            "mean evaluation return",
+        ),
+        other => (other, "x", other),
+    };
+    ChartText { title, x, y }
 }
 
 pub(super) fn load_baseline(path: &Path) -> Result<BaselineSummary, EvalError> {

@@ -1,4 +1,4 @@
-//! The report's PNGs: the learning curves (max x and flag rate over agent steps, a band per
+//! The report's charts (PNG and SVG): the learning curves (max x and flag rate over agent steps, a band per
 //! arm) and the distance histogram, drawn from a [`Report`].
 
 use super::Report;
@@ -7,40 +7,64 @@ use crate::experiment::results::write;
 use crate::experiment::spec::ArmPolicy;
 use crate::experiment::stats::{HIST_BIN, HIST_BINS};
 use std::path::Path;
-use warpzone_actor::plot::{self, BandSeries};
+use warpzone_plot::{self as plot, BandSeries, ChartText, Rendered};
 
-/// Writes curves.png, curves-flags.png and histogram.png into `dir`.
-pub(super) fn write_pngs(dir: &Path, r: &Report) -> Result<(), ExperimentError> {
-    png(dir, "curves.png", |b| {
-        plot::band_chart(b, "max x over agent steps", &band_series(r, false))
-    })?;
-    png(dir, "curves-flags.png", |b| {
-        plot::band_chart(b, "flag rate over agent steps", &band_series(r, true))
-    })?;
+/// Writes curves, curves-flags and histogram into `dir`, each as .png and .svg.
+pub(super) fn write_charts(dir: &Path, r: &Report) -> Result<(), ExperimentError> {
+    let steps = "agent steps";
+    save(
+        dir,
+        "curves",
+        plot::band_chart(
+            &ChartText {
+                title: "max x over agent steps",
+                x: steps,
+                y: "max x (mean over seeds, band min..max)",
+            },
+            &band_series(r, false),
+        ),
+    )?;
+    save(
+        dir,
+        "curves-flags",
+        plot::band_chart(
+            &ChartText {
+                title: "flag rate over agent steps",
+                x: steps,
+                y: "flag rate (mean over seeds, band min..max)",
+            },
+            &band_series(r, true),
+        ),
+    )?;
     let bars: Vec<(String, Vec<f64>)> = r
         .histogram
         .arms
         .iter()
         .map(|a| (a.arm.clone(), a.fractions.clone()))
         .collect();
-    png(dir, "histogram.png", |b| {
+    save(
+        dir,
+        "histogram",
         plot::bar_chart(
-            b,
-            "share of evaluation episodes by max x",
+            &ChartText {
+                title: "share of evaluation episodes by max x",
+                x: "max x",
+                y: "share of episodes",
+            },
             &bars,
             (0.0, HIST_BIN * HIST_BINS as f64),
-        )
-    })
+        ),
+    )
 }
 
-fn png(
+fn save(
     dir: &Path,
-    name: &str,
-    draw: impl FnOnce(&mut Vec<u8>) -> Result<(), plot::PlotError>,
+    stem: &str,
+    chart: Result<Rendered, plot::PlotError>,
 ) -> Result<(), ExperimentError> {
-    let mut buf = Vec::new();
-    draw(&mut buf).map_err(|e| ExperimentError::Plot(e.to_string()))?;
-    write(&dir.join(name), &buf)
+    let chart = chart.map_err(|e| ExperimentError::Plot(e.to_string()))?;
+    write(&dir.join(format!("{stem}.png")), &chart.png)?;
+    write(&dir.join(format!("{stem}.svg")), chart.svg.as_bytes())
 }
 
 /// One band series per trained arm, plus each random arm flat at its evaluation mean.

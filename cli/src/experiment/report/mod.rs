@@ -284,17 +284,20 @@ pub fn build(spec: &ExperimentSpec, runs: &[RunResult]) -> Result<Report, Experi
     })
 }
 
-/// Writes report.json, report.md and the PNGs into `dir`.
+/// Writes report.json, report.md and the charts (PNG and SVG) into `dir`.
 pub fn write_all(dir: &Path, r: &mut Report) -> Result<(), ExperimentError> {
     let files = [
         "report.md",
         "report.json",
         "curves.png",
+        "curves.svg",
         "curves-flags.png",
+        "curves-flags.svg",
         "histogram.png",
+        "histogram.svg",
     ];
     r.files = files.iter().map(|f| (*f).to_owned()).collect();
-    charts::write_pngs(dir, r)?;
+    charts::write_charts(dir, r)?;
     let json = serde_json::to_vec_pretty(r).map_err(|e| ExperimentError::BadFile {
         path: dir.join("report.json"),
         problem: e.to_string(),
@@ -497,6 +500,12 @@ mod tests {
         assert!(md.contains("warpzone train --set 'a b'"), "{md}");
         for f in ["curves.png", "curves-flags.png", "histogram.png"] {
             assert_eq!(&std::fs::read(dir.join(f)).unwrap()[1..4], b"PNG", "{f}");
+            let svg = std::fs::read_to_string(dir.join(f).with_extension("svg")).unwrap();
+            assert!(svg.contains("<svg") && svg.contains("agent steps") || f == "histogram.png");
+            assert!(
+                svg.contains("random"),
+                "{f}: no legend entry for the random arm"
+            );
         }
     }
 
