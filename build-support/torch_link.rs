@@ -25,7 +25,37 @@ fn installed_version(dir: &std::path::Path) -> Option<String> {
         .map(|v| v.trim().trim_matches(['\'', '"']).to_owned())
 }
 
+/// The `warpzone` binary records its commit in each run directory (run.json). Only that
+/// package gets it: the rerun trigger fires on every commit, and the libtorch crates should
+/// not rebuild for that.
+fn git_commit() {
+    if std::env::var("CARGO_PKG_NAME").as_deref() != Ok("warpzone") {
+        return;
+    }
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+            .filter(|s| !s.is_empty())
+    };
+    // A trigger on a file that does not exist would rerun this script on every build.
+    let branch = git(&["symbolic-ref", "-q", "HEAD"]);
+    for r in ["HEAD", "packed-refs"].into_iter().chain(branch.as_deref()) {
+        if let Some(p) =
+            git(&["rev-parse", "--git-path", r]).filter(|p| std::path::Path::new(p).exists())
+        {
+            println!("cargo:rerun-if-changed={p}");
+        }
+    }
+    let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".to_owned());
+    println!("cargo:rustc-env=WARPZONE_GIT_COMMIT={commit}");
+}
+
 fn main() {
+    git_commit();
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-env-changed=LIBTORCH_BYPASS_VERSION_CHECK");
     let Ok(dir) = std::env::var("LIBTORCH") else {

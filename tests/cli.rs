@@ -77,6 +77,100 @@ fn unknown_preset_and_misspelt_key_are_named() {
     assert!(s.contains("lrate"), "{s}");
 }
 
+/// `config show` prints the resolved TOML that a run would start from, overrides applied;
+/// `config presets` names every preset; completions come out for the usual shells.
+#[test]
+fn config_show_presets_and_completions() {
+    let out = warpzone()
+        .args([
+            "config",
+            "show",
+            "--preset",
+            "tiles-1-1",
+            "--set",
+            "run.minutes=7",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let t: toml::Table = toml::from_str(&text).unwrap();
+    assert_eq!(t["run"]["minutes"].as_float(), Some(7.0), "{text}");
+    assert_eq!(t["env"]["stage"].as_str(), Some("1-1"), "{text}");
+    assert!(
+        t.contains_key("learner") && t.contains_key("sampling"),
+        "{text}"
+    );
+    // A bad key is named, as `train` names it.
+    let out = warpzone()
+        .args(["config", "show", "--set", "run.minuets=7"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("minuets"));
+
+    let out = warpzone().args(["config", "presets"]).output().unwrap();
+    assert!(out.status.success());
+    let list = String::from_utf8(out.stdout).unwrap();
+    for p in [
+        "smoke",
+        "ddqn-1-1",
+        "tiles-1-1",
+        "ppo-tiles-1-1",
+        "rainbow-1-1",
+    ] {
+        assert!(
+            list.lines().any(|l| l.starts_with(p)),
+            "{p} missing: {list}"
+        );
+    }
+
+    for shell in ["bash", "zsh", "fish"] {
+        let out = warpzone().args(["completions", shell]).output().unwrap();
+        assert!(out.status.success(), "{shell}");
+        let script = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            script.contains("warpzone") && script.contains("experiment"),
+            "{shell}"
+        );
+    }
+}
+
+/// Log lines are JSON objects with --log-format json, and text lines carry no colour escapes
+/// when stderr is not a terminal (as in `train`'s logs/).
+#[test]
+fn logs_are_json_on_request_and_never_coloured_in_files() {
+    for (format, json) in [("text", false), ("json", true)] {
+        let mut child = warpzone()
+            .args([
+                "--log-format",
+                format,
+                "replay-server",
+                "--listen",
+                "127.0.0.1:0",
+            ])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        bin_support::listen_addr(&mut child);
+        // SIGTERM: the server logs its shutdown and exits.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("shutting down"), "{format}: {err}");
+        assert!(!err.contains('\x1b'), "colour escapes in a log: {err}");
+        for l in err.lines().filter(|l| !l.trim().is_empty()) {
+            let parsed = serde_json::from_str::<serde_json::Value>(l);
+            assert_eq!(parsed.is_ok(), json, "{format}: {l}");
+        }
+    }
+}
+
 /// Fail closed: a server refuses a reachable address without a token (before it says it
 /// listens), serves it with --insecure on purpose, and a client never sends its token in
 /// plaintext to another host.

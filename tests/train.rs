@@ -119,6 +119,107 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         .lines()
         .count();
 
+    // TensorBoard as the real tensorboard package reads it: CleanRL's tag groups, one point
+    // per training episode, every step in agent steps (no more than the budget).
+    let venv_python =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let check = r#"
+import sys
+from tensorboard.backend.event_processing import event_accumulator as ea
+acc = ea.EventAccumulator(sys.argv[1], size_guidance={ea.SCALARS: 0})
+acc.Reload()
+tags = set(acc.Tags()["scalars"])
+need = {"charts/episodic_return", "charts/episodic_length", "charts/max_x", "charts/flag",
+        "charts/env_frames", "perf/agent_steps_per_s", "perf/updates_per_s", "losses/loss",
+        "replay/samples_per_insert"}
+missing = need - tags
+assert not missing, f"missing tags {sorted(missing)} in {sorted(tags)}"
+steps = [e.step for e in acc.Scalars("charts/episodic_return")]
+assert len(steps) >= 5, steps
+assert steps == sorted(steps), "episode steps go back"
+assert 0 < steps[-1] <= 4100, steps[-1]
+frames = acc.Scalars("charts/env_frames")
+assert all(abs(e.value - 4 * e.step) < 1e-6 for e in frames), "env frames are not 4 x agent steps"
+print(len(steps), "episodes up to step", steps[-1])
+"#;
+    let out = std::process::Command::new(&venv_python)
+        .args(["-c", check, &run.join("tensorboard").display().to_string()])
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {}: {e}; run scripts/test.sh, which makes .venv",
+                venv_python.display()
+            )
+        });
+    assert!(
+        out.status.success(),
+        "tensorboard check failed (no tensorboard in .venv? scripts/test.sh installs it): {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // run.json: the build and the command line of the start.
+    let record = |run: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap()
+    };
+    let rec = record(&run);
+    assert_eq!(rec["starts"].as_array().unwrap().len(), 1, "{rec}");
+    assert_eq!(rec["starts"][0]["preset"], "smoke", "{rec}");
+    assert!(!rec["starts"][0]["git_commit"].as_str().unwrap().is_empty());
+    let cmdline: Vec<&str> = rec["starts"][0]["command_line"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(cmdline.contains(&"run.max_agent_steps=4000"), "{rec}");
+
+    // Watching the run: its config and best weights, without naming the preset.
+    let run_arg = run.display().to_string();
+    let out = warpzone()
+        .args(["eval", "--run", &run_arg, "--episodes", "2"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval-report/report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["episodes"], 2, "{report}");
+    assert!(
+        report["policy"].as_str().unwrap().contains("safetensors"),
+        "{report}"
+    );
+    let gif = dir.path().join("watch.gif");
+    let out = warpzone()
+        .args([
+            "play",
+            "--run",
+            &run_arg,
+            "--gif",
+            &gif.display().to_string(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF89a"));
+    // A resumed run keeps its config: flags that would not apply are refused up front.
+    let out = warpzone()
+        .args(["train", "--resume", &run_arg, "--set", "run.minutes=1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("does not take --set run.minutes=1"), "{err}");
+    assert_eq!(record(&run)["starts"].as_array().unwrap().len(), 1);
+
     // Resume: the same run directory, the learner continues from its newest checkpoint
     // and replay from its checkpoint.
     let out = warpzone()
@@ -170,6 +271,9 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         .lines()
         .count();
     assert!(episodes_after > episodes_before);
+    let rec = record(&run);
+    assert_eq!(rec["starts"].as_array().unwrap().len(), 2, "{rec}");
+    assert_eq!(rec["starts"][1]["resumed"], true, "{rec}");
 }
 
 /// `kill -9` of `warpzone train` leaves nothing behind: its children learn of its death

@@ -272,6 +272,36 @@ pub fn preset_text(name: &str) -> Result<&'static str> {
         })
 }
 
+/// `warpzone config show`: the resolved configuration as TOML on stdout.
+pub fn show(args: &ConfigArgs) -> Result<()> {
+    let cfg = RunConfig::load(args, Some("ddqn-1-1"))?;
+    print!("{}", cfg.to_toml()?);
+    Ok(())
+}
+
+/// `warpzone config presets`: each shipped preset with the first sentence of its comment.
+pub fn list_presets() -> Result<()> {
+    let width = PRESETS.iter().map(|(n, _)| n.len()).max().unwrap_or(0);
+    for (name, text) in PRESETS {
+        println!("{name:width$}  {}", preset_summary(text));
+    }
+    Ok(())
+}
+
+/// The first sentence of a preset's leading comment block.
+fn preset_summary(text: &str) -> String {
+    let block: Vec<&str> = text
+        .lines()
+        .map_while(|l| l.strip_prefix('#'))
+        .map(str::trim)
+        .collect();
+    let joined = block.join(" ");
+    match joined.find(". ") {
+        Some(i) => joined[..=i].to_owned(),
+        None => joined,
+    }
+}
+
 impl RunConfig {
     /// Loads preset, file and overrides; `default_preset` applies when neither a preset
     /// nor a file is named.
@@ -474,6 +504,16 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_preset_has_a_summary_sentence() {
+        for (name, text) in PRESETS {
+            let s = preset_summary(text);
+            assert!(s.len() > 20, "preset {name} has no leading comment: {s:?}");
+            assert!(!s.contains('#'), "{name}: {s}");
+        }
+        assert_eq!(preset_summary("# One. Two\n# three.\n[run]\n"), "One.");
+    }
 
     #[test]
     fn every_preset_resolves() {

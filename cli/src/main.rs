@@ -8,8 +8,10 @@ mod experiment;
 mod ops;
 mod overrides;
 mod record;
+mod rt;
 mod services;
 mod train;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -26,6 +28,10 @@ struct Cli {
     /// only.
     #[arg(long, global = true)]
     insecure: bool,
+    /// Log lines as text or as one JSON object a line (also WARPZONE_LOG_FORMAT; child
+    /// processes of `train` inherit it).
+    #[arg(long, global = true, env = "WARPZONE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    log_format: LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -40,8 +46,10 @@ enum Command {
     Learner(services::LearnerArgs),
     /// Run an actor: vectorised envs streaming transitions to replay.
     Actor(services::ActorArgs),
-    /// Evaluate a policy and write a report.
+    /// Evaluate a policy and write a report (`--run RUN_DIR`: a trained run as it was trained).
     Eval(services::EvalArgs),
+    /// Watch a trained run play: its best weights, the best episode as a GIF (and MP4 with ffmpeg).
+    Play(watch::PlayArgs),
     /// Compare arms (presets, the random policy) over seeds: train, evaluate, report.
     Experiment(experiment::ExperimentArgs),
     /// Environment tools: trace, bench, play, record.
@@ -62,6 +70,31 @@ enum Command {
     Health(ops::HealthArgs),
     /// What a running system is doing: replay size and counters, learner weight version.
     Status(ops::StatusArgs),
+    /// Configuration tools: print the resolved config of a preset, file and overrides.
+    Config {
+        #[command(subcommand)]
+        command: ConfigCommand,
+    },
+    /// Print a shell completion script, e.g. `warpzone completions bash > ~/.local/share/bash-completion/completions/warpzone`.
+    Completions {
+        /// The shell to complete for.
+        shell: clap_complete::Shell,
+    },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Subcommand, Debug)]
+enum ConfigCommand {
+    /// Print the resolved TOML of a preset, then --config, then --set, with every derived
+    /// value filled in (`train` adds the run directory's paths and the split of the cores).
+    Show(config::ConfigArgs),
+    /// List the shipped presets with their first comment line.
+    Presets,
 }
 
 #[derive(Subcommand, Debug)]
@@ -102,14 +135,33 @@ fn report(r: anyhow::Result<()>) -> ExitCode {
     }
 }
 
+/// Colour escapes only for a person at a terminal: never in log files (`train` sends its
+/// children's stderr to `logs/`) and never with NO_COLOR set (<https://no-color.org>).
+fn use_colour(is_terminal: bool, no_color: Option<std::ffi::OsString>) -> bool {
+    is_terminal && no_color.is_none_or(|v| v.is_empty())
+}
+
+fn init_logging(format: LogFormat) {
+    use std::io::IsTerminal;
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let b = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match format {
+        LogFormat::Json => b.json().with_ansi(false).init(),
+        LogFormat::Text => b
+            .with_ansi(use_colour(
+                std::io::stderr().is_terminal(),
+                std::env::var_os("NO_COLOR"),
+            ))
+            .init(),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    init_logging(cli.log_format);
     // Token and TLS apply to every server and client this process starts.
     let security = warpzone_proto::net::Security::from_env()
         .map(|s| {
@@ -126,11 +178,26 @@ fn main() -> ExitCode {
         Command::Certs(a) => report(certs::run(&a)),
         Command::Health(a) => report(ops::health(&a)),
         Command::Status(a) => report(ops::status(&a)),
+        Command::Config { command } => match command {
+            ConfigCommand::Show(a) => report(config::show(&a)),
+            ConfigCommand::Presets => report(config::list_presets()),
+        },
+        Command::Completions { shell } => {
+            use clap::CommandFactory;
+            clap_complete::generate(
+                shell,
+                &mut Cli::command(),
+                "warpzone",
+                &mut std::io::stdout(),
+            );
+            ExitCode::SUCCESS
+        }
         Command::Train(a) => report(train::train(cli.rom.as_deref(), &a)),
         Command::ReplayServer(a) => report(services::replay_server(&a)),
         Command::Learner(a) => report(services::learner(&a)),
         Command::Actor(a) => report(services::actor(cli.rom.as_deref(), &a)),
         Command::Eval(a) => report(services::eval(cli.rom.as_deref(), &a)),
+        Command::Play(a) => report(watch::play(cli.rom.as_deref(), &a)),
         Command::Experiment(a) => report(experiment::main(cli.rom.as_deref(), &a)),
         Command::Env { command } => match command {
             EnvCommand::Trace(a) => report(env_cmd::trace(cli.rom.as_deref(), &a)),
@@ -145,5 +212,25 @@ fn main() -> ExitCode {
             BenchCommand::Ppo(a) => report(services::bench_ppo(&a)),
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colour_only_on_a_terminal_without_no_color() {
+        assert!(use_colour(true, None));
+        assert!(!use_colour(false, None));
+        assert!(!use_colour(true, Some("1".into())));
+        // An empty NO_COLOR does not count, as the convention says.
+        assert!(use_colour(true, Some("".into())));
+    }
+
+    #[test]
+    fn the_command_line_definition_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
     }
 }

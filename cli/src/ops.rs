@@ -1,7 +1,7 @@
 //! Operator commands against running services: `health` (the gRPC health check, for
 //! container health checks and probes) and `status` (what a run is doing, as text or JSON).
 
-use crate::services::runtime;
+use crate::rt::runtime;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::time::Duration;

@@ -5,42 +5,10 @@
 
 use crate::config::{ConfigArgs, RunConfig};
 use crate::env_cmd::load_rom;
+use crate::rt::{runtime, shutdown_signal};
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
-
-/// Resolves on Ctrl-C or SIGTERM.
-pub async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{SignalKind, signal};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = ctrl_c => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = ctrl_c.await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
-    }
-    tracing::info!("shutdown requested");
-}
-
-pub fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .worker_threads(2)
-        .build()
-        .context("cannot start the async runtime")
-}
 
 async fn bind(addr: &str, what: &str) -> Result<tokio::net::TcpListener> {
     let l = tokio::net::TcpListener::bind(addr)
@@ -82,6 +50,7 @@ pub fn replay_server(a: &ReplayArgs) -> Result<()> {
             Some(m) => Some(bind(m, "replay metrics").await?),
             None => None,
         };
+        let stop = shutdown_signal();
         println!("replay-server listening on {}", listener.local_addr()?);
         if let Some(m) = &metrics {
             println!(
@@ -89,9 +58,7 @@ pub fn replay_server(a: &ReplayArgs) -> Result<()> {
                 m.local_addr()?
             );
         }
-        let s =
-            warpzone_replay::server::serve_with(cfg.replay, listener, metrics, shutdown_signal())
-                .await?;
+        let s = warpzone_replay::server::serve_with(cfg.replay, listener, metrics, stop).await?;
         tracing::info!(restored = s.restored_items, "replay server stopped");
         Ok(())
     })
@@ -142,15 +109,11 @@ pub fn learner(a: &LearnerArgs) -> Result<()> {
             Some(m) => Some(bind(m, "learner metrics").await?),
             None => None,
         };
+        let stop = shutdown_signal();
         println!("learner listening on {}", weights.local_addr()?);
         let listeners = warpzone_learner::Listeners { weights, metrics };
-        let s = warpzone_learner::run_with_replay(
-            cfg.learner,
-            &a.replay_addr,
-            listeners,
-            shutdown_signal(),
-        )
-        .await?;
+        let s =
+            warpzone_learner::run_with_replay(cfg.learner, &a.replay_addr, listeners, stop).await?;
         tracing::info!(
             updates = s.updates,
             version = s.weights_version,
@@ -246,6 +209,11 @@ fn auto_index(name: &str, actors: usize) -> usize {
 pub struct EvalArgs {
     #[command(flatten)]
     config: ConfigArgs,
+    /// Evaluate a run made by `warpzone train` or `warpzone experiment run` as it was
+    /// trained: its config.toml and the weights it scored best (eval/best.safetensors, else
+    /// the learner's best, else the newest checkpoint).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["from", "checkpoint", "policy", "preset", "config", "set"])]
+    run: Option<PathBuf>,
     /// Fetch weights from a running learner, e.g. http://127.0.0.1:50052.
     #[arg(long, conflicts_with_all = ["checkpoint", "policy"])]
     from: Option<String>,
@@ -270,9 +238,10 @@ pub struct EvalArgs {
     /// Baseline report (JSON) for the t-test (default: a random agent run alongside).
     #[arg(long)]
     baseline: Option<PathBuf>,
-    /// Folder for report.json, report.md, plots and GIFs.
-    #[arg(long, default_value = "eval-report")]
-    out: PathBuf,
+    /// Folder for report.json, report.md, plots and GIFs (default: eval-report, or
+    /// RUN_DIR/eval-report with --run).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Keep evaluating new weight versions (every Nth) until stopped.
     #[arg(long)]
     continuous: Option<u64>,
@@ -280,8 +249,14 @@ pub struct EvalArgs {
 
 pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
     use warpzone_actor::eval::{Baseline, Continuous, PolicySource, parse_stages};
-    let cfg = RunConfig::load(&a.config, Some("smoke"))?;
-    let mut e = cfg.eval;
+    let (mut e, default_out) = match &a.run {
+        Some(run) => (crate::watch::run_eval_config(run)?, run.join("eval-report")),
+        None => (
+            RunConfig::load(&a.config, Some("smoke"))?.eval,
+            PathBuf::from("eval-report"),
+        ),
+    };
+    let out = a.out.clone().unwrap_or(default_out);
     e.policy = match (&a.from, &a.checkpoint, a.policy.as_deref()) {
         (Some(addr), _, _) => PolicySource::Learner {
             addr: addr.clone(),
@@ -311,11 +286,11 @@ pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
     if let Some(n) = a.continuous {
         e.continuous = Some(Continuous {
             every_nth: n.max(1),
-            tensorboard_dir: Some(a.out.join("tensorboard")),
+            tensorboard_dir: Some(out.join("tensorboard")),
             max_evaluations: None,
         });
     }
-    e.out_dir = Some(a.out.clone());
+    e.out_dir = Some(out.clone());
     let rom = load_rom(rom)?;
     runtime()?.block_on(async {
         let r = warpzone_actor::eval::run_eval(e, rom, shutdown_signal()).await?;
@@ -326,7 +301,7 @@ pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
             r.reward.std,
             r.final_x.mean,
             r.win_rate,
-            a.out.display()
+            out.display()
         );
         Ok(())
     })

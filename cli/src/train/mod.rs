@@ -5,9 +5,11 @@
 //!
 //! This module owns the command line, the run directory and the resolved config written into
 //! it, and the plan of which children run with which arguments; [`supervisor`] owns the
-//! child processes, [`progress`] the progress lines and [`summary`] summary.json.
+//! child processes, [`progress`] the progress lines, [`summary`] summary.json and
+//! [`run_record`] run.json (build, command line, one entry per start).
 
 mod progress;
+mod run_record;
 mod summary;
 mod supervisor;
 
@@ -39,6 +41,10 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     let (cfg, run_dir) = resolve_run(a)?;
     let rom = verify_rom(rom_arg)?;
     let plan = plan_processes(cfg, run_dir, a.resume.is_some())?;
+    run_record::RunRecord::append(
+        &plan.run_dir,
+        run_record::Start::now(a.config.preset.as_deref(), a.resume.is_some()),
+    )?;
     eprintln!(
         "warpzone train: run directory {} ({} actors, stage {}, device {})",
         plan.run_dir.display(),
@@ -73,7 +79,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     });
     summary.write(&plan.run_dir);
     eprintln!(
-        "run directory {}: config.toml, logs/, checkpoints/, tensorboard/, eval/; continue with `warpzone train --resume {}`",
+        "run directory {}: config.toml, run.json, logs/, checkpoints/, tensorboard/, eval/; continue with `warpzone train --resume {}`",
         plan.run_dir.display(),
         plan.run_dir.display()
     );
@@ -88,6 +94,12 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
 fn resolve_run(a: &TrainArgs) -> Result<(RunConfig, PathBuf)> {
     let (mut cfg, run_dir) = match &a.resume {
         Some(dir) => {
+            run_record::check_resume_flags(
+                dir,
+                a.config.preset.as_deref(),
+                a.config.config.as_deref(),
+                &a.config.set,
+            )?;
             let path = dir.join("config.toml");
             let c = RunConfig::read(&path).with_context(|| {
                 format!(

@@ -1,11 +1,13 @@
 //! What `warpzone train` shows while it runs: the run's clock against its time limit, the
 //! actors' episode logs as they grow, the replay server's counters and the learner's
-//! metrics, printed as one progress line every `run.progress_every_s` and written as
-//! tensorboard scalars.
+//! metrics and the evaluator's newest report, shown every `run.progress_every_s` and written
+//! as tensorboard scalars. On a terminal the line is redrawn in place (indicatif) and holds
+//! the fields that fit its width, most wanted first; in a log it is one full line a report.
 
 use super::Plan;
 use super::supervisor::Addrs;
 use anyhow::Result;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -59,21 +61,38 @@ fn clock(elapsed: Duration, limit: Option<Duration>) -> String {
     }
 }
 
+/// One finished training episode, as an actor logged it.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Episode {
+    /// The run's agent steps (all actors) when it was read: the x axis of its scalars.
+    pub global_step: u64,
+    pub ret: f64,
+    pub length: u64,
+    pub max_x: u64,
+    pub flag: bool,
+}
+
 /// The actors' episodes so far, totalled from their episode logs.
 #[derive(Default)]
 pub(super) struct EpisodeTail {
     offsets: Vec<u64>,
+    /// Each actor's newest `actor_step` (its own agent steps).
+    actor_steps: Vec<u64>,
     pub(super) episodes: u64,
     pub(super) best_x: u64,
     pub(super) flags: u64,
     frames: u64,
+    /// Episodes read by the last poll, for the TensorBoard charts.
+    pub(super) fresh: Vec<Episode>,
 }
 
 impl EpisodeTail {
     /// Reads lines appended to the actors' episode logs since the last call.
     fn poll(&mut self, logs: &[PathBuf]) {
         self.offsets.resize(logs.len(), 0);
-        for (p, off) in logs.iter().zip(self.offsets.iter_mut()) {
+        self.actor_steps.resize(logs.len(), 0);
+        self.fresh.clear();
+        for (a, (p, off)) in logs.iter().zip(self.offsets.iter_mut()).enumerate() {
             let Ok(mut f) = std::fs::File::open(p) else {
                 continue;
             };
@@ -99,6 +118,15 @@ impl EpisodeTail {
                     self.flags += 1;
                 }
                 self.frames += v.get("frames").and_then(|f| f.as_u64()).unwrap_or(0);
+                let step = v.get("actor_step").and_then(|s| s.as_u64()).unwrap_or(0);
+                self.actor_steps[a] = self.actor_steps[a].max(step);
+                self.fresh.push(Episode {
+                    global_step: self.actor_steps.iter().sum(),
+                    ret: v.get("return").and_then(|r| r.as_f64()).unwrap_or(f64::NAN),
+                    length: v.get("length").and_then(|l| l.as_u64()).unwrap_or(0),
+                    max_x: x,
+                    flag: v.get("flag").and_then(|f| f.as_bool()) == Some(true),
+                });
             }
         }
     }
@@ -121,22 +149,123 @@ fn http_get(addr: &str, path: &str) -> Option<String> {
     body.split_once("\r\n\r\n").map(|(_, b)| b.to_owned())
 }
 
+/// What one report shows.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(super) struct Status {
+    pub steps_per_s: f64,
+    pub frames_per_s: f64,
+    pub updates_per_s: f64,
+    /// Replay size and realised samples per insert; none for PPO, which has no replay.
+    pub replay: Option<(u64, Option<f64>)>,
+    /// PPO's segments dropped as stale (more telling than replay there).
+    pub stale: f64,
+    pub episodes: u64,
+    pub best_x: u64,
+    pub flags: u64,
+    /// The newest evaluation: mean max x and flag rate.
+    pub eval: Option<(f64, f64)>,
+    pub loss: f64,
+    pub version: u64,
+}
+
+impl Status {
+    /// Each field in display order, with its priority (0 is kept longest on a narrow
+    /// terminal): throughput first, then whether the agent gets anywhere.
+    fn fields(&self) -> Vec<(u8, String)> {
+        let data = match self.replay {
+            Some((size, spi)) => format!(
+                "replay {size} spi {}",
+                spi.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}"))
+            ),
+            None => format!("stale {:.0}", self.stale),
+        };
+        let eval = self.eval.map_or_else(
+            || "eval -".to_owned(),
+            |(x, f)| format!("eval x {x:.0} flags {:.0}%", f * 100.0),
+        );
+        vec![
+            (0, format!("{:.0} steps/s", self.steps_per_s)),
+            (3, format!("{:.0} frames/s", self.frames_per_s)),
+            (4, format!("{:.1} upd/s", self.updates_per_s)),
+            (6, data),
+            (5, format!("ep {}", self.episodes)),
+            (2, format!("best x {}", self.best_x)),
+            (1, format!("flags {}", self.flags)),
+            (2, eval),
+            (7, format!("loss {:.4}", self.loss)),
+            (8, format!("v{}", self.version)),
+        ]
+    }
+
+    /// The fields that fit in `width` columns, in display order, the least wanted dropped
+    /// first.
+    pub(super) fn fit(&self, width: usize) -> String {
+        const SEP: &str = "  ";
+        let fields = self.fields();
+        let mut order: Vec<usize> = (0..fields.len()).collect();
+        order.sort_by_key(|&i| fields[i].0);
+        let mut keep = vec![false; fields.len()];
+        let mut used = 0;
+        for i in order {
+            let add = fields[i].1.len() + if used == 0 { 0 } else { SEP.len() };
+            if used + add <= width {
+                keep[i] = true;
+                used += add;
+            }
+        }
+        let kept: Vec<&str> = fields
+            .iter()
+            .zip(keep)
+            .filter(|(_, k)| *k)
+            .map(|(f, _)| f.1.as_str())
+            .collect();
+        kept.join(SEP)
+    }
+}
+
+/// What the run is measured against, for the bar and the ETA.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Budget {
+    AgentSteps(u64),
+    Seconds(u64),
+    None,
+}
+
+/// Columns the bar's template takes before the fields (see [`bar_style`]).
+const BAR_PREFIX: usize = "00:00:00 [############] 100% eta 00:00:00 ".len();
+const CLOCK_PREFIX: usize = "00:00:00 ".len();
+
+fn bar_style(budget: Budget) -> ProgressStyle {
+    let template = match budget {
+        Budget::None => "{elapsed_precise} {msg}",
+        _ => "{elapsed_precise} [{bar:12}] {percent:>3}% eta {eta_precise} {msg}",
+    };
+    ProgressStyle::with_template(template)
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("#>-")
+}
+
 /// The progress display and the sources it reads.
 pub(super) struct Progress {
     pub(super) clock: RunClock,
     tail: EpisodeTail,
     episode_logs: Vec<PathBuf>,
+    eval_dir: PathBuf,
     rt: tokio::runtime::Runtime,
     /// None when the replay server could not be reached: the line then shows zeros.
     client: Option<ReplayClient>,
     metrics: String,
-    /// On a terminal the line is redrawn in place; in a log, one line per report.
-    tty: bool,
+    /// On a terminal, the redrawn line; in a log, none (one line per report).
+    bar: Option<ProgressBar>,
+    budget: Budget,
     every: Duration,
     frame_skip: u32,
     last_print: Instant,
     last_inserts: u64,
+    last_updates: f64,
     last_t: Instant,
+    /// The newest evaluation report already written to TensorBoard.
+    last_eval: Option<String>,
     tb: Option<warpzone_telemetry::EventWriter>,
 }
 
@@ -144,28 +273,54 @@ impl Progress {
     /// Starts the run's clock and connects to the replay server.
     pub(super) fn new(plan: &Plan, addrs: &Addrs) -> Result<Self> {
         let clock = RunClock::start(plan.cfg.run.minutes);
-        let rt = crate::services::runtime()?;
+        let rt = crate::rt::runtime()?;
         let client = rt
             .block_on(ReplayClient::connect(format!("http://{}", addrs.replay)))
             .ok();
+        let budget = match (plan.cfg.run.max_agent_steps, plan.cfg.run.minutes) {
+            (Some(n), _) => Budget::AgentSteps(n),
+            (None, m) if m > 0.0 => Budget::Seconds((m * 60.0).round() as u64),
+            _ => Budget::None,
+        };
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let len = match budget {
+                Budget::AgentSteps(n) | Budget::Seconds(n) => n,
+                Budget::None => 0,
+            };
+            let b = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+            b.set_style(bar_style(budget));
+            b
+        });
         let now = Instant::now();
         Ok(Progress {
             clock,
             tail: EpisodeTail::default(),
             episode_logs: plan.episode_logs.clone(),
+            eval_dir: plan.run_dir.join("eval"),
             rt,
             client,
             metrics: addrs.metrics.clone(),
-            tty: std::io::stderr().is_terminal(),
+            bar,
+            budget,
             every: Duration::from_secs_f64(plan.cfg.run.progress_every_s),
             frame_skip: plan.cfg.env.frame_skip,
             last_print: now,
             last_inserts: 0,
+            last_updates: 0.0,
             last_t: now,
+            last_eval: None,
             tb: warpzone_telemetry::EventWriter::create(&plan.run_dir.join("tensorboard"))
                 .map_err(|e| tracing::warn!(error = %e, "no tensorboard scalars from train"))
                 .ok(),
         })
+    }
+
+    /// A message for the person watching: above the redrawn line on a terminal.
+    pub(super) fn println(&self, msg: &str) {
+        match &self.bar {
+            Some(b) => b.println(msg),
+            None => eprintln!("{msg}"),
+        }
     }
 
     /// Reports when `run.progress_every_s` has passed since the last report.
@@ -185,60 +340,111 @@ impl Progress {
             },
             |i| (i.size, i.inserts_total),
         );
+        let updates = metric(&m, "warpzone_learner_updates_total").unwrap_or(0.0);
         let dt = self.last_t.elapsed().as_secs_f64().max(1e-9);
         let steps_per_s = inserts.saturating_sub(self.last_inserts) as f64 / dt;
+        let updates_per_s = (updates - self.last_updates).max(0.0) / dt;
         self.last_inserts = inserts;
+        self.last_updates = updates;
         self.last_t = Instant::now();
         let ratio = info.as_ref().and_then(|i| {
             warpzone_replay::table::realised_ratio(i.samples_total, i.inserts_total, i.min_size)
         });
-        if let (Some(w), Some(r)) = (self.tb.as_mut(), ratio) {
-            // Step: transitions inserted, the run's agent steps (the x axis that compares
-            // runs on different hardware).
-            let _ = w.scalars(
-                inserts,
-                &[
-                    ("replay/samples_per_insert", r),
-                    ("replay/size", size as f64),
-                    ("perf/agent_steps_per_s", steps_per_s),
-                ],
-            );
-            let _ = w.flush();
-        }
-        // PPO has no replay: its segments dropped as stale say more there.
-        let data = match &info {
-            Some(_) => format!(
-                "replay {size} spi {}",
-                ratio.map_or_else(|| "-".to_owned(), |r| format!("{r:.2}"))
-            ),
-            None => format!(
-                "stale {:.0}",
-                metric(&m, "warpzone_learner_stale_segments_total").unwrap_or(0.0)
-            ),
-        };
-        let line = format!(
-            "[{}] {:>6.0} steps/s {:>6.0} frames/s | ep {} best x {} flags {} | upd {:.0} loss {:.4} | {data} | v{:.0}",
-            self.clock.show(),
+        let eval = newest_eval(&self.eval_dir);
+        self.log_scalars(&TickScalars {
+            agent_steps: inserts,
+            ratio,
+            size,
             steps_per_s,
-            steps_per_s * self.frame_skip as f64,
-            self.tail.episodes,
-            self.tail.best_x,
-            self.tail.flags,
-            metric(&m, "warpzone_learner_updates_total").unwrap_or(0.0),
-            metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
-            metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0),
-        );
-        if self.tty {
-            eprint!("\r{line}\x1b[K");
-        } else {
-            eprintln!("{line}");
-        }
+            updates_per_s,
+            metrics: &m,
+            eval: eval.as_ref(),
+        });
+        let status = Status {
+            steps_per_s,
+            frames_per_s: steps_per_s * self.frame_skip as f64,
+            updates_per_s,
+            replay: info.as_ref().map(|_| (size, ratio)),
+            stale: metric(&m, "warpzone_learner_stale_segments_total").unwrap_or(0.0),
+            episodes: self.tail.episodes,
+            best_x: self.tail.best_x,
+            flags: self.tail.flags,
+            eval: eval.as_ref().map(|e| (e.max_x, e.flag_rate)),
+            loss: metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
+            version: metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0) as u64,
+        };
+        self.show(&status, inserts);
     }
 
-    /// Ends the redrawn line, so what follows starts on its own.
+    /// TensorBoard in CleanRL's conventions: every scalar's step is the run's agent steps
+    /// (env frames are `charts/env_frames`, agent steps x frame skip), grouped `charts/`,
+    /// `losses/`, `eval/`, `replay/`, `perf/`; one point per training episode.
+    fn log_scalars(&mut self, t: &TickScalars<'_>) {
+        let Some(w) = self.tb.as_mut() else { return };
+        let skip = self.frame_skip as f64;
+        for e in &self.tail.fresh {
+            let _ = w.scalars(
+                e.global_step,
+                &[
+                    ("charts/episodic_return", e.ret),
+                    ("charts/episodic_length", e.length as f64),
+                    ("charts/max_x", e.max_x as f64),
+                    ("charts/flag", f64::from(u8::from(e.flag))),
+                ],
+            );
+        }
+        let mut tick = vec![
+            ("charts/env_frames", t.agent_steps as f64 * skip),
+            ("perf/agent_steps_per_s", t.steps_per_s),
+            ("perf/env_frames_per_s", t.steps_per_s * skip),
+            ("perf/updates_per_s", t.updates_per_s),
+        ];
+        for (tag, name) in [
+            ("losses/loss", "warpzone_learner_loss"),
+            ("losses/mean_q", "warpzone_learner_mean_q"),
+        ] {
+            if let Some(v) = metric(t.metrics, name).filter(|v| v.is_finite()) {
+                tick.push((tag, v));
+            }
+        }
+        if let Some(r) = t.ratio {
+            tick.push(("replay/samples_per_insert", r));
+            tick.push(("replay/size", t.size as f64));
+        }
+        if let Some(e) = t
+            .eval
+            .filter(|e| self.last_eval.as_deref() != Some(&e.version))
+        {
+            // Logged when train first sees the report: the agent steps of that moment.
+            tick.push(("eval/max_x_mean", e.max_x));
+            tick.push(("eval/flag_rate", e.flag_rate));
+            tick.push(("eval/return_mean", e.ret));
+            self.last_eval = Some(e.version.clone());
+        }
+        let _ = w.scalars(t.agent_steps, &tick);
+        let _ = w.flush();
+    }
+
+    fn show(&self, status: &Status, agent_steps: u64) {
+        let Some(bar) = &self.bar else {
+            // A log keeps every field: nobody reads it in a narrow window.
+            eprintln!("[{}] {}", self.clock.show(), status.fit(usize::MAX));
+            return;
+        };
+        let (pos, prefix) = match self.budget {
+            Budget::AgentSteps(_) => (agent_steps, BAR_PREFIX),
+            Budget::Seconds(_) => (self.clock.elapsed().as_secs(), BAR_PREFIX),
+            Budget::None => (0, CLOCK_PREFIX),
+        };
+        let cols = console::Term::stderr().size().1 as usize;
+        bar.set_position(pos);
+        bar.set_message(status.fit(cols.saturating_sub(prefix + 1)));
+    }
+
+    /// Leaves the last line on screen, so what follows starts on its own.
     pub(super) fn end_line(&self) {
-        if self.tty {
-            eprintln!();
+        if let Some(b) = &self.bar {
+            b.abandon();
         }
     }
 
@@ -261,6 +467,45 @@ impl Progress {
     }
 }
 
+/// What one tick writes to TensorBoard besides the episodes.
+struct TickScalars<'a> {
+    agent_steps: u64,
+    ratio: Option<f64>,
+    size: u64,
+    steps_per_s: f64,
+    updates_per_s: f64,
+    metrics: &'a str,
+    eval: Option<&'a EvalSeen>,
+}
+
+/// The evaluator's newest report, as the progress line and TensorBoard show it.
+#[derive(Debug, Clone, PartialEq)]
+struct EvalSeen {
+    /// Its folder name, `vNNNNNN`.
+    version: String,
+    max_x: f64,
+    flag_rate: f64,
+    ret: f64,
+}
+
+/// The evaluator's newest report (`eval/vNNNNNN/report.json`).
+fn newest_eval(dir: &std::path::Path) -> Option<EvalSeen> {
+    let newest = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('v') && n[1..].bytes().all(|b| b.is_ascii_digit()))
+        .max()?;
+    let text = std::fs::read_to_string(dir.join(&newest).join("report.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    Some(EvalSeen {
+        max_x: v.get("max_x")?.get("mean")?.as_f64()?,
+        flag_rate: v.get("win_rate")?.as_f64()?,
+        ret: v.get("reward")?.get("mean")?.as_f64()?,
+        version: newest,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -277,6 +522,110 @@ mod tests {
             clock(s(90), Some(s(60))),
             "01:30 #################### 01:00"
         );
+    }
+
+    fn busy() -> Status {
+        Status {
+            steps_per_s: 2210.0,
+            frames_per_s: 8840.0,
+            updates_per_s: 11.5,
+            replay: Some((100_000, Some(8.02))),
+            stale: 0.0,
+            episodes: 1_234,
+            best_x: 3_161,
+            flags: 17,
+            eval: Some((2_505.4, 0.55)),
+            loss: 0.0123,
+            version: 456,
+        }
+    }
+
+    #[test]
+    fn the_line_fits_80_and_120_columns_keeping_the_most_wanted_fields() {
+        let s = busy();
+        let full = s.fit(usize::MAX);
+        for f in [
+            "steps/s",
+            "frames/s",
+            "upd/s",
+            "spi 8.02",
+            "ep 1234",
+            "best x 3161",
+        ] {
+            assert!(full.contains(f), "{f} missing from {full}");
+        }
+        assert!(full.contains("flags 17") && full.contains("eval x 2505 flags 55%"));
+        for cols in [80, 120] {
+            let msg = s.fit(cols - BAR_PREFIX - 1);
+            assert!(BAR_PREFIX + 1 + msg.len() <= cols, "{cols}: {msg}");
+            assert!(msg.starts_with("2210 steps/s"), "{msg}");
+            assert!(msg.contains("flags 17"), "{cols}: {msg}");
+        }
+        let narrow = s.fit(80 - BAR_PREFIX - 1);
+        assert!(!narrow.contains("loss"), "{narrow}");
+        assert!(s.fit(120 - BAR_PREFIX - 1).len() > narrow.len());
+        // Kept fields stay in display order.
+        let wide = s.fit(120 - BAR_PREFIX - 1);
+        assert!(wide.find("steps/s") < wide.find("flags"), "{wide}");
+        assert_eq!(s.fit(3), "");
+    }
+
+    #[test]
+    fn ppo_shows_stale_segments_instead_of_replay() {
+        let s = Status {
+            replay: None,
+            stale: 3.0,
+            eval: None,
+            ..busy()
+        };
+        let full = s.fit(usize::MAX);
+        assert!(
+            full.contains("stale 3") && !full.contains("replay"),
+            "{full}"
+        );
+        assert!(full.contains("eval -"), "{full}");
+    }
+
+    #[test]
+    fn the_newest_evaluation_report_is_read() {
+        let tmp = tempfile::tempdir().unwrap();
+        assert_eq!(newest_eval(tmp.path()), None);
+        for (v, x) in [("v000009", 100.0), ("v000012", 2500.0)] {
+            let d = tmp.path().join(v);
+            std::fs::create_dir_all(&d).unwrap();
+            let report = serde_json::json!({
+                "max_x": {"mean": x, "std": 1.0},
+                "win_rate": 0.25,
+                "reward": {"mean": 7.0, "std": 1.0},
+            });
+            std::fs::write(d.join("report.json"), report.to_string()).unwrap();
+        }
+        std::fs::create_dir_all(tmp.path().join("best")).unwrap();
+        let e = newest_eval(tmp.path()).unwrap();
+        assert_eq!(
+            (e.version.as_str(), e.max_x, e.flag_rate),
+            ("v000012", 2500.0, 0.25)
+        );
+    }
+
+    #[test]
+    fn an_episode_is_placed_at_the_agent_steps_of_all_actors() {
+        let tmp = tempfile::tempdir().unwrap();
+        let logs = [tmp.path().join("a0.jsonl"), tmp.path().join("a1.jsonl")];
+        let line = |step: u64, ret: f64| {
+            format!(
+                "{{\"actor_step\": {step}, \"return\": {ret}, \"length\": 9, \"max_x\": 40, \"flag\": false}}\n"
+            )
+        };
+        std::fs::write(&logs[0], line(100, 1.5)).unwrap();
+        std::fs::write(&logs[1], line(300, 2.5)).unwrap();
+        let mut t = EpisodeTail::default();
+        t.poll(&logs);
+        let steps: Vec<u64> = t.fresh.iter().map(|e| e.global_step).collect();
+        // Actor 1's episode comes after actor 0's 100 steps and its own 300.
+        assert_eq!(steps, vec![100, 400]);
+        assert_eq!(t.fresh[1].ret, 2.5);
+        assert_eq!(t.fresh[1].length, 9);
     }
 
     #[test]
@@ -303,5 +652,7 @@ mod tests {
         writeln!(f, ", \"flag\": true, \"frames\": 20}}").unwrap();
         t.poll(&logs);
         assert_eq!((t.episodes, t.best_x, t.flags, t.frames), (2, 900, 1, 30));
+        assert_eq!(t.fresh.len(), 1, "only the episode read by this poll");
+        assert!(t.fresh[0].flag && t.fresh[0].max_x == 900);
     }
 }

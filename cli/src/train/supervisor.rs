@@ -210,13 +210,13 @@ impl Supervisor {
             if progress.clock.timed_out() {
                 break;
             }
-            match self.check(budget_steps.is_some(), plan, rom) {
+            match self.check(budget_steps.is_some(), plan, rom, progress) {
                 Children::Running => {}
                 Children::BudgetDone => {
-                    eprintln!(
-                        "\nthe actors took their {} agent steps",
+                    progress.println(&format!(
+                        "the actors took their {} agent steps",
                         budget_steps.unwrap_or(0)
-                    );
+                    ));
                     break;
                 }
                 Children::Failed(f) => return Some(f),
@@ -229,7 +229,7 @@ impl Supervisor {
 
     /// Actors that exit cleanly under an agent-step budget are done; an actor that fails is
     /// started again, up to [`ACTOR_RESTARTS`] times; any other exit fails the run.
-    fn check(&mut self, budget: bool, plan: &Plan, rom: &Path) -> Children {
+    fn check(&mut self, budget: bool, plan: &Plan, rom: &Path, progress: &Progress) -> Children {
         let mut actors = 0;
         let mut actors_done = 0;
         for p in self.procs.iter_mut() {
@@ -239,12 +239,12 @@ impl Supervisor {
                 Ok(Some(status)) if is_actor && budget && status.success() => actors_done += 1,
                 Ok(Some(status)) if is_actor && p.restarts < ACTOR_RESTARTS => {
                     p.restarts += 1;
-                    eprintln!(
-                        "\n{} exited ({status}); restarting it ({} of {ACTOR_RESTARTS}); see {}",
+                    progress.println(&format!(
+                        "{} exited ({status}); restarting it ({} of {ACTOR_RESTARTS}); see {}",
                         p.role,
                         p.restarts,
                         p.log.display()
-                    );
+                    ));
                     let args = plan.command(p.role, &self.addrs);
                     match spawn(p.role, &args, &p.log, rom, true) {
                         Ok((child, _)) => p.child = child,
