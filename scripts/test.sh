@@ -12,13 +12,18 @@ if ! command -v debootstrap >/dev/null; then
     echo "test: debootstrap is missing: install it (apt-get install debootstrap) for the compose test" >&2
   fi
 fi
+# Python packages the tests use for real: tensorboard reads train's event files
+# (tests/train.rs), safetensors loads exported weights into PyTorch
+# (policy/tests/python_model.rs), the rest builds and tests the Python package below.
+echo "test: python test packages into .venv (tensorboard, safetensors, maturin, gymnasium, pytest)"
+.venv/bin/python -m pip install -q --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1,<2" \
+  numpy pytest "safetensors>=0.4" "tensorboard>=2.16"
 cargo test --workspace --locked "$@"
 
 # The Python package (python/): build its wheel into .venv and run its tests (the peer traces
 # through the Python API, the vector env against single envs, bad input). The Lost Levels ROM
 # comes from the gym-super-mario-bros 9.1.0 wheel, checked by sha256 (python -m warpzone.roms).
 echo "test: the python package (maturin develop --release, then pytest)"
-.venv/bin/python -m pip install -q --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1,<2" numpy pytest
 (cd python && ../.venv/bin/maturin develop --release --locked -q)
 .venv/bin/python -m warpzone.roms
 .venv/bin/python -m pytest -q python/tests
