@@ -44,6 +44,20 @@ fn train(args: &[&str]) -> std::process::Output {
     out
 }
 
+/// Episodes the actors of a run logged, all actors together.
+fn logged_episodes(run: &Path) -> usize {
+    std::fs::read_dir(run.join("logs"))
+        .unwrap()
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("episodes-actor-")
+        })
+        .map(|e| std::fs::read_to_string(e.path()).unwrap().lines().count())
+        .sum()
+}
+
 fn checkpoints(run: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
         .unwrap()
@@ -138,12 +152,18 @@ steps = [e.step for e in acc.Scalars("charts/episodic_return")]
 assert len(steps) >= 5, steps
 assert steps == sorted(steps), "episode steps go back"
 assert 0 < steps[-1] <= 4100, steps[-1]
+assert len(steps) == int(sys.argv[2]), f"{len(steps)} episodes in tensorboard, {sys.argv[2]} logged"
 frames = acc.Scalars("charts/env_frames")
 assert all(abs(e.value - 4 * e.step) < 1e-6 for e in frames), "env frames are not 4 x agent steps"
 print(len(steps), "episodes up to step", steps[-1])
 "#;
     let out = std::process::Command::new(&venv_python)
-        .args(["-c", check, &run.join("tensorboard").display().to_string()])
+        .args([
+            "-c",
+            check,
+            &run.join("tensorboard").display().to_string(),
+            &logged_episodes(&run).to_string(),
+        ])
         .output()
         .unwrap_or_else(|e| {
             panic!(

@@ -380,19 +380,9 @@ impl Progress {
     /// (env frames are `charts/env_frames`, agent steps x frame skip), grouped `charts/`,
     /// `losses/`, `eval/`, `replay/`, `perf/`; one point per training episode.
     fn log_scalars(&mut self, t: &TickScalars<'_>) {
+        self.log_episodes();
         let Some(w) = self.tb.as_mut() else { return };
         let skip = self.frame_skip as f64;
-        for e in &self.tail.fresh {
-            let _ = w.scalars(
-                e.global_step,
-                &[
-                    ("charts/episodic_return", e.ret),
-                    ("charts/episodic_length", e.length as f64),
-                    ("charts/max_x", e.max_x as f64),
-                    ("charts/flag", f64::from(u8::from(e.flag))),
-                ],
-            );
-        }
         let mut tick = vec![
             ("charts/env_frames", t.agent_steps as f64 * skip),
             ("perf/agent_steps_per_s", t.steps_per_s),
@@ -451,7 +441,26 @@ impl Progress {
     /// The episode totals, with what the actors logged since the last report.
     pub(super) fn episodes(&mut self) -> &EpisodeTail {
         self.tail.poll(&self.episode_logs);
+        // The episodes the actors logged after the last report reach TensorBoard too.
+        self.log_episodes();
         &self.tail
+    }
+
+    /// One `charts/` point per episode read by the last poll.
+    fn log_episodes(&mut self) {
+        let Some(w) = self.tb.as_mut() else { return };
+        for e in &self.tail.fresh {
+            let _ = w.scalars(
+                e.global_step,
+                &[
+                    ("charts/episodic_return", e.ret),
+                    ("charts/episodic_length", e.length as f64),
+                    ("charts/max_x", e.max_x as f64),
+                    ("charts/flag", f64::from(u8::from(e.flag))),
+                ],
+            );
+        }
+        let _ = w.flush();
     }
 
     /// The replay server's counters; none when it does not answer.
