@@ -34,14 +34,22 @@ fn survivors(needle: &str) -> Vec<String> {
     out
 }
 
-fn train(args: &[&str]) -> std::process::Output {
-    let out = warpzone().arg("train").args(args).output().unwrap();
+/// Runs `warpzone ARGS` to the end and asserts it succeeded, showing its stderr if not.
+fn run_ok(args: &[&str]) -> std::process::Output {
+    let out = warpzone().args(args).output().unwrap();
     assert!(
         out.status.success(),
-        "train failed: {}",
+        "warpzone {} failed: {}",
+        args.first().copied().unwrap_or_default(),
         String::from_utf8_lossy(&out.stderr)
     );
     out
+}
+
+fn train(args: &[&str]) -> std::process::Output {
+    let mut all = vec!["train"];
+    all.extend_from_slice(args);
+    run_ok(&all)
 }
 
 /// Episodes the actors of a run logged, all actors together.
@@ -196,15 +204,7 @@ print(len(steps), "episodes up to step", steps[-1])
 
     // Watching the run: its config and best weights, without naming the preset.
     let run_arg = run.display().to_string();
-    let out = warpzone()
-        .args(["eval", "--run", &run_arg, "--episodes", "2"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(&["eval", "--run", &run_arg, "--episodes", "2"]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("eval-report/report.json")).unwrap())
             .unwrap();
@@ -214,21 +214,13 @@ print(len(steps), "episodes up to step", steps[-1])
         "{report}"
     );
     let gif = dir.path().join("watch.gif");
-    let out = warpzone()
-        .args([
-            "play",
-            "--run",
-            &run_arg,
-            "--gif",
-            &gif.display().to_string(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(&[
+        "play",
+        "--run",
+        &run_arg,
+        "--gif",
+        &gif.display().to_string(),
+    ]);
     assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF89a"));
     // A resumed run keeps its config: flags that would not apply are refused up front.
     let out = warpzone()
@@ -242,21 +234,7 @@ print(len(steps), "episodes up to step", steps[-1])
 
     // Resume: the same run directory, the learner continues from its newest checkpoint
     // and replay from its checkpoint.
-    let out = warpzone()
-        .args([
-            "train",
-            "--resume",
-            &run.display().to_string(),
-            "--minutes",
-            "5",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_ok(&["train", "--resume", &run_arg, "--minutes", "5"]);
     assert_eq!(
         survivors(&config),
         Vec::<String>::new(),
