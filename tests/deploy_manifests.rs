@@ -559,11 +559,9 @@ fn apply_op(doc: &mut Value, op: &Value, where_: &str) {
     }
 }
 
-/// deploy/k8s/ppo: the base with its patches applied as kustomize would (deletes and JSON
-/// 6902 operations, their `test`s included) leaves no replay server, nothing that dials
-/// one, and a PPO preset that exists on every workload.
-#[test]
-fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
+/// The base with the overlay in `deploy/k8s/{overlay}` applied as kustomize would (deletes
+/// and JSON 6902 operations, their `test`s included).
+fn apply_overlay(overlay: &str) -> BTreeMap<(String, String), Value> {
     let mut objects: BTreeMap<(String, String), Value> = k8s_docs()
         .into_iter()
         .map(|(_, d)| d)
@@ -576,7 +574,8 @@ fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
             (key, d)
         })
         .collect();
-    let text = std::fs::read_to_string(repo().join("deploy/k8s/ppo/kustomization.yaml")).unwrap();
+    let path = repo().join(format!("deploy/k8s/{overlay}/kustomization.yaml"));
+    let text = std::fs::read_to_string(path).unwrap();
     let k: Value = serde_yaml::from_str(&text).unwrap();
     assert_eq!(strings(s(&k, &["resources"])), [".."]);
     for p in s(&k, &["patches"]).and_then(Value::as_sequence).unwrap() {
@@ -607,16 +606,26 @@ fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
     }
     assert!(
         !objects.keys().any(|(_, n)| n == "replay-server"),
-        "the ppo overlay keeps a replay server"
+        "the {overlay} overlay keeps a replay server"
     );
+    objects
+}
+
+/// Every workload of `objects`: a valid command line, the security settings, a Service
+/// behind each address it dials, and a preset from configs/ whose name starts with
+/// `family`; returns the workload names.
+fn check_overlay_workloads(
+    objects: &BTreeMap<(String, String), Value>,
+    family: &str,
+) -> Vec<String> {
     let presets = repo().join("configs");
-    let mut workloads = 0;
-    for ((kind, name), obj) in &objects {
+    let mut workloads = Vec::new();
+    for ((kind, name), obj) in objects {
         let Some(containers) = s(obj, &["spec", "template", "spec", "containers"]) else {
             continue;
         };
         for c in containers.as_sequence().unwrap() {
-            workloads += 1;
+            workloads.push(name.clone());
             let args = strings(s(c, &["args"]));
             check_command(&format!("{kind}/{name}"), &args);
             let pod = s(obj, &["spec", "template", "spec"]).unwrap();
@@ -635,10 +644,32 @@ fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
                 .map(|e| str_at(e, &["value"]).to_owned())
                 .unwrap_or_else(|| panic!("{kind}/{name}: no WARPZONE_PRESET"));
             assert!(
-                preset.starts_with("ppo") && presets.join(format!("{preset}.toml")).is_file(),
-                "{kind}/{name}: preset {preset} is not a ppo preset in configs/"
+                preset.starts_with(family) && presets.join(format!("{preset}.toml")).is_file(),
+                "{kind}/{name}: preset {preset} is not a {family} preset in configs/"
             );
         }
     }
-    assert_eq!(workloads, 3, "learner, actor and evaluator");
+    workloads.sort();
+    workloads
+}
+
+/// deploy/k8s/ppo leaves no replay server, nothing that dials one, and a PPO preset that
+/// exists on every workload.
+#[test]
+fn the_ppo_overlay_drops_the_replay_server_and_sets_a_ppo_preset() {
+    let objects = apply_overlay("ppo");
+    assert_eq!(
+        check_overlay_workloads(&objects, "ppo"),
+        ["actor", "evaluator", "learner"]
+    );
+}
+
+/// deploy/k8s/neat also drops the evaluator (a NEAT run publishes no weights to follow).
+#[test]
+fn the_neat_overlay_drops_replay_and_the_evaluator_and_sets_a_neat_preset() {
+    let objects = apply_overlay("neat");
+    assert_eq!(
+        check_overlay_workloads(&objects, "neat"),
+        ["actor", "learner"]
+    );
 }

@@ -211,5 +211,5 @@ fn list_shows_the_shipped_experiments() {
     ] {
         assert!(t.contains(name), "{name}\n{t}");
     }
-    assert!(t.contains("arms dqn-neat, random"), "{t}");
+    assert!(t.contains("arms dqn-neat, neat, random"), "{t}");
 }

@@ -6,6 +6,8 @@
 //!   reported back.
 //! - [`ppo`]: the same actor for a PPO learner (chosen by the weights' model): an
 //!   actor-critic samples actions and fixed-length rollout segments go to the learner.
+//! - [`neat`]: the actor for a NEAT learner: leases genomes, plays each until the seed's
+//!   stall rule ends its game, reports fitnesses.
 //! - [`eval`]: greedy evaluation against a learner, a checkpoint or the random baseline,
 //!   with a JSON / Markdown / PNG / GIF report and a continuous mode.
 //! - [`bench`](mod@bench): agent steps/s per core of the whole actor, streaming included.
@@ -21,6 +23,7 @@ pub mod config;
 pub mod episode_log;
 pub mod error;
 pub mod eval;
+pub mod neat;
 pub mod net;
 pub mod ppo;
 pub mod stats;
@@ -29,4 +32,5 @@ pub mod welch;
 
 pub use actor::{ActorError, run_actor, run_actor_with, stream_id};
 pub use config::{ActorConfig, Backoff, ConfigError, WeightSync};
+pub use neat::{NeatActing, run_neat_actor};
 pub use stats::{ActorStats, ActorSummary, EpisodeRecord};

@@ -40,6 +40,7 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../configs/ddqn-tutorial.toml"),
     ),
     ("dqn-neat", include_str!("../../configs/dqn-neat.toml")),
+    ("neat-1-1", include_str!("../../configs/neat-1-1.toml")),
     ("dqn-001", include_str!("../../configs/dqn-001.toml")),
     (
         "dqn-001-custom",
@@ -176,8 +177,8 @@ pub struct RunConfig {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ConfigArgs {
     /// A preset from configs/ (smoke, ddqn-1-1, rainbow-1-1, tiles-1-1, ppo-1-1,
-    /// ppo-tiles-1-1, ppo-001-custom, ddqn-blog, ddqn-tutorial, dqn-neat, dqn-001,
-    /// dqn-001-custom, rainbow-001, rainbow-001-custom).
+    /// ppo-tiles-1-1, ppo-001-custom, ddqn-blog, ddqn-tutorial, dqn-neat, neat-1-1,
+    /// dqn-001, dqn-001-custom, rainbow-001, rainbow-001-custom).
     #[arg(long, env = "WARPZONE_PRESET")]
     pub preset: Option<String>,
     /// A TOML file with [run], [env], [replay], [learner], [actor], [eval] sections
@@ -398,6 +399,14 @@ impl RunConfig {
         self.replay.num_actions = Some(actions as u32);
         self.learner.model.obs = obs;
         self.learner.model.num_actions = actions;
+        self.learner.neat.encoding = match self.env.observation {
+            warpzone_env::config::ObsKind::Tiles => warpzone_policy::neat::InputEncoding::Tiles,
+            warpzone_env::config::ObsKind::Pixels => warpzone_policy::neat::InputEncoding::Pixels,
+        };
+        self.learner.neat.action_set = match &self.env.actions {
+            warpzone_env::config::ActionSpec::Named(n) => n.clone(),
+            warpzone_env::config::ActionSpec::Custom(_) => "custom".to_owned(),
+        };
         self.resolve_sampling()?;
         self.resolve_seeds();
         if let Some(n) = self.run.max_agent_steps {

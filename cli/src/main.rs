@@ -1,5 +1,6 @@
 //! The `warpzone` binary: one entry point per component, plus set-up checks and benchmarks.
 
+mod bench_neat;
 mod certs;
 mod config;
 mod doctor;
@@ -122,6 +123,8 @@ enum BenchCommand {
     Ppo(services::BenchPpoArgs),
     /// Actor agent steps per second per core.
     Actor(services::BenchActorArgs),
+    /// NEAT genome evaluations per second of one actor thread, on a generation file.
+    Neat(bench_neat::BenchNeatArgs),
 }
 
 /// Prints an error chain in one line and maps it to a non-zero exit.
@@ -211,6 +214,7 @@ fn main() -> ExitCode {
             BenchCommand::Learner(a) => report(services::bench_learner(&a)),
             BenchCommand::Ppo(a) => report(services::bench_ppo(&a)),
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
+            BenchCommand::Neat(a) => report(bench_neat::bench_neat(cli.rom.as_deref(), &a)),
         },
     }
 }

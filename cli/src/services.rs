@@ -182,8 +182,23 @@ pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
     }
     cfg.actor.validate().context("invalid [actor] section")?;
     let rom = load_rom(rom)?;
+    let neat = (cfg.learner.algorithm == warpzone_learner::config::Algorithm::Neat).then(|| {
+        warpzone_actor::NeatActing {
+            rules: cfg.learner.neat.evaluation.clone(),
+            encoding: cfg.learner.neat.encoding,
+        }
+    });
     runtime()?.block_on(async {
-        let s = warpzone_actor::run_actor(cfg.actor, rom, shutdown_signal()).await?;
+        let s = match neat {
+            // The run's [learner] says which kind of actor this is: a NEAT learner serves
+            // genomes, not weights.
+            Some(acting) => {
+                let stats = std::sync::Arc::new(warpzone_actor::ActorStats::default());
+                warpzone_actor::run_neat_actor(cfg.actor, acting, rom, stats, shutdown_signal())
+                    .await?
+            }
+            None => warpzone_actor::run_actor(cfg.actor, rom, shutdown_signal()).await?,
+        };
         tracing::info!(summary = ?s, "actor stopped");
         Ok(())
     })

@@ -155,6 +155,36 @@ impl ActionSet {
     pub fn is_empty(&self) -> bool {
         self.pads.is_empty()
     }
+    /// Each action as its buttons joined by `+` (`right+A`), `NOOP` for none: for legends
+    /// and network drawings.
+    pub fn labels(&self) -> Vec<String> {
+        const NAMES: [(u8, &str); 8] = [
+            (button::LEFT, "left"),
+            (button::RIGHT, "right"),
+            (button::UP, "up"),
+            (button::DOWN, "down"),
+            (button::A, "A"),
+            (button::B, "B"),
+            (button::START, "start"),
+            (button::SELECT, "select"),
+        ];
+        self.pads
+            .iter()
+            .map(|&pad| {
+                let names: Vec<&str> = NAMES
+                    .iter()
+                    .filter(|(bit, _)| pad & bit != 0)
+                    .map(|(_, n)| *n)
+                    .collect();
+                if names.is_empty() {
+                    "NOOP".to_owned()
+                } else {
+                    names.join("+")
+                }
+            })
+            .collect()
+    }
+
     /// Pad byte of each action, indexed by action (`button` bits ORed).
     pub fn pads(&self) -> &[u8] {
         &self.pads
@@ -176,6 +206,14 @@ impl ActionSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn labels_name_each_action_s_buttons() {
+        let l = ActionSet::named("neat-14").unwrap().labels();
+        assert_eq!(l.len(), 14);
+        assert_eq!(&l[..3], ["NOOP", "right", "right+A"]);
+        assert_eq!(l[9], "left+A+B");
+    }
 
     #[test]
     fn simple_movement_matches_peer_order_and_bits() {

@@ -1,5 +1,5 @@
 //! Learner: DDQN and Rainbow on tch (and PPO's update, [`ppo`]), fed by prioritised replay, publishing versioned
-//! weights over gRPC.
+//! weights over gRPC; in NEAT mode ([`neat`]) it coordinates generations scored by actors.
 //!
 //! Layout: [`targets`] (the learning math as plain tensor functions), [`optim`] (Adam
 //! with checkpointable state), [`trainer`] (one update), [`pipeline`] (sampler threads,
@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod memory;
 pub mod metrics;
+pub mod neat;
 pub mod optim;
 pub mod pipeline;
 pub mod ppo;
@@ -29,7 +30,7 @@ pub mod trainer;
 pub use config::LearnerConfig;
 pub use pipeline::{BatchSource, PrioritySink, ReplayConnector, RunSummary, Shared};
 pub use replay::run_with_replay;
-pub use run::{LearnerError, Listeners, run, run_ppo, run_with};
+pub use run::{LearnerError, Listeners, run, run_neat, run_ppo, run_with};
 
 /// libtorch directory this build linked against (set by `build-support/torch_link.rs`).
 pub const LIBTORCH_DIR: &str = env!("WARPZONE_LIBTORCH_DIR");

@@ -27,6 +27,9 @@ pub enum LearnerError {
     /// PPO training failed.
     #[error(transparent)]
     Ppo(#[from] PpoError),
+    /// The NEAT coordinator failed to start or to record.
+    #[error(transparent)]
+    Neat(#[from] crate::neat::NeatRunError),
     /// The gRPC weight service failed.
     #[error(transparent)]
     Weights(#[from] WeightsError),
@@ -62,7 +65,8 @@ pub async fn run(
 
 /// [`run`] with caller-provided shared state (to read metrics or weights in-process).
 /// With `algorithm = "ppo"` the replay connector is not used: actors stream rollout
-/// segments to the learner's own port instead.
+/// segments to the learner's own port instead; with `algorithm = "neat"` they lease genomes
+/// there.
 pub async fn run_with(
     config: LearnerConfig,
     connector: Arc<dyn ReplayConnector>,
@@ -86,6 +90,7 @@ pub async fn run_with(
             .await
         }
         Algorithm::Ppo => run_ppo(config, listeners, shared, shutdown).await,
+        Algorithm::Neat => run_neat(config, listeners, shared, shutdown).await,
     }
 }
 
@@ -138,6 +143,36 @@ pub async fn run_ppo(
             closer.close();
             Ok(trained?)
         },
+    )
+    .await
+}
+
+/// The NEAT learner as a service: the NEAT, weight and stats services on one port (actors
+/// report episodes through the stats service as usual), and the recorder on the training
+/// thread. After the generation budget the service answers `finished` until shutdown.
+pub async fn run_neat(
+    config: LearnerConfig,
+    listeners: Listeners,
+    shared: Shared,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<RunSummary, LearnerError> {
+    config.validate()?;
+    if config.algorithm != Algorithm::Neat {
+        return Err(ConfigError::Invalid {
+            field: "algorithm",
+            problem: "is not \"neat\": run the other algorithms with run_with".into(),
+        }
+        .into());
+    }
+    let mut neat = crate::neat::NeatRun::new(&config, &shared)?;
+    let routes = neat.routes();
+    serve_and_train(
+        listeners,
+        shared,
+        routes,
+        config.max_weight_watchers,
+        shutdown,
+        move |shared| Ok(neat.record(&shared)?),
     )
     .await
 }

@@ -1,6 +1,8 @@
 //! The charts of warpzone's reports: training curves ([`line_chart`]), learning curves with a
-//! band per arm ([`band_chart`]) and grouped histograms ([`bar_chart`]), each drawn once
-//! into a PNG and once into an SVG ([`Rendered`]) with a title, named axes and a legend.
+//! band per arm ([`band_chart`]), grouped histograms ([`bar_chart`]) and histograms of raw
+//! values ([`histogram_chart`]), each drawn once into a PNG and once into an SVG
+//! ([`Rendered`]) with a title, named axes and a legend; and drawings of NEAT networks
+//! ([`network_chart`], in [`network`]) in the same size and formats.
 //!
 //! Text is drawn with DejaVu Sans compiled into the crate (`fonts/`), never with system
 //! fonts: the evaluator runs in slim containers that have no fontconfig and no fonts.
@@ -14,6 +16,9 @@ use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
+
+mod network;
+pub use network::{NetworkError, NetworkSpec, network_chart};
 
 /// Width of every chart, in pixels (the SVG's user units too).
 pub const WIDTH: u32 = 960;
@@ -51,6 +56,18 @@ pub enum PlotError {
     /// A [`bar_chart`]'s x range is empty, reversed or not finite.
     #[error("bar chart x range {lo}..{hi} must be finite with lo < hi; pass the bins' extent")]
     BarRange { lo: f64, hi: f64 },
+    /// A [`histogram_chart`] got no finite value to count.
+    #[error("a histogram needs at least one finite value; pass the values to count")]
+    HistogramEmpty,
+    /// A [`histogram_chart`]'s bin count is 0 or above [`MAX_HISTOGRAM_BINS`].
+    #[error(
+        "a histogram needs 1 to {max} bins, got {bins}; pass a bin count in that range",
+        max = MAX_HISTOGRAM_BINS
+    )]
+    HistogramBins { bins: usize },
+    /// A [`network_chart`]'s spec is inconsistent or too large to draw.
+    #[error(transparent)]
+    Network(#[from] NetworkError),
 }
 
 /// The words of a chart: its title and the names of its two axes.
@@ -216,6 +233,53 @@ pub fn bar_chart(
     })
 }
 
+/// Most bins of a [`histogram_chart`]: more would draw bars narrower than two pixels.
+pub const MAX_HISTOGRAM_BINS: usize = 400;
+
+/// Counts of `values` in `bins` equal-width bins from their min to their max (the last bin
+/// holds the max too), drawn with [`bar_chart`] on a zero-based count axis. Non-finite values
+/// are skipped. When all values are equal (to within the axis' resolution) they make one bin
+/// around their value, whatever `bins` is.
+pub fn histogram_chart(
+    text: &ChartText,
+    values: &[f64],
+    bins: usize,
+) -> Result<Rendered, PlotError> {
+    let (counts, range) = histogram(values, bins)?;
+    bar_chart(text, &[(String::new(), counts)], range)
+}
+
+/// The counts of [`histogram_chart`] and the x range they span.
+fn histogram(values: &[f64], bins: usize) -> Result<(Vec<f64>, (f64, f64)), PlotError> {
+    if bins == 0 || bins > MAX_HISTOGRAM_BINS {
+        return Err(PlotError::HistogramBins { bins });
+    }
+    let finite = || values.iter().copied().filter(|v| v.is_finite());
+    let (lo, hi) = finite().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    if lo > hi {
+        return Err(PlotError::HistogramEmpty);
+    }
+    let span = hi - lo;
+    if !span.is_finite() {
+        return Err(PlotError::Span { axis: "x", lo, hi });
+    }
+    if span < min_span(lo, hi) {
+        // One bin, as wide as the axis that widen() gives a constant series.
+        let r = widen("x", lo, hi, 0.0)?;
+        return Ok((vec![finite().count() as f64], (r.start, r.end)));
+    }
+    let mut counts = vec![0.0; bins];
+    for v in finite() {
+        // The float-to-int cast saturates, and the max lands on `bins` itself, so both are
+        // clamped into the last bin.
+        let k = (((v - lo) / span) * bins as f64) as usize;
+        counts[k.min(bins - 1)] += 1.0;
+    }
+    Ok((counts, (lo, hi)))
+}
+
 /// The x and y ranges of points given as (x, y low, y high), padded so that no line runs
 /// along the frame and so that neither range is empty; (0..1, 0..1) without points.
 fn extent(
@@ -238,11 +302,8 @@ fn extent(
 /// `lo..hi` grown by `margin` of its span on each side, or to a minimum span around its
 /// centre when it is (nearly) empty.
 fn widen(axis: &'static str, lo: f64, hi: f64, margin: f64) -> Result<Range<f64>, PlotError> {
-    // plotters' tick placement loops forever on an infinite span and on one that underflows,
-    // so the span is kept finite and well above the smallest normal f64.
-    let min_span = (lo.abs().max(hi.abs()) * 1e-6).max(1e-100);
     let span = hi - lo;
-    let (a, b) = if span < min_span {
+    let (a, b) = if span < min_span(lo, hi) {
         let mid = lo / 2.0 + hi / 2.0;
         let half = (lo.abs().max(hi.abs()) * 0.05).max(0.5);
         (mid - half, mid + half)
@@ -254,6 +315,13 @@ fn widen(axis: &'static str, lo: f64, hi: f64, margin: f64) -> Result<Range<f64>
     } else {
         Err(PlotError::Span { axis, lo, hi })
     }
+}
+
+/// The smallest span an axis from `lo` to `hi` may have. plotters' tick placement loops
+/// forever on an infinite span and on one that underflows, so spans are kept finite and well
+/// above the smallest normal f64.
+fn min_span(lo: f64, hi: f64) -> f64 {
+    (lo.abs().max(hi.abs()) * 1e-6).max(1e-100)
 }
 
 /// Registers the embedded DejaVu Sans as plotters' "sans-serif", once per process. plotters'
@@ -588,5 +656,27 @@ mod tests {
             Err(PlotError::Span { axis: "y", .. })
         ));
         assert_eq!(extent(std::iter::empty()).unwrap(), (0.0..1.0, 0.0..1.0));
+    }
+
+    #[test]
+    fn histograms_count_over_equal_bins_from_min_to_max() {
+        let (counts, range) = histogram(&[0.0, 1.0, 2.4, 2.6, 4.0, f64::NAN], 4).unwrap();
+        assert_eq!((counts, range), (vec![1.0, 1.0, 2.0, 1.0], (0.0, 4.0)));
+        // The max lands in the last bin, however many bins there are.
+        let (counts, _) = histogram(&[-3.0, 7.0, 7.0], 1).unwrap();
+        assert_eq!(counts, vec![3.0]);
+        let (counts, _) = histogram(&[0.0, 1.0, 1.0], MAX_HISTOGRAM_BINS).unwrap();
+        assert_eq!((counts[0], counts[MAX_HISTOGRAM_BINS - 1]), (1.0, 2.0));
+        // Equal values, exactly or to within the axis' resolution, make one bin around them.
+        let (counts, range) = histogram(&[5.0, 5.0, f64::INFINITY], 10).unwrap();
+        assert_eq!((counts, range), (vec![2.0], (4.5, 5.5)));
+        let (counts, range) = histogram(&[1e15, 1e15 + 0.125], 10).unwrap();
+        assert_eq!(counts, vec![2.0]);
+        assert!(range.0 < 1e15 && range.1 > 1e15 + 0.125);
+        // Values that span more than an f64 holds have no bin width.
+        assert!(matches!(
+            histogram(&[-f64::MAX, f64::MAX], 3),
+            Err(PlotError::Span { axis: "x", .. })
+        ));
     }
 }

@@ -1,9 +1,10 @@
-//! The three charts decoded and inspected: PNG size, pixels of each series inside the plot
+//! The charts decoded and inspected: PNG size, pixels of each series inside the plot
 //! area, text in the PNG's caption, and the title, axis names and legend labels in the SVG.
 
 use warpzone_plot::{
-    AVERAGE_COLOUR, BandSeries, ChartText, HEIGHT, PlotError, RAW_COLOUR, Rendered, WIDTH,
-    band_chart, bar_chart, line_chart, moving_average, series_colour,
+    AVERAGE_COLOUR, BandSeries, ChartText, HEIGHT, MAX_HISTOGRAM_BINS, PlotError, RAW_COLOUR,
+    Rendered, WIDTH, band_chart, bar_chart, histogram_chart, line_chart, moving_average,
+    series_colour,
 };
 
 /// Well inside the frame of every chart (the axes sit at x = 100, y = 468), so that neither
@@ -161,6 +162,47 @@ fn bar_chart_draws_bars_of_every_series() {
     let img = check(&r, &[text.title, text.x, text.y, "ddqn", "random"]);
     assert!(img.count_in_plot(series_colour(0), 0) > 1000);
     assert!(img.count_in_plot(series_colour(1), 0) > 1000);
+}
+
+#[test]
+fn histogram_chart_draws_its_counts_as_bars() {
+    let text = ChartText {
+        title: "episode reward of the last 1000 episodes",
+        x: "episode reward",
+        y: "episodes",
+    };
+    let rewards: Vec<f64> = (0..1000)
+        .map(|i| f64::from(i % 37) * 40.0 - 300.0)
+        .collect();
+    let r = histogram_chart(&text, &rewards, 20).unwrap();
+    let img = check(&r, &[text.title, text.x, text.y]);
+    assert!(img.count_in_plot(series_colour(0), 0) > 5000);
+    // One bar per bin, the bins the only series: no legend.
+    assert_eq!(r.svg.matches("fill=\"#1F77B4\"").count(), 20);
+    // All equal: one bar, centred on the value.
+    let r = histogram_chart(&text, &[3.0; 10], 50).unwrap();
+    let img = check(&r, &[text.title]);
+    assert!(img.count_in_plot(series_colour(0), 0) > 10_000);
+    assert_eq!(r.svg.matches("fill=\"#1F77B4\"").count(), 1);
+    assert_eq!(img.pixel(515, 300), series_colour(0));
+}
+
+#[test]
+fn histogram_chart_refuses_what_it_cannot_count() {
+    let e = histogram_chart(&TEXT, &[], 10).unwrap_err();
+    assert!(matches!(e, PlotError::HistogramEmpty), "{e}");
+    let e = histogram_chart(&TEXT, &[f64::NAN, f64::INFINITY], 10).unwrap_err();
+    assert!(matches!(e, PlotError::HistogramEmpty), "{e}");
+    for bins in [0, MAX_HISTOGRAM_BINS + 1, usize::MAX] {
+        let e = histogram_chart(&TEXT, &[1.0, 2.0], bins).unwrap_err();
+        assert!(
+            matches!(e, PlotError::HistogramBins { bins: b } if b == bins),
+            "{e}"
+        );
+        assert!(e.to_string().contains("bins"), "{e}");
+    }
+    let e = histogram_chart(&TEXT, &[-f64::MAX, f64::MAX], 10).unwrap_err();
+    assert!(matches!(e, PlotError::Span { axis: "x", .. }), "{e}");
 }
 
 #[test]

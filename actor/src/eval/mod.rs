@@ -150,13 +150,20 @@ pub async fn run_eval(
                 run_blocking(job).await
             }
             PolicySource::Checkpoint { path } => {
-                let (w, m, v) = load_checkpoint(&path)?;
-                check(&config, &path.display().to_string(), &m)?;
+                // A NEAT genome file names its own shape; weights carry a model config.
+                let (w, m, v) = match play::load_genome(&config, &path)? {
+                    Some((w, v)) => (w, None, v),
+                    None => {
+                        let (w, m, v) = load_checkpoint(&path)?;
+                        check(&config, &path.display().to_string(), &m)?;
+                        (w, Some(m), v)
+                    }
+                };
                 let job = Job {
                     cfg: config.clone(),
                     rom: rom.clone(),
                     weights: Some(w),
-                    model: Some(m),
+                    model: m,
                     policy: format!("checkpoint {}", path.display()),
                     version: Some(v),
                     baseline: None,

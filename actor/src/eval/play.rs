@@ -10,7 +10,7 @@ use warpzone_emu::Rom;
 use warpzone_env::config::ObsKind;
 use warpzone_env::{MarioEnv, Stage};
 use warpzone_policy::model::{self, ModelConfig};
-use warpzone_policy::{Policy, max_row, policy_from_safetensors};
+use warpzone_policy::{Policy, max_row, policy_from_bytes};
 
 use super::EvalError;
 use super::config::EvalConfig;
@@ -55,6 +55,33 @@ pub fn load_checkpoint(path: &Path) -> Result<(Vec<u8>, ModelConfig, u64), EvalE
     })
 }
 
+/// A NEAT genome file's bytes and genome id, checked against the env it will play; `None`
+/// when `path` holds something else (weights, a checkpoint).
+pub fn load_genome(cfg: &EvalConfig, path: &Path) -> Result<Option<(Vec<u8>, u64)>, EvalError> {
+    let bytes = std::fs::read(path).map_err(|source| EvalError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    if !warpzone_policy::neat::is_genome_file(&bytes) {
+        return Ok(None);
+    }
+    let bad = |problem: String| EvalError::BadCheckpoint {
+        path: path.to_owned(),
+        problem,
+    };
+    let file = warpzone_policy::GenomeFile::from_json(&bytes).map_err(|e| bad(e.to_string()))?;
+    let (h, w) = cfg.env.frame_hw();
+    let actions = cfg.env.actions.build()?.len();
+    let obs = file.obs;
+    if (obs.stack, obs.height, obs.width) != (cfg.env.stack, h, w) || file.num_actions != actions {
+        return Err(bad(format!(
+            "the genome reads {}x{}x{} observations and picks one of {} actions, the env gives {}x{h}x{w} and {actions}: evaluate it with the config of the run that evolved it (warpzone eval --run RUN_DIR)",
+            obs.stack, obs.height, obs.width, file.num_actions, cfg.env.stack
+        )));
+    }
+    Ok(Some((bytes, file.genome_id)))
+}
+
 struct Slot {
     env: MarioEnv,
     stage: Option<Stage>,
@@ -73,9 +100,10 @@ pub fn play(
 ) -> Result<(Vec<EpisodeResult>, Vec<u64>), EvalError> {
     tch::set_num_threads(cfg.torch_threads);
     // The evaluator acts through the `Policy` seam, so any network kind plays the same way.
-    // A PPO actor-critic is chosen by the model config its weights carry.
+    // A PPO actor-critic is chosen by the model config its weights carry, a NEAT genome by
+    // its file.
     let policy: Option<Box<dyn Policy>> = match weights {
-        Some(w) if !random => Some(policy_from_safetensors(w, expected, Device::Cpu)?),
+        Some(w) if !random => Some(policy_from_bytes(w, expected, Device::Cpu)?),
         _ => None,
     };
     let stages = cfg.stage_list();

@@ -142,6 +142,11 @@ fn eval_command(
 /// evaluator), else the newest `ckpt-*` (their names carry the zero-padded update count),
 /// with a note saying why.
 pub fn pick_checkpoint(run: &Path) -> Option<(PathBuf, Option<String>)> {
+    // A NEAT run's best genome is its only policy.
+    let genome = run.join("neat").join("best-genome.json");
+    if genome.is_file() {
+        return Some((genome, None));
+    }
     let evaluated = run.join("eval").join("best.safetensors");
     if evaluated.is_file() {
         return Some((evaluated, None));

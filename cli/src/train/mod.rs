@@ -21,6 +21,7 @@ use progress::Progress;
 use std::path::{Path, PathBuf};
 use summary::summarise;
 use supervisor::{Addrs, Role, Supervisor};
+use warpzone_learner::config::Algorithm;
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
@@ -58,6 +59,8 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     let mut sup = Supervisor::start(&plan, &rom, &stop)?;
     let replay = if plan.uses_replay() {
         format!("replay server {}, ", sup.addrs.replay)
+    } else if plan.neat() {
+        "no replay server (neat: the learner leases genomes), ".to_owned()
     } else {
         "no replay server (ppo), ".to_owned()
     };
@@ -83,6 +86,12 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         plan.run_dir.display(),
         plan.run_dir.display()
     );
+    if plan.neat() {
+        eprintln!(
+            "the best genome: {0}/neat/best-genome.json (and .png, .svg); play it with `warpzone eval --config {0}/config.toml --checkpoint {0}/neat/best-genome.json`",
+            plan.run_dir.display()
+        );
+    }
     match failed {
         Some(f) => bail!("a component stopped unexpectedly: {f}"),
         None => Ok(()),
@@ -153,11 +162,28 @@ fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Resul
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let gpu = cfg.learner.device.starts_with("cuda")
         || (cfg.learner.device == "auto" && warpzone_learner::torch_info().cuda_available);
-    let (actors, learner_threads) = split_cores(cores, cfg.run.actors, gpu);
+    let (actors, learner_threads) = if cfg.learner.algorithm == Algorithm::Neat {
+        // The coordinator only hands out genomes: every core plays.
+        let actors = if cfg.run.actors == 0 {
+            cores
+        } else {
+            cfg.run.actors
+        };
+        (actors, 1)
+    } else {
+        split_cores(cores, cfg.run.actors, gpu)
+    };
     if cfg.learner.threads.is_none() {
         cfg.learner.threads = Some(learner_threads);
     }
-    for d in ["logs", "checkpoints", "tensorboard", "replay", "eval"] {
+    for d in [
+        "logs",
+        "checkpoints",
+        "tensorboard",
+        "replay",
+        "eval",
+        "neat",
+    ] {
         std::fs::create_dir_all(run_dir.join(d))
             .with_context(|| format!("cannot create {}", run_dir.join(d).display()))?;
     }
@@ -174,6 +200,7 @@ fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Resul
     // the weights it holds when they arrive, which are newer than the ones evaluated.
     cfg.learner.checkpoint.keep_best = !cfg.run.evaluator;
     cfg.learner.metrics.log_dir = Some(run_dir.join("tensorboard"));
+    cfg.learner.neat.out_dir = Some(run_dir.join("neat"));
     cfg.eval.curves.episodes = episode_logs.clone();
     cfg.eval.curves.tensorboard_dir = Some(run_dir.join("tensorboard"));
     cfg.eval.report_to_learner = true;
@@ -193,9 +220,26 @@ fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Resul
 }
 
 impl Plan {
-    /// The DQN family learns from a replay server; PPO's actors stream to the learner.
+    /// The DQN family learns from a replay server; PPO's actors stream to the learner and
+    /// NEAT's lease genomes from it.
     fn uses_replay(&self) -> bool {
-        self.cfg.learner.algorithm == warpzone_learner::config::Algorithm::Dqn
+        self.cfg.learner.algorithm == Algorithm::Dqn
+    }
+
+    fn neat(&self) -> bool {
+        self.cfg.learner.algorithm == Algorithm::Neat
+    }
+
+    /// The continuous evaluator follows published weights, which a NEAT run has none of.
+    fn uses_evaluator(&self) -> bool {
+        self.cfg.run.evaluator && !self.neat()
+    }
+
+    /// Actors that exit cleanly are done, not failed: under an agent-step budget, or once
+    /// a NEAT learner's generation budget is spent.
+    fn has_budget(&self) -> bool {
+        self.cfg.run.max_agent_steps.is_some()
+            || (self.neat() && self.cfg.learner.neat.generations.is_some())
     }
 
     /// The `warpzone` arguments of `role`, given the servers started before it.

@@ -176,7 +176,7 @@ impl Supervisor {
             self.spawn(Role::Actor(i), plan, rom)?;
         }
         go_on()?;
-        if plan.cfg.run.evaluator {
+        if plan.uses_evaluator() {
             self.spawn(Role::Evaluator, plan, rom)?;
         }
         Ok(())
@@ -210,13 +210,13 @@ impl Supervisor {
             if progress.clock.timed_out() {
                 break;
             }
-            match self.check(budget_steps.is_some(), plan, rom, progress) {
+            match self.check(plan.has_budget(), plan, rom, progress) {
                 Children::Running => {}
                 Children::BudgetDone => {
-                    progress.println(&format!(
-                        "the actors took their {} agent steps",
-                        budget_steps.unwrap_or(0)
-                    ));
+                    progress.println(&match budget_steps {
+                        Some(n) => format!("the actors took their {n} agent steps"),
+                        None => "the actors are done: the generation budget is spent".to_owned(),
+                    });
                     break;
                 }
                 Children::Failed(f) => return Some(f),

@@ -11,7 +11,9 @@ use warpzone_common::batch::ObsShape;
 
 use warpzone_policy::Exploration;
 
+pub mod neat;
 pub mod ppo;
+pub use neat::NeatSection;
 pub use ppo::PpoConfig;
 use warpzone_policy::model::{C51Config, HeadConfig, ModelConfig, NoisyConfig};
 
@@ -60,6 +62,7 @@ pub const PRESETS: &[&str] = &[
     "ddqn-tutorial",
     "dqn-neat",
     "ppo",
+    "neat",
 ];
 
 /// Which family trains the network.
@@ -71,6 +74,9 @@ pub enum Algorithm {
     Dqn,
     /// PPO, learning from rollout segments actors stream to the learner (no replay).
     Ppo,
+    /// NEAT neuroevolution: the learner coordinates generations, actors score genomes (no
+    /// replay, no gradients; the model section only names the observation and actions).
+    Neat,
 }
 
 /// Everything the learner needs to train and serve.
@@ -79,10 +85,13 @@ pub enum Algorithm {
 pub struct LearnerConfig {
     /// Preset this config started from (for logs and checkpoint metadata).
     pub name: String,
-    /// `dqn` (the DQN family, from replay) or `ppo` (from actors' rollout segments).
+    /// `dqn` (the DQN family, from replay), `ppo` (from actors' rollout segments) or
+    /// `neat` (genomes scored by actors).
     pub algorithm: Algorithm,
     /// PPO's settings; read with `algorithm = "ppo"` only.
     pub ppo: PpoConfig,
+    /// NEAT's settings; read with `algorithm = "neat"` only.
+    pub neat: NeatSection,
     /// Network shape; travels with the weights so receivers can refuse mismatches.
     pub model: ModelConfig,
     /// Targets and losses.
@@ -350,6 +359,7 @@ fn base(name: &str, model: ModelConfig) -> LearnerConfig {
         name: name.to_owned(),
         algorithm: Algorithm::Dqn,
         ppo: PpoConfig::default(),
+        neat: NeatSection::default(),
         model,
         algo: AlgoConfig::default(),
         optimizer: OptimizerConfig::default(),
@@ -514,6 +524,21 @@ fn ppo_preset() -> LearnerConfig {
     c
 }
 
+/// MarI/O on the fleet: population 300 and its constants, the seed's evaluation rules and
+/// the seed's 320 generations; the model section only carries the observation (MarI/O's
+/// tiles grid by default) and the seed's 14 actions.
+fn neat_preset() -> LearnerConfig {
+    let obs = ObsShape {
+        stack: 1,
+        height: 13,
+        width: 16,
+    };
+    let mut c = base("neat", ModelConfig::mlp(obs, 14, Vec::new(), 1.0));
+    c.algorithm = Algorithm::Neat;
+    c.neat.generations = Some(320);
+    c
+}
+
 impl LearnerConfig {
     /// A named preset: one of [`PRESETS`].
     pub fn preset(name: &str) -> Result<Self, ConfigError> {
@@ -525,6 +550,7 @@ impl LearnerConfig {
             "ddqn-tutorial" => ddqn_tutorial(),
             "dqn-neat" => dqn_neat(),
             "ppo" => ppo_preset(),
+            "neat" => neat_preset(),
             _ => {
                 return Err(ConfigError::UnknownPreset {
                     name: name.to_owned(),
@@ -565,6 +591,9 @@ impl LearnerConfig {
         }
         if self.algorithm == Algorithm::Ppo {
             self.ppo.validate().map_err(|e| invalid("ppo", e))?;
+        }
+        if self.algorithm == Algorithm::Neat {
+            self.neat.validate().map_err(|e| invalid("neat", e))?;
         }
         let a = &self.algo;
         if !(a.gamma > 0.0 && a.gamma <= 1.0) {

@@ -99,4 +99,7 @@ pub enum ModelError {
         /// The network's observation shape.
         shape: ObsShape,
     },
+    /// A NEAT genome file does not parse or does not fit the env.
+    #[error("neat genome: {0}")]
+    Genome(String),
 }

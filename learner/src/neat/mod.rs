@@ -1,0 +1,204 @@
+//! NEAT as a learner mode (`algorithm = "neat"`): the learner holds the pool and leases
+//! genomes to actors, which play them and report fitnesses; no gradients, no replay.
+//!
+//! Layout: [`coordinator`] (the pool, leases and outcomes, sans IO), [`service`] (the gRPC
+//! face), [`recorder`] (checkpoints, history, best genome, TensorBoard, charts). The
+//! algorithm itself is `warpzone-neat`; the evaluation rules and genome files are
+//! `warpzone_policy::neat`, shared with the actors.
+
+pub mod coordinator;
+pub mod recorder;
+pub mod service;
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use warpzone_neat::Pool;
+
+use crate::config::LearnerConfig;
+use crate::pipeline::{RunSummary, Shared};
+use coordinator::{Coordinator, GenerationDone};
+use recorder::{GenomeEnv, POOL_FILE, Recorder};
+
+/// Why the NEAT learner stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum NeatRunError {
+    /// The pool could not be made or restored.
+    #[error("neat pool: {0}")]
+    Pool(#[from] warpzone_neat::NeatError),
+    /// The checkpoint to resume from could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A record could not be written.
+    #[error(transparent)]
+    Record(#[from] recorder::RecordError),
+}
+
+/// How often the recorder thread looks at the stop flag while no generation finishes.
+const POLL: Duration = Duration::from_millis(200);
+
+/// The pool to start from: the checkpoint in `checkpoint.dir` when resuming and one is
+/// there, else a fresh pool seeded by `seed`.
+fn initial_pool(config: &LearnerConfig) -> Result<(Pool, bool), NeatRunError> {
+    let path = config.checkpoint.dir.as_ref().map(|d| d.join(POOL_FILE));
+    if let Some(path) = path.filter(|p| config.checkpoint.resume && p.exists()) {
+        let json = std::fs::read_to_string(&path).map_err(|source| NeatRunError::Read {
+            path: path.clone(),
+            source,
+        })?;
+        let pool = Pool::from_json(&json)?;
+        tracing::info!(path = %path.display(), generation = pool.generation(), "resuming the neat pool");
+        return Ok((pool, true));
+    }
+    let model = &config.model;
+    let pool = Pool::new(
+        config.neat.evolution.clone(),
+        model.obs.len(),
+        model.num_actions,
+        config.seed,
+    )?;
+    Ok((pool, false))
+}
+
+fn genome_env(config: &LearnerConfig) -> GenomeEnv {
+    let n = config.model.num_actions;
+    // A custom action set has no name to look up: its drawing numbers the actions.
+    let labels = warpzone_env::ActionSet::named(&config.neat.action_set)
+        .map(|a| a.labels())
+        .ok()
+        .filter(|l| l.len() == n)
+        .unwrap_or_else(|| (0..n).map(|i| format!("action {i}")).collect());
+    GenomeEnv {
+        encoding: config.neat.encoding,
+        obs: config.model.obs,
+        action_set: config.neat.action_set.clone(),
+        action_labels: labels,
+    }
+}
+
+/// A NEAT run ready to serve: the NEAT service's routes, and the recorder's work for the
+/// learner's training thread ([`NeatRun::record`]). Assembling it makes or restores the
+/// pool; the learner's `run_neat` serves it.
+pub struct NeatRun {
+    routes: tonic::service::Routes,
+    recorder: Recorder,
+    done: std::sync::mpsc::Receiver<GenerationDone>,
+    coordinator: Arc<Mutex<Coordinator>>,
+    resumed: bool,
+    start_generation: u64,
+}
+
+impl NeatRun {
+    /// The pool (restored from `checkpoint.dir` when resuming), its coordinator and
+    /// service, and the recorder; `shared`'s counters start at the pool's generation.
+    pub fn new(config: &LearnerConfig, shared: &Shared) -> Result<NeatRun, NeatRunError> {
+        let (pool, resumed) = initial_pool(config)?;
+        let start_generation = pool.generation();
+        let lease_for = Duration::from_secs_f64(config.neat.lease_s);
+        let coordinator = Arc::new(Mutex::new(Coordinator::new(
+            pool,
+            lease_for,
+            config.neat.lease_genomes,
+            config.neat.generations,
+        )));
+        let (done_tx, done) = std::sync::mpsc::channel();
+        let routes = service::NeatService::new(coordinator.clone(), lease_for, done_tx).routes();
+        let recorder = Recorder::new(
+            config.checkpoint.dir.clone(),
+            config.neat.out_dir.clone(),
+            config.metrics.log_dir.as_deref(),
+            genome_env(config),
+            start_generation,
+        )?;
+        shared.metrics.updates.add(start_generation);
+        shared.metrics.weights_version.set(start_generation as f64);
+        tracing::info!(
+            generation = start_generation,
+            resumed,
+            population = config.neat.evolution.population,
+            generations = ?config.neat.generations,
+            "neat coordinator ready"
+        );
+        Ok(NeatRun {
+            routes,
+            recorder,
+            done,
+            coordinator,
+            resumed,
+            start_generation,
+        })
+    }
+
+    /// Takes the service's routes (once; later calls get none).
+    pub fn routes(&mut self) -> tonic::service::Routes {
+        std::mem::take(&mut self.routes)
+    }
+
+    /// The training thread's work: records each finished generation until the stop flag
+    /// is set, then checkpoints the generation in progress with the fitnesses reported so
+    /// far.
+    pub fn record(mut self, shared: &Shared) -> Result<RunSummary, NeatRunError> {
+        record_generations(&mut self.recorder, self.done, &self.coordinator, shared)?;
+        let c = self.coordinator.lock().unwrap_or_else(|p| p.into_inner());
+        self.recorder.checkpoint(&c.pool().to_snapshot())?;
+        Ok(RunSummary {
+            updates: c.generation(),
+            samples: shared.metrics.samples.get(),
+            weights_version: c.generation(),
+            resumed_from: self.resumed.then_some(self.start_generation),
+        })
+    }
+}
+
+/// The recorder thread: records each finished generation until the stop flag is set.
+fn record_generations(
+    recorder: &mut Recorder,
+    done: std::sync::mpsc::Receiver<GenerationDone>,
+    coordinator: &Mutex<Coordinator>,
+    shared: &Shared,
+) -> Result<(), NeatRunError> {
+    let mut logged_finish = false;
+    while !shared.stop.load(std::sync::atomic::Ordering::Relaxed) {
+        match done.recv_timeout(POLL) {
+            Ok(g) => {
+                let frames: u64 = g.outcomes.iter().map(|(_, o)| o.frames).sum();
+                let steps: u64 = g.outcomes.iter().map(|(_, o)| o.steps).sum();
+                shared.metrics.samples.add(steps);
+                recorder.record(&g)?;
+                let s = &g.stats;
+                tracing::info!(
+                    generation = s.generation,
+                    max_fitness = format!("{:.1}", s.max_fitness),
+                    mean_fitness = format!("{:.1}", s.mean_fitness),
+                    best = format!("{:.1}", s.best_ever_fitness),
+                    species = s.num_species,
+                    frames,
+                    reissued = g.reissued,
+                    "generation done"
+                );
+                shared.metrics.updates.add(1);
+                shared
+                    .metrics
+                    .weights_version
+                    .set((s.generation + 1) as f64);
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                let finished = coordinator
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .finished();
+                if finished && !logged_finish {
+                    tracing::info!("the generation budget is spent; waiting for shutdown");
+                    logged_finish = true;
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    Ok(())
+}
