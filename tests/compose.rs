@@ -357,7 +357,8 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     )
     .with_context(|| c.logs("actor"))?;
     drop(c);
-    ppo_without_replay(&project, env)
+    ppo_without_replay(&project, env.clone())?;
+    neat_without_replay(&project, env)
 }
 
 /// The same file with a PPO preset and no replay server (`up --no-deps`): the actor streams
@@ -397,5 +398,32 @@ fn ppo_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<(
     })
     .with_context(|| c.logs("evaluator"))?;
     eprintln!("compose: ppo without replay: {first}");
+    Ok(())
+}
+
+/// The same file with the NEAT preset, the learner and one actor (`up --no-deps`): the
+/// learner leases genomes, the actor scores them and generations complete.
+fn neat_without_replay(project: &str, mut env: Vec<(String, String)>) -> Result<()> {
+    for (k, v) in env.iter_mut() {
+        match k.as_str() {
+            "WARPZONE_PRESET" => *v = "neat-1-1".into(),
+            "WARPZONE_ACTORS" => *v = "1".into(),
+            _ => {}
+        }
+    }
+    let c = Compose::new(&format!("{project}neat"), env)?;
+    let minute = Duration::from_secs(60);
+    c.run(&["run", "--rm", "certs"])?;
+    c.run(&["up", "-d", "--no-deps", "learner", "actor"])?;
+    wait_for("two neat generations", 5 * minute, || {
+        let logs = c.logs("learner");
+        Ok((logs.matches("generation done").count() >= 2).then_some(()))
+    })
+    .with_context(|| format!("{}\n{}", c.logs("learner"), c.logs("actor")))?;
+    assert!(
+        c.container_ids("replay-server")?.is_empty(),
+        "a replay server runs in the neat stack"
+    );
+    eprintln!("compose: neat without replay: two generations done");
     Ok(())
 }

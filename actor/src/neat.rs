@@ -296,7 +296,6 @@ struct Evaluator {
     acting: NeatActing,
     obs: ObsShape,
     num_actions: usize,
-    frame_skip: u32,
     stats: Arc<ActorStats>,
     episodes: mpsc::Sender<EpisodeRecord>,
     log: EpisodeLog,
@@ -330,7 +329,6 @@ impl Evaluator {
                 height,
                 width,
             },
-            frame_skip: cfg.env.frame_skip,
             stats,
             episodes,
             log: EpisodeLog::open(cfg)?,
@@ -381,7 +379,7 @@ impl Evaluator {
                 let stalled = game.eval.step(
                     &self.acting.rules,
                     info.x_pos,
-                    self.frame_skip,
+                    step.game_steps,
                     info.flag_get,
                 );
                 if !(stalled || step.done()) {

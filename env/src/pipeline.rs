@@ -51,6 +51,9 @@ pub struct AgentStep {
     pub info: Info,
     /// Set on the step that ends an episode.
     pub episode: Option<EpisodeStats>,
+    /// Game steps played (the peer's `env.step` calls): `frame_skip`, or fewer when the game
+    /// ended first. Hidden frames are not counted (see [`EpisodeStats::frames`]).
+    pub game_steps: u32,
 }
 
 impl AgentStep {
@@ -185,6 +188,8 @@ struct Played {
     have_prev: bool,
     /// NES frames emulated, hidden frames included.
     frames: u64,
+    /// Game steps played.
+    game_steps: u32,
 }
 
 /// One environment with its wrappers.
@@ -415,6 +420,7 @@ impl MarioEnv {
             truncated,
             info,
             episode,
+            game_steps: played.game_steps,
         })
     }
 
@@ -437,7 +443,9 @@ impl MarioEnv {
         let mut info = self.info();
         let mut have_prev = false;
         let mut frames = 0u64;
+        let mut game_steps = 0u32;
         for i in 0..k {
+            game_steps += 1;
             let render = i >= render_from;
             // An episode can end on a frame we chose not to draw; keep the state before
             // the first undrawn frame so the steps up to the end can be replayed (the
@@ -480,6 +488,7 @@ impl MarioEnv {
             info,
             have_prev,
             frames,
+            game_steps,
         })
     }
 

@@ -101,6 +101,7 @@ impl Slot {
                         truncated: false,
                         info: env.info(),
                         episode: None,
+                        game_steps: 0,
                     };
                     return Ok((reset, None));
                 }

@@ -151,7 +151,8 @@ impl Evaluation {
         }
     }
 
-    /// Records one agent step that played `frames` frames and left Mario at `x`; true when
+    /// Records one agent step that played `frames` game steps (the peer's `env.step` calls;
+    /// hidden frames not counted) and left Mario at `x`; true when
     /// the game is over by the stall rule (the caller also ends it when the episode ends).
     pub fn step(&mut self, rules: &EvaluationRules, x: u32, frames: u32, flag: bool) -> bool {
         self.frames += u64::from(frames);

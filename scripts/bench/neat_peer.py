@@ -36,6 +36,10 @@ Set-up (the peer venv of scripts/peer/record_trace.py, plus neat-python):
 A generation file (Pool::to_json of warpzone-neat; 208 inputs, 14 outputs):
     cargo run --release -p warpzone-neat --example generation -- /tmp/gen.json \
         --population 300 --generations 5 --seed 1
+Side by side with warpzone (its `bench neat` on the same genomes before and after the peer,
+every genome's score compared):
+    .peer-venv/bin/python scripts/bench/neat_peer.py --generation /tmp/gen.json \
+        --warpzone target/release/warpzone
 Usage:
     .peer-venv/bin/python scripts/bench/neat_peer.py --generation /tmp/gen.json \
         [--limit N] [--json] [--out fitness.jsonl] [--check] [--drive neat-python|f32]
@@ -321,7 +325,14 @@ def main():
                    help="count steps where the float32 reference picks another action")
     p.add_argument("--drive", choices=["neat-python", "f32"], default="neat-python",
                    help="whose actions play the game (f32: warpzone's own fitnesses)")
+    p.add_argument("--warpzone", default=None, metavar="BIN",
+                   help="also run `BIN bench neat` on the same genomes right before and after "
+                        "the peer (one env, one thread), compare every genome's fitness and "
+                        "print the speed ratio")
     a = p.parse_args()
+    ours = []
+    if a.warpzone:
+        ours.append(run_warpzone(a.warpzone, a.generation, a.limit))
 
     with open(a.generation) as f:
         pool = json.load(f)
@@ -382,9 +393,43 @@ def main():
     if a.check:
         print(f"  float32 reference: {total_mismatches} of {total_steps} steps chose another "
               f"action, in {genomes_mismatching} of {n} genomes")
+    if a.warpzone:
+        ours.append(run_warpzone(a.warpzone, a.generation, a.limit))
+        report["warpzone_evals_per_s"] = [round(o["evals_per_s"], 2) for o in ours]
+        wz = statistics.mean(o["evals_per_s"] for o in ours)
+        report["ratio"] = round(wz / report["evals_per_s"], 2)
+        theirs = {r["id"]: (r["fitness"], r["max_x"], r["frames"], r["flag"]) for r in records}
+        differ = [g for g, v in ours[-1]["genomes_seen"].items() if theirs.get(g) != v]
+        report["fitness_mismatches"] = len(differ)
+        print(f"  warpzone (before, after): {report['warpzone_evals_per_s']} genome "
+              f"evaluations/s: {report['ratio']}x the peer; {len(differ)} of {n} genomes "
+              f"scored differently")
     if a.json:
         print(json.dumps(report))
     return 0
+
+
+def run_warpzone(binary, generation, limit):
+    """`warpzone bench neat` on the same file: its JSON summary plus every genome's
+    (fitness, max_x, frames, flag) by id."""
+    import os
+    import subprocess
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        out = os.path.join(d, "fitness.jsonl")
+        cmd = [binary, "bench", "neat", "--generation", generation, "--envs", "1", "--json",
+               "--out", out]
+        if limit is not None:
+            cmd += ["--limit", str(limit)]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            sys.exit(f"{' '.join(cmd)} failed:\n{r.stderr}")
+        summary = json.loads(r.stdout.strip().splitlines()[-1])
+        with open(out) as f:
+            rows = [json.loads(line) for line in f]
+    summary["genomes_seen"] = {row["genome_id"]: (row["fitness"], row["max_x"], row["frames"],
+                                                  row["flag"]) for row in rows}
+    return summary
 
 
 if __name__ == "__main__":

@@ -166,12 +166,26 @@ pub(super) struct Status {
     pub eval: Option<(f64, f64)>,
     pub loss: f64,
     pub version: u64,
+    /// A NEAT run: `version` is the generation and `updates_per_s` generations per second;
+    /// it has no replay, segments, loss or evaluator.
+    pub neat: bool,
 }
 
 impl Status {
     /// Each field in display order, with its priority (0 is kept longest on a narrow
     /// terminal): throughput first, then whether the agent gets anywhere.
     fn fields(&self) -> Vec<(u8, String)> {
+        if self.neat {
+            return vec![
+                (0, format!("{:.0} steps/s", self.steps_per_s)),
+                (3, format!("{:.0} frames/s", self.frames_per_s)),
+                (1, format!("gen {}", self.version)),
+                (4, format!("{:.1} gen/min", self.updates_per_s * 60.0)),
+                (5, format!("games {}", self.episodes)),
+                (2, format!("best x {}", self.best_x)),
+                (1, format!("flags {}", self.flags)),
+            ];
+        }
         let data = match self.replay {
             Some((size, spi)) => format!(
                 "replay {size} spi {}",
@@ -228,6 +242,7 @@ impl Status {
 enum Budget {
     AgentSteps(u64),
     Seconds(u64),
+    Generations(u64),
     None,
 }
 
@@ -260,6 +275,7 @@ pub(super) struct Progress {
     budget: Budget,
     every: Duration,
     frame_skip: u32,
+    neat: bool,
     last_print: Instant,
     last_inserts: u64,
     last_updates: f64,
@@ -277,14 +293,17 @@ impl Progress {
         let client = rt
             .block_on(ReplayClient::connect(format!("http://{}", addrs.replay)))
             .ok();
-        let budget = match (plan.cfg.run.max_agent_steps, plan.cfg.run.minutes) {
-            (Some(n), _) => Budget::AgentSteps(n),
-            (None, m) if m > 0.0 => Budget::Seconds((m * 60.0).round() as u64),
+        let neat = plan.neat();
+        let generations = plan.cfg.learner.neat.generations.filter(|_| neat);
+        let budget = match (plan.cfg.run.max_agent_steps, generations, plan.cfg.run.minutes) {
+            (Some(n), _, _) => Budget::AgentSteps(n),
+            (None, Some(g), _) => Budget::Generations(g),
+            (None, None, m) if m > 0.0 => Budget::Seconds((m * 60.0).round() as u64),
             _ => Budget::None,
         };
         let bar = std::io::stderr().is_terminal().then(|| {
             let len = match budget {
-                Budget::AgentSteps(n) | Budget::Seconds(n) => n,
+                Budget::AgentSteps(n) | Budget::Seconds(n) | Budget::Generations(n) => n,
                 Budget::None => 0,
             };
             let b = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
@@ -304,6 +323,7 @@ impl Progress {
             budget,
             every: Duration::from_secs_f64(plan.cfg.run.progress_every_s),
             frame_skip: plan.cfg.env.frame_skip,
+            neat,
             last_print: now,
             last_inserts: 0,
             last_updates: 0.0,
@@ -372,6 +392,7 @@ impl Progress {
             eval: eval.as_ref().map(|e| (e.max_x, e.flag_rate)),
             loss: metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
             version: metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0) as u64,
+            neat: self.neat,
         };
         self.show(&status, inserts);
     }
@@ -424,6 +445,7 @@ impl Progress {
         let (pos, prefix) = match self.budget {
             Budget::AgentSteps(_) => (agent_steps, BAR_PREFIX),
             Budget::Seconds(_) => (self.clock.elapsed().as_secs(), BAR_PREFIX),
+            Budget::Generations(_) => (status.version, BAR_PREFIX),
             Budget::None => (0, CLOCK_PREFIX),
         };
         let cols = console::Term::stderr().size().1 as usize;
@@ -546,6 +568,7 @@ mod tests {
             eval: Some((2_505.4, 0.55)),
             loss: 0.0123,
             version: 456,
+            neat: false,
         }
     }
 
@@ -577,6 +600,28 @@ mod tests {
         let wide = s.fit(120 - BAR_PREFIX - 1);
         assert!(wide.find("steps/s") < wide.find("flags"), "{wide}");
         assert_eq!(s.fit(3), "");
+    }
+
+    #[test]
+    fn neat_shows_generations_instead_of_updates_loss_and_replay() {
+        let s = Status {
+            updates_per_s: 0.2,
+            replay: None,
+            eval: None,
+            version: 24,
+            neat: true,
+            ..busy()
+        };
+        let full = s.fit(usize::MAX);
+        assert!(
+            full.contains("gen 24") && full.contains("12.0 gen/min") && full.contains("games 1234"),
+            "{full}"
+        );
+        for gone in ["loss", "upd/s", "stale", "eval", "replay", "v24"] {
+            assert!(!full.contains(gone), "{gone} in {full}");
+        }
+        let narrow = s.fit(80 - BAR_PREFIX - 1);
+        assert!(narrow.contains("gen 24") && narrow.contains("flags 17"), "{narrow}");
     }
 
     #[test]

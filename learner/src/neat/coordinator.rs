@@ -73,6 +73,8 @@ pub struct Leased {
 pub struct Reported {
     /// Results recorded now.
     pub accepted: usize,
+    /// Agent steps the recorded results took.
+    pub accepted_steps: u64,
     /// Stale or repeated results, ignored.
     pub ignored: usize,
     /// The generation after the report (one more when this report completed one).
@@ -259,6 +261,7 @@ impl Coordinator {
         };
         Ok(Reported {
             accepted: fresh.len(),
+            accepted_steps: fresh.iter().map(|r| r.outcome.steps).sum(),
             ignored,
             generation: self.pool.generation(),
             finished: self.finished(),

@@ -107,7 +107,13 @@ impl NeatRun {
             config.neat.generations,
         )));
         let (done_tx, done) = std::sync::mpsc::channel();
-        let routes = service::NeatService::new(coordinator.clone(), lease_for, done_tx).routes();
+        let routes = service::NeatService::new(
+            coordinator.clone(),
+            lease_for,
+            done_tx,
+            shared.metrics.clone(),
+        )
+        .routes();
         let recorder = Recorder::new(
             config.checkpoint.dir.clone(),
             config.neat.out_dir.clone(),
@@ -167,8 +173,6 @@ fn record_generations(
         match done.recv_timeout(POLL) {
             Ok(g) => {
                 let frames: u64 = g.outcomes.iter().map(|(_, o)| o.frames).sum();
-                let steps: u64 = g.outcomes.iter().map(|(_, o)| o.steps).sum();
-                shared.metrics.samples.add(steps);
                 recorder.record(&g)?;
                 let s = &g.stats;
                 tracing::info!(

@@ -31,14 +31,17 @@ pub struct NeatService {
     done: mpsc::Sender<GenerationDone>,
     lease_ms: u64,
     max_results: usize,
+    metrics: Arc<crate::metrics::Metrics>,
 }
 
 impl NeatService {
-    /// Serves `coordinator`; each finished generation is sent on `done`.
+    /// Serves `coordinator`; each finished generation is sent on `done`, the agent steps of
+    /// accepted results counted in `metrics.samples`.
     pub fn new(
         coordinator: Arc<Mutex<Coordinator>>,
         lease_for: Duration,
         done: mpsc::Sender<GenerationDone>,
+        metrics: Arc<crate::metrics::Metrics>,
     ) -> NeatService {
         let max_results = lock(&coordinator).pool().config().population;
         NeatService {
@@ -47,6 +50,7 @@ impl NeatService {
             done,
             lease_ms: lease_for.as_millis() as u64,
             max_results,
+            metrics,
         }
     }
 
@@ -160,6 +164,7 @@ impl pb::neat_service_server::NeatService for NeatService {
         let reported = lock(&self.coordinator)
             .report(req.generation, &results)
             .map_err(status)?;
+        self.metrics.samples.add(reported.accepted_steps);
         if let Some(done) = reported.done {
             let _ = self.done.send(done);
             self.advanced.notify_waiters();
