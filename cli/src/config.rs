@@ -579,15 +579,37 @@ mod tests {
         assert!(r.learner.replay.prioritized && r.actor.priorities);
         // Every replay preset states its ratio; PPO's (no replay) state their segments.
         for (name, text) in PRESETS {
-            let ppo = preset(name, &[]).unwrap().learner.algorithm
-                == warpzone_learner::config::Algorithm::Ppo;
-            let says = if ppo {
-                "[learner.ppo]"
-            } else {
-                "samples_per_insert"
+            use warpzone_learner::config::Algorithm;
+            let says = match preset(name, &[]).unwrap().learner.algorithm {
+                Algorithm::Ppo => "[learner.ppo]",
+                Algorithm::Neat => "[learner.neat]",
+                Algorithm::Dqn => "samples_per_insert",
             };
             assert!(text.contains(says), "preset {name} does not state {says}");
         }
+        // The NEAT preset: its input encoding and action set follow [env].
+        let n = preset("neat-1-1", &[]).unwrap();
+        assert_eq!(
+            n.learner.neat.encoding,
+            warpzone_policy::neat::InputEncoding::Tiles
+        );
+        assert_eq!(n.learner.neat.action_set, "neat-14");
+        assert_eq!(n.learner.model.obs.len(), 13 * 16);
+        assert!(!n.run.evaluator);
+        let n = preset(
+            "neat-1-1",
+            &[
+                "env.observation=\"pixels\"",
+                "env.width=16",
+                "env.height=15",
+            ],
+        )
+        .unwrap();
+        assert_eq!(
+            n.learner.neat.encoding,
+            warpzone_policy::neat::InputEncoding::Pixels
+        );
+        assert_eq!(n.learner.model.obs.len(), 16 * 15);
         // PPO presets: the actors' segment length is the learner's.
         let p = preset("ppo-tiles-1-1", &[]).unwrap();
         assert!(p.learner.model.head.actor_critic);

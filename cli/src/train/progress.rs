@@ -295,7 +295,11 @@ impl Progress {
             .ok();
         let neat = plan.neat();
         let generations = plan.cfg.learner.neat.generations.filter(|_| neat);
-        let budget = match (plan.cfg.run.max_agent_steps, generations, plan.cfg.run.minutes) {
+        let budget = match (
+            plan.cfg.run.max_agent_steps,
+            generations,
+            plan.cfg.run.minutes,
+        ) {
             (Some(n), _, _) => Budget::AgentSteps(n),
             (None, Some(g), _) => Budget::Generations(g),
             (None, None, m) if m > 0.0 => Budget::Seconds((m * 60.0).round() as u64),
@@ -621,7 +625,10 @@ mod tests {
             assert!(!full.contains(gone), "{gone} in {full}");
         }
         let narrow = s.fit(80 - BAR_PREFIX - 1);
-        assert!(narrow.contains("gen 24") && narrow.contains("flags 17"), "{narrow}");
+        assert!(
+            narrow.contains("gen 24") && narrow.contains("flags 17"),
+            "{narrow}"
+        );
     }
 
     #[test]
