@@ -367,6 +367,8 @@ impl Evaluator {
         }
         let mut results = Vec::new();
         while games.iter().any(Option::is_some) && !self.stop.load(Ordering::Relaxed) {
+            // An index, not an iterator: the body borrows `self` (the env, `start`) and `games`.
+            #[allow(clippy::needless_range_loop)]
             for env in 0..self.envs.len() {
                 let Some(game) = games[env].as_mut() else {
                     continue;
