@@ -5,6 +5,8 @@
 #   cd deploy && docker compose up --build   # trains with the ddqn-1-1 preset
 #   docker compose up --scale actor=8        # more actors; each names itself after its container
 #   docker compose --profile tensorboard up  # also TensorBoard on 127.0.0.1:6006
+#   docker compose --profile monitoring up   # also Prometheus on 127.0.0.1:9090, scraping
+#                                            # every component (deploy/prometheus/)
 #   docker compose run --rm certs && \
 #   WARPZONE_PRESET=ppo-tiles-1-1 docker compose up -d --no-deps learner actor evaluator
 #                                            # PPO: actors stream to the learner, no replay
@@ -131,6 +133,8 @@ services:
       - --learner-addr=https://learner:50052
       - --index=auto
       - --actors=${WARPZONE_ACTORS:-4}
+      # Scraped on the compose network only; scaled actors all listen on the same port.
+      - --metrics-listen=0.0.0.0:9103
     depends_on:
       learner:
         condition: service_healthy
@@ -145,6 +149,7 @@ services:
       - --continuous=${WARPZONE_EVAL_EVERY:-20}
       - --episodes=${WARPZONE_EVAL_EPISODES:-5}
       - --out=/runs/eval
+      - --metrics-listen=0.0.0.0:9104
     volumes:
       - ${WARPZONE_ASSETS:-../.assets}:/assets:ro
       - secrets:/secrets:ro
@@ -172,6 +177,20 @@ services:
     networks: [warpzone]
     restart: unless-stopped
 
+  prometheus:
+    profiles: [monitoring]
+    image: ${WARPZONE_PROMETHEUS_IMAGE:-warpzone-prometheus:latest}
+    build:
+      context: prometheus
+      args:
+        BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
+    volumes:
+      - prometheus-data:/prometheus
+    ports:
+      - "127.0.0.1:${WARPZONE_PROMETHEUS_PORT:-9090}:9090"
+    networks: [warpzone]
+    restart: unless-stopped
+
 networks:
   warpzone:
     # Services talk among themselves; the host reaches them only through the published
@@ -182,3 +201,4 @@ volumes:
   secrets:
   replay-data:
   runs:
+  prometheus-data:

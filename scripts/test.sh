@@ -14,10 +14,11 @@ if ! command -v debootstrap >/dev/null; then
 fi
 # Python packages the tests use for real: tensorboard reads train's event files
 # (tests/train.rs), safetensors loads exported weights into PyTorch
-# (policy/tests/python_model.rs), the rest builds and tests the Python package below.
-echo "test: python test packages into .venv (tensorboard, safetensors, maturin, gymnasium, pytest)"
+# (policy/tests/python_model.rs), imageio-ffmpeg brings a real ffmpeg for `warpzone play
+# --mp4` (tests/train.rs), the rest builds and tests the Python package below.
+echo "test: python test packages into .venv (tensorboard, safetensors, imageio-ffmpeg, maturin, gymnasium, pytest)"
 .venv/bin/python -m pip install -q --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1,<2" \
-  numpy pytest "safetensors>=0.4" "tensorboard>=2.16"
+  numpy pytest "safetensors>=0.4" "tensorboard>=2.16" "imageio-ffmpeg>=0.5"
 cargo test --workspace --locked "$@"
 
 # The Python package (python/): build its wheel into .venv and run its tests (the peer traces

@@ -155,7 +155,16 @@ impl Compose {
 impl Drop for Compose {
     fn drop(&mut self) {
         let _ = self
-            .command(&["down", "--volumes", "--remove-orphans", "--timeout", "20"])
+            // The profile too, so a monitoring stage that failed leaves nothing behind.
+            .command(&[
+                "--profile",
+                "monitoring",
+                "down",
+                "--volumes",
+                "--remove-orphans",
+                "--timeout",
+                "20",
+            ])
             .output();
     }
 }
@@ -238,6 +247,7 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     let project = format!("wztest{}", std::process::id());
     let env: Vec<(String, String)> = [
         ("WARPZONE_IMAGE", "warpzone:compose-test"),
+        ("WARPZONE_PROMETHEUS_IMAGE", "warpzone-prometheus:compose-test"),
         ("WARPZONE_BASE_IMAGE", "warpzone-base:bookworm"),
         ("WARPZONE_BUILDER_IMAGE", "warpzone-builder:bookworm"),
         ("WARPZONE_PRESET", "smoke"),
@@ -289,6 +299,7 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
         Ok((listing.contains("best.json") && listing.contains("/report.json")).then_some(()))
     })
     .with_context(|| c.logs("evaluator"))?;
+    monitoring(&c)?;
 
     // Scale to 4 actors: the new two name themselves after their containers.
     c.run(&["up", "-d", "--no-recreate", "--scale", "actor=4"])?;
@@ -359,6 +370,71 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     drop(c);
     ppo_without_replay(&project, env.clone())?;
     neat_without_replay(&project, env)
+}
+
+/// The `monitoring` profile: Prometheus (built from deploy/prometheus/) scrapes every
+/// component of the running stack, both actors found through Docker's DNS, and holds their
+/// samples: asked with `promtool` inside its container, on the compose network.
+fn monitoring(c: &Compose) -> Result<()> {
+    let prom = |args: &[&str]| -> Result<String> {
+        let mut all = vec!["--profile", "monitoring"];
+        all.extend_from_slice(args);
+        c.run(&all)
+    };
+    if std::env::var_os("WARPZONE_COMPOSE_REUSE_IMAGE").is_none() {
+        prom(&["build", "prometheus"])?;
+    }
+    prom(&["up", "-d", "--no-deps", "prometheus"])?;
+    let query = |q: &str| {
+        prom(&[
+            "exec",
+            "-T",
+            "prometheus",
+            "promtool",
+            "query",
+            "instant",
+            "http://127.0.0.1:9090",
+            q,
+        ])
+    };
+    // `up{instance="actor:9103"...} => 1 @[...]`: one line per target, 1 when scraped.
+    let up = wait_for(
+        "prometheus to scrape every component",
+        Duration::from_secs(180),
+        || {
+            let text = query("up")?;
+            let healthy = |job: &str| {
+                text.lines()
+                    .filter(|l| l.contains(&format!("job=\"{job}\"")) && l.contains("=> 1 @"))
+                    .count()
+            };
+            let all = healthy("replay-server") == 1
+                && healthy("learner") == 1
+                && healthy("actor") == 2
+                && healthy("evaluator") == 1;
+            Ok(all.then_some(text))
+        },
+    )
+    .with_context(|| c.logs("prometheus"))?;
+    eprintln!("compose: prometheus scrapes:\n{up}");
+    // Samples of each component's own series, histograms included.
+    for (q, what) in [
+        ("sum(warpzone_actor_agent_steps_total)", "actor agent steps"),
+        ("sum(warpzone_replay_insert_seconds_count)", "replay insert timings"),
+        ("warpzone_learner_update_seconds_count", "learner update timings"),
+        ("warpzone_evaluator_evaluations_total", "evaluations"),
+    ] {
+        let v = wait_for(what, Duration::from_secs(120), || {
+            let text = query(q)?;
+            let value = text
+                .lines()
+                .find_map(|l| l.split("=> ").nth(1)?.split_whitespace().next()?.parse::<f64>().ok());
+            Ok(value.filter(|v| *v > 0.0))
+        })?;
+        eprintln!("compose: prometheus has {what}: {q} = {v}");
+    }
+    prom(&["rm", "--stop", "--force", "prometheus"])?;
+    Ok(())
 }
 
 /// The same file with a PPO preset and no replay server (`up --no-deps`): the actor streams

@@ -6,6 +6,7 @@
 mod support;
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use futures::StreamExt;
 use tch::Device;
@@ -238,11 +239,51 @@ async fn full_run_publishes_logs_and_checkpoints() {
             vec![pb::ActorEpisode {
                 episode_return: 7.5,
                 evaluation: true,
+                length: 500,
                 ..Default::default()
             }],
         )
         .await
         .unwrap();
+    // A training episode's steps are the learner's x axis; the evaluation's are not.
+    client
+        .report_episodes(
+            "actor-0",
+            vec![pb::ActorEpisode {
+                episode_return: 2.0,
+                length: 40,
+                ..Default::default()
+            }],
+        )
+        .await
+        .unwrap();
+    // Weights published from now on carry those agent steps, for the evaluators' curves.
+    let stamped = tokio::time::timeout(Duration::from_secs(30), async {
+        while let Some(s) = watch.next().await {
+            let s = s.unwrap();
+            if s.agent_steps > 0 {
+                return s;
+            }
+        }
+        panic!("the watch ended");
+    })
+    .await
+    .expect("a version stamped with agent steps");
+    assert_eq!(stamped.agent_steps, 40);
+    // The typed status RPC on the learner's port: what `warpzone train` and `status` read.
+    let status = warpzone_learner::status::StatusClient::connect(&waddr.to_string())
+        .await
+        .unwrap()
+        .status()
+        .await
+        .unwrap();
+    assert_eq!(status.algorithm, "dqn");
+    assert_eq!((status.agent_steps, status.episodes), (40, 1), "{status:?}");
+    assert!(status.updates >= 20, "{status:?}");
+    assert!(status.weights_version >= stamped.version, "{status:?}");
+    assert_eq!(status.eval_return, 7.5);
+    assert!(status.loss.is_finite() && status.mean_q.is_finite(), "{status:?}");
+    assert!(status.best_fitness.is_nan() && status.generation == 0);
     let text = scrape(maddr).await;
     assert!(text.starts_with("HTTP/1.1 200"), "{text}");
     assert!(text.contains("warpzone_learner_updates_total"), "{text}");
@@ -272,12 +313,13 @@ async fn full_run_publishes_logs_and_checkpoints() {
         })
         .collect();
     for t in [
-        "loss",
-        "mean_q",
-        "td_error",
-        "updates_per_s",
-        "samples_per_s",
-        "policy_lag",
+        "losses/loss",
+        "losses/mean_q",
+        "losses/td_error",
+        "charts/updates",
+        "perf/updates_per_s",
+        "perf/samples_per_s",
+        "charts/policy_lag",
     ] {
         assert!(tags.iter().any(|x| x == t), "missing {t} in {tags:?}");
     }

@@ -191,7 +191,16 @@ async fn ppo_learner_and_two_actors_on_loopback() -> Result<()> {
         .next()
         .expect("an event file")?
         .path();
-    let tags: Vec<String> = warpzone_telemetry::read_events(&file)?
+    let events = warpzone_telemetry::read_events(&file)?;
+    // The x axis is agent steps learned from: monotone, ending at the run's samples.
+    let steps: Vec<i64> = events
+        .iter()
+        .filter(|e| e.summary.is_some())
+        .map(|e| e.step)
+        .collect();
+    assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{steps:?}");
+    assert_eq!(steps.last().copied(), Some(summary.samples as i64));
+    let tags: Vec<String> = events
         .iter()
         .flat_map(|e| {
             e.summary
@@ -200,13 +209,14 @@ async fn ppo_learner_and_two_actors_on_loopback() -> Result<()> {
         })
         .collect();
     for tag in [
-        "ppo/policy_loss",
-        "ppo/value_loss",
-        "ppo/entropy",
-        "ppo/approx_kl",
-        "ppo/clip_fraction",
-        "ppo/explained_variance",
-        "ppo/policy_lag",
+        "losses/policy_loss",
+        "losses/value_loss",
+        "losses/entropy",
+        "losses/approx_kl",
+        "losses/clipfrac",
+        "losses/explained_variance",
+        "charts/policy_lag",
+        "charts/updates",
     ] {
         assert!(
             tags.iter().any(|t| t == tag),

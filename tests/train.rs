@@ -164,6 +164,18 @@ assert len(steps) == int(sys.argv[2]), f"{len(steps)} episodes in tensorboard, {
 frames = acc.Scalars("charts/env_frames")
 assert all(abs(e.value - 4 * e.step) < 1e-6 for e in frames), "env frames are not 4 x agent steps"
 print(len(steps), "episodes up to step", steps[-1])
+# The learner's own run: CleanRL's groups, its step the agent steps of reported episodes.
+acc = ea.EventAccumulator(sys.argv[1] + "/learner", size_guidance={ea.SCALARS: 0})
+acc.Reload()
+tags = set(acc.Tags()["scalars"])
+need = {"losses/loss", "losses/mean_q", "charts/updates", "perf/updates_per_s"}
+missing = need - tags
+assert not missing, f"learner: missing tags {sorted(missing)} in {sorted(tags)}"
+steps = [e.step for e in acc.Scalars("losses/loss")]
+assert steps == sorted(steps), f"learner steps go back: {steps}"
+assert 0 <= steps[-1] <= 4100, steps[-1]
+updates = [e.value for e in acc.Scalars("charts/updates")]
+assert updates == sorted(updates) and updates[-1] > 0, updates
 "#;
     let out = std::process::Command::new(&venv_python)
         .args([
@@ -222,6 +234,52 @@ print(len(steps), "episodes up to step", steps[-1])
         &gif.display().to_string(),
     ]);
     assert!(std::fs::read(&gif).unwrap().starts_with(b"GIF89a"));
+    // MP4 through a real ffmpeg (the imageio-ffmpeg wheel's, which scripts/test.sh puts in
+    // .venv), found on the PATH as `warpzone play` looks for it.
+    let ffmpeg = std::process::Command::new(&venv_python)
+        .args(["-c", "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"])
+        .output()
+        .unwrap();
+    assert!(
+        ffmpeg.status.success(),
+        "no imageio-ffmpeg in .venv (scripts/test.sh installs it): {}",
+        String::from_utf8_lossy(&ffmpeg.stderr)
+    );
+    let bin = dir.path().join("ffmpeg-bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    std::os::unix::fs::symlink(
+        String::from_utf8_lossy(&ffmpeg.stdout).trim(),
+        bin.join("ffmpeg"),
+    )
+    .unwrap();
+    let mp4 = dir.path().join("watch.mp4");
+    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+    let out = warpzone()
+        .env("PATH", &path)
+        .args(["play", "--run", &run_arg, "--gif"])
+        .arg(&gif)
+        .arg("--mp4")
+        .arg(&mp4)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&mp4).unwrap();
+    // An ISO media file: its first box is `ftyp`, and a real video follows.
+    assert_eq!(&bytes[4..8], b"ftyp", "not an MP4");
+    assert!(bytes.len() > 1000, "{} bytes", bytes.len());
+    // Without ffmpeg on the PATH, --mp4 is refused up front with the fix.
+    let out = warpzone()
+        .env("PATH", dir.path())
+        .args(["play", "--run", &run_arg, "--mp4"])
+        .arg(dir.path().join("never.mp4"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--mp4 needs ffmpeg on the PATH"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // A resumed run keeps its config: flags that would not apply are refused up front.
     let out = warpzone()
         .args(["train", "--resume", &run_arg, "--set", "run.minutes=1"])

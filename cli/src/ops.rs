@@ -6,6 +6,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::time::Duration;
 use tonic_health::pb::HealthCheckRequest;
+use warpzone_learner::status::StatusClient;
+use warpzone_proto::v1::LearnerStatusReply;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
@@ -85,13 +87,8 @@ pub fn status(a: &StatusArgs) -> Result<()> {
             Ok(c) => c.info().await.map_err(anyhow::Error::from),
             Err(e) => Err(e.into()),
         };
-        let learner = match warpzone_policy::weights::WeightsClient::connect(&a.learner_addr).await
-        {
-            // An empty report is the cheapest call that answers with the latest version.
-            Ok(mut c) => c
-                .report_episodes("status", Vec::new())
-                .await
-                .map_err(anyhow::Error::from),
+        let learner = match StatusClient::connect(&a.learner_addr).await {
+            Ok(mut c) => c.status().await.map_err(anyhow::Error::from),
             Err(e) => Err(e.into()),
         };
         let mut out = serde_json::Map::new();
@@ -124,8 +121,8 @@ pub fn status(a: &StatusArgs) -> Result<()> {
             }
         }
         match &learner {
-            Ok(v) => {
-                out.insert("learner".into(), serde_json::json!({ "weights_version": v }));
+            Ok(l) => {
+                out.insert("learner".into(), learner_json(l));
             }
             Err(e) => {
                 out.insert("learner_error".into(), format!("{e:#}").into());
@@ -146,21 +143,78 @@ pub fn status(a: &StatusArgs) -> Result<()> {
                     i.restored_items,
                     i.restored_streams
                 ),
+                Err(_) if learner.as_ref().is_ok_and(|l| l.algorithm != "dqn") => println!(
+                    "replay  {}: none (a {} learner uses no replay server)",
+                    a.replay_addr,
+                    learner.as_ref().map_or("", |l| l.algorithm.as_str())
+                ),
                 Err(e) => println!("replay  {}: {e:#}", a.replay_addr),
             }
             if let Ok(i) = &replay {
                 println!("replay  {}", ratio_line(i));
             }
             match &learner {
-                Ok(v) => println!("learner {}: weights version {v}", a.learner_addr),
+                Ok(l) => println!("learner {}: {}", a.learner_addr, learner_line(l)),
                 Err(e) => println!("learner {}: {e:#}", a.learner_addr),
             }
         }
         match (replay, learner) {
             (Ok(_), Ok(_)) => Ok(()),
+            // PPO and NEAT learners work without a replay server.
+            (Err(_), Ok(l)) if l.algorithm != "dqn" => Ok(()),
             _ => bail!("some services did not answer"),
         }
     })
+}
+
+/// The learner's status as `warpzone status --json` prints it: non-finite values (a loss
+/// before the first update) become null.
+fn learner_json(l: &LearnerStatusReply) -> serde_json::Value {
+    let f = |v: f64| v.is_finite().then_some(v);
+    let mut v = serde_json::json!({
+        "algorithm": l.algorithm,
+        "updates": l.updates,
+        "samples": l.samples,
+        "agent_steps": l.agent_steps,
+        "episodes": l.episodes,
+        "weights_version": l.weights_version,
+        "loss": f(l.loss),
+        "mean_q": f(l.mean_q),
+        "updates_per_s": f(l.updates_per_s),
+        "stale_segments": l.stale_segments,
+        "episode_return": f(l.episode_return),
+        "eval_return": f(l.eval_return),
+    });
+    if l.algorithm == "neat" {
+        v["neat"] = serde_json::json!({
+            "generation": l.generation,
+            "best_fitness": f(l.best_fitness),
+            "species": l.species,
+        });
+    }
+    v
+}
+
+/// `dqn, 1200 updates, weights version 40, 35000 agent steps in 212 episodes, loss 0.0123`;
+/// NEAT: `neat, generation 12, best fitness 1893.5, 7 species, 840000 game steps`.
+fn learner_line(l: &LearnerStatusReply) -> String {
+    if l.algorithm == "neat" {
+        return format!(
+            "neat, generation {}, best fitness {:.1}, {} species, {} game steps",
+            l.generation, l.best_fitness, l.species, l.samples
+        );
+    }
+    let mut line = format!(
+        "{}, {} updates, weights version {}, {} agent steps in {} episodes",
+        l.algorithm, l.updates, l.weights_version, l.agent_steps, l.episodes
+    );
+    if l.loss.is_finite() {
+        line.push_str(&format!(", loss {:.4}", l.loss));
+    }
+    if l.algorithm == "ppo" {
+        line.push_str(&format!(", {} stale segments", l.stale_segments));
+    }
+    line
 }
 
 /// The realised replay ratio (samples per insert past the burn-in), if sampling started.

@@ -13,6 +13,7 @@ spec:
   template:
     metadata:
       labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: actor}
+      annotations: {prometheus.io/scrape: "true", prometheus.io/port: "9103", prometheus.io/path: /metrics}
     spec:
       terminationGracePeriodSeconds: 30
       securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}
@@ -24,6 +25,9 @@ spec:
             - --replay-addr=https://replay-server:50051
             - --learner-addr=https://learner:50052
             - --index=auto
+            - --metrics-listen=0.0.0.0:9103
+          ports:
+            - {name: metrics, containerPort: 9103}
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
             - {name: WARPZONE_ACTORS, value: "8"}

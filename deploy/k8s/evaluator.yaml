@@ -22,6 +22,7 @@ spec:
   template:
     metadata:
       labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: evaluator}
+      annotations: {prometheus.io/scrape: "true", prometheus.io/port: "9104", prometheus.io/path: /metrics}
     spec:
       securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}
       containers:
@@ -33,6 +34,9 @@ spec:
             - --continuous=50
             - --episodes=10
             - --out=/runs/eval
+            - --metrics-listen=0.0.0.0:9104
+          ports:
+            - {name: metrics, containerPort: 9104}
           env:
             - {name: WARPZONE_PRESET, value: ddqn-1-1}
             # TLS and the token from the warpzone-secrets Secret (`warpzone certs`, README).

@@ -35,6 +35,7 @@ spec:
   template:
     metadata:
       labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: learner}
+      annotations: {prometheus.io/scrape: "true", prometheus.io/port: "9102", prometheus.io/path: /metrics}
     spec:
       terminationGracePeriodSeconds: 60
       securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}

@@ -24,6 +24,7 @@ spec:
   template:
     metadata:
       labels: {app.kubernetes.io/name: warpzone, app.kubernetes.io/component: replay-server}
+      annotations: {prometheus.io/scrape: "true", prometheus.io/port: "9101", prometheus.io/path: /metrics}
     spec:
       terminationGracePeriodSeconds: 60
       securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001}

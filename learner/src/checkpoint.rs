@@ -124,6 +124,10 @@ pub struct CheckpointMeta {
     pub weights_version: u64,
     /// Transitions sampled so far.
     pub samples: u64,
+    /// Agent steps of the training episodes actors had reported (the x axis of the
+    /// learner's TensorBoard scalars, continued on resume); 0 in older checkpoints.
+    #[serde(default)]
+    pub agent_steps: u64,
     /// The run seed (`config.seed`).
     pub seed: u64,
     /// How the learner's randomness is derived ([`RNG_SCHEME`] when written).
@@ -162,6 +166,7 @@ impl CheckpointData {
             adam_steps: trainer.adam_steps(),
             weights_version,
             samples,
+            agent_steps: 0,
             seed: trainer.config().seed,
             rng: RNG_SCHEME.to_owned(),
             eval_return,

@@ -23,6 +23,7 @@ pub mod pipeline;
 pub mod ppo;
 pub mod replay;
 pub mod run;
+pub mod status;
 pub mod targets;
 pub mod toy;
 pub mod trainer;

@@ -13,8 +13,10 @@ pub struct Metrics {
     pub bad_batches: Counter,
     /// Priority updates dropped because the sender's queue was full.
     pub priority_updates_dropped: Counter,
-    /// Episodes reported by actors.
+    /// Training episodes reported by actors (evaluation episodes not counted).
     pub episodes: Counter,
+    /// Agent steps of those episodes: the x axis of the learner's TensorBoard scalars.
+    pub agent_steps: Counter,
     /// PPO segments dropped for being too many versions old, or acted with a version this
     /// learner never published (counting those before a resume).
     pub stale_segments: Counter,
@@ -41,6 +43,10 @@ pub struct Metrics {
     pub episode_return: Gauge,
     /// Mean return of recent evaluation episodes.
     pub eval_return: Gauge,
+    /// NEAT: the best fitness of any genome so far.
+    pub best_fitness: Gauge,
+    /// NEAT: species of the last finished generation.
+    pub species: Gauge,
 }
 
 impl Metrics {
@@ -72,8 +78,13 @@ impl Metrics {
         );
         counter(
             "episodes_total",
-            "Episodes reported by actors.",
+            "Training episodes reported by actors.",
             self.episodes.get() as f64,
+        );
+        counter(
+            "agent_steps_total",
+            "Agent steps of the training episodes reported by actors.",
+            self.agent_steps.get() as f64,
         );
         counter(
             "stale_segments_total",
@@ -140,9 +151,10 @@ impl Metrics {
 
 /// Episode reports from actors land in the learner's gauges.
 impl warpzone_policy::weights::EpisodeSink for Metrics {
-    fn episodes(&self, added: u64, mean_return: f64, mean_eval_return: f64) {
-        self.episodes.add(added);
-        self.episode_return.set(mean_return);
-        self.eval_return.set(mean_eval_return);
+    fn episodes(&self, t: warpzone_policy::weights::EpisodeTally) {
+        self.episodes.add(t.training);
+        self.agent_steps.add(t.training_steps);
+        self.episode_return.set(t.mean_return);
+        self.eval_return.set(t.mean_eval_return);
     }
 }

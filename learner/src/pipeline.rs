@@ -203,18 +203,18 @@ struct Publish {
     tensors: Vec<HostTensor>,
     version: u64,
     updates: u64,
+    /// Agent steps seen at export, stamped on the snapshot for evaluators.
+    agent_steps: u64,
 }
 
 fn publisher_loop(rx: Receiver<Publish>, cfg: LearnerConfig, shared: Shared) {
     for p in rx {
         match encode_weights(&p.tensors, &cfg.model, p.version) {
             Ok(bytes) => {
-                shared.weights.publish(WeightsSnapshot::new(
-                    p.version,
-                    p.updates,
-                    cfg.model.clone(),
-                    bytes,
-                ));
+                shared.weights.publish(
+                    WeightsSnapshot::new(p.version, p.updates, cfg.model.clone(), bytes)
+                        .at_agent_steps(p.agent_steps),
+                );
                 shared.metrics.weights_version.set(p.version as f64);
             }
             Err(e) => tracing::error!(error = %e, "encoding weights failed"),
@@ -401,6 +401,7 @@ impl<'a> TrainingThread<'a> {
         {
             version = meta.weights_version;
             samples = meta.samples;
+            shared.metrics.agent_steps.add(meta.agent_steps);
             resumed_from = Some(meta.updates);
         }
         shared.metrics.updates.add(trainer.updates());
@@ -419,6 +420,7 @@ impl<'a> TrainingThread<'a> {
             tensors: trainer.export_online()?,
             version,
             updates: trainer.updates(),
+            agent_steps: shared.metrics.agent_steps.get(),
         });
 
         Ok(Self {
@@ -556,18 +558,21 @@ impl<'a> TrainingThread<'a> {
         m.policy_lag.set(lag);
         self.last_log = (Instant::now(), updates, self.samples);
         if let Some(w) = self.events.as_mut() {
+            // CleanRL's conventions: the step is agent steps (of the episodes actors
+            // reported), so runs on other hardware line up; updates are a series.
             let r = w.scalars(
-                updates,
+                m.agent_steps.get(),
                 &[
-                    ("loss", m.loss.get()),
-                    ("mean_q", m.mean_q.get()),
-                    ("td_error", m.td_error.get()),
-                    ("grad_norm", m.grad_norm.get()),
-                    ("updates_per_s", m.updates_per_s.get()),
-                    ("samples_per_s", m.samples_per_s.get()),
-                    ("policy_lag", lag),
-                    ("episode_return", m.episode_return.get()),
-                    ("eval_return", m.eval_return.get()),
+                    ("losses/loss", m.loss.get()),
+                    ("losses/mean_q", m.mean_q.get()),
+                    ("losses/td_error", m.td_error.get()),
+                    ("losses/grad_norm", m.grad_norm.get()),
+                    ("charts/updates", updates as f64),
+                    ("charts/policy_lag", lag),
+                    ("charts/episode_return_mean", m.episode_return.get()),
+                    ("eval/return_mean", m.eval_return.get()),
+                    ("perf/updates_per_s", m.updates_per_s.get()),
+                    ("perf/samples_per_s", m.samples_per_s.get()),
                 ],
             );
             if let Err(e) = r.and_then(|_| w.flush()) {
@@ -593,6 +598,7 @@ impl<'a> TrainingThread<'a> {
                         tensors,
                         version: self.version + 1,
                         updates,
+                        agent_steps: self.shared.metrics.agent_steps.get(),
                     })
                     .is_ok()
                 {
@@ -624,12 +630,14 @@ impl<'a> TrainingThread<'a> {
     }
 
     fn capture_checkpoint(&self, eval: &EvalSummary) -> Result<CheckpointData, CheckpointError> {
-        CheckpointData::capture(
+        let mut data = CheckpointData::capture(
             &self.trainer,
             self.version,
             self.samples,
             (eval.count > 0).then_some(eval.mean),
-        )
+        )?;
+        data.meta.agent_steps = self.shared.metrics.agent_steps.get();
+        Ok(data)
     }
 
     /// Sends the last priorities; after a clean stop publishes the final weights and
@@ -645,6 +653,7 @@ impl<'a> TrainingThread<'a> {
                     tensors,
                     version: self.version,
                     updates: self.trainer.updates(),
+                    agent_steps: self.shared.metrics.agent_steps.get(),
                 });
             }
             if self.workers.checkpoint_thread.is_some() {

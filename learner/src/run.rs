@@ -9,6 +9,7 @@ use std::sync::atomic::AtomicU64;
 use crate::config::{Algorithm, ConfigError, LearnerConfig};
 use crate::pipeline::{PipelineError, ReplayConnector, RunSummary, Shared, train};
 use crate::ppo::{PpoError, PpoInputs, train_ppo};
+use crate::status::StatusService;
 use warpzone_policy::rollout::{RolloutCounters, RolloutServer};
 use warpzone_policy::weights::{WeightService, WeightsError};
 
@@ -83,6 +84,7 @@ pub async fn run_with(
                 listeners,
                 shared,
                 routes,
+                Algorithm::Dqn,
                 watchers,
                 shutdown,
                 move |shared| Ok(train(&config, connector, shared)?),
@@ -135,6 +137,7 @@ pub async fn run_ppo(
         listeners,
         shared,
         rollouts.routes(),
+        Algorithm::Ppo,
         watchers,
         shutdown,
         move |shared| {
@@ -170,6 +173,7 @@ pub async fn run_neat(
         listeners,
         shared,
         routes,
+        Algorithm::Neat,
         config.max_weight_watchers,
         shutdown,
         move |shared| Ok(neat.record(&shared)?),
@@ -177,12 +181,14 @@ pub async fn run_neat(
     .await
 }
 
-/// Serves weights (and `extra` routes) and metrics while `train` runs on its own thread;
-/// on shutdown, sets the stop flag and waits for `train` to finish first.
+/// Serves weights, the status RPC (for `algorithm`), the `extra` routes and metrics while
+/// `train` runs on its own thread; on shutdown, sets the stop flag and waits for `train`
+/// to finish first.
 async fn serve_and_train(
     listeners: Listeners,
     shared: Shared,
     extra: tonic::service::Routes,
+    algorithm: Algorithm,
     max_watchers: usize,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
     train: impl FnOnce(Shared) -> Result<RunSummary, LearnerError> + Send + 'static,
@@ -190,6 +196,7 @@ async fn serve_and_train(
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let svc = WeightService::new(shared.weights.clone(), shared.stats.clone())
         .with_max_watchers(max_watchers);
+    let extra = StatusService::new(shared.metrics.clone(), algorithm).add_to(extra);
     let mut rx = stop_rx.clone();
     let server = tokio::spawn(warpzone_policy::weights::serve_with_routes(
         listeners.weights,

@@ -70,6 +70,9 @@ pub struct WeightsSnapshot {
     pub safetensors: Bytes,
     /// When the version was published, in Unix milliseconds.
     pub published_unix_ms: i64,
+    /// Agent steps the learner had seen at export (0 when it does not count them): the
+    /// step evaluators log this version's results at.
+    pub agent_steps: u64,
 }
 
 impl WeightsSnapshot {
@@ -88,7 +91,14 @@ impl WeightsSnapshot {
             model_config,
             safetensors: Bytes::from(safetensors),
             published_unix_ms: warpzone_common::time::unix_ms(),
+            agent_steps: 0,
         }
+    }
+
+    /// The same snapshot, stamped with the agent steps the learner had seen.
+    pub fn at_agent_steps(mut self, agent_steps: u64) -> Self {
+        self.agent_steps = agent_steps;
+        self
     }
 
     /// A policy from these weights; with `expected`, other model configs are refused.
@@ -108,6 +118,7 @@ impl WeightsSnapshot {
             safetensors: self.safetensors.clone(),
             learner_updates: self.updates,
             published_unix_ms: self.published_unix_ms,
+            agent_steps: self.agent_steps,
         }
     }
 
@@ -121,6 +132,7 @@ impl WeightsSnapshot {
             model_config_json: r.model_config_json,
             safetensors: r.safetensors,
             published_unix_ms: r.published_unix_ms,
+            agent_steps: r.agent_steps,
         })
     }
 }
@@ -194,16 +206,30 @@ struct StatsInner {
     eval_count: u64,
 }
 
+/// What one episode report added, as [`EpisodeSink`] receives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeTally {
+    /// Training episodes in the report (evaluation episodes are not counted).
+    pub training: u64,
+    /// Agent steps of those training episodes: summed over reports, the agent steps the
+    /// learner has seen, the x axis of its TensorBoard scalars.
+    pub training_steps: u64,
+    /// Mean return over the recent training window (NaN when empty).
+    pub mean_return: f64,
+    /// Mean return over the recent evaluation window (NaN when empty).
+    pub mean_eval_return: f64,
+}
+
 /// Where episode statistics go as they arrive (the learner's Prometheus gauges); the
 /// weight service does not know which metrics its host exposes.
 pub trait EpisodeSink: std::fmt::Debug + Send + Sync {
-    /// `added` episodes arrived; the means are over the recent window (NaN when empty).
-    fn episodes(&self, added: u64, mean_return: f64, mean_eval_return: f64);
+    /// One report arrived.
+    fn episodes(&self, tally: EpisodeTally);
 }
 
 /// Discards episode statistics (benchmarks and tests that need no metrics).
 impl EpisodeSink for () {
-    fn episodes(&self, _: u64, _: f64, _: f64) {}
+    fn episodes(&self, _: EpisodeTally) {}
 }
 
 /// Episode statistics from actors: feeds metrics and best-checkpoint selection.
@@ -233,6 +259,9 @@ impl StatsTracker {
     /// recent means to the sink.
     pub fn record(&self, episodes: &[pb::ActorEpisode]) {
         let mut g = self.lock();
+        let training = episodes.iter().filter(|e| !e.evaluation);
+        let training_steps = training.clone().map(|e| e.length).fold(0u64, u64::saturating_add);
+        let training = training.count() as u64;
         for e in episodes.iter().filter(|e| e.episode_return.is_finite()) {
             if e.evaluation {
                 g.evals.push_back(e.episode_return);
@@ -254,8 +283,12 @@ impl StatsTracker {
                 v.iter().sum::<f64>() / v.len() as f64
             }
         };
-        self.sink
-            .episodes(episodes.len() as u64, mean(&g.returns), mean(&g.evals));
+        self.sink.episodes(EpisodeTally {
+            training,
+            training_steps,
+            mean_return: mean(&g.returns),
+            mean_eval_return: mean(&g.evals),
+        });
     }
 
     /// Mean over the last 10 evaluation episodes and the count so far.
@@ -561,5 +594,39 @@ impl WeightsClient {
             })
             .await?;
         Ok(r.into_inner().latest_version)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Default)]
+    struct Seen(Mutex<Vec<EpisodeTally>>);
+
+    impl EpisodeSink for Seen {
+        fn episodes(&self, tally: EpisodeTally) {
+            self.0.lock().unwrap().push(tally);
+        }
+    }
+
+    #[test]
+    fn a_report_counts_training_episodes_and_their_steps_but_not_evaluations() {
+        let seen = Arc::new(Seen::default());
+        let tracker = StatsTracker::new(seen.clone());
+        let ep = |ret: f64, length: u64, evaluation: bool| pb::ActorEpisode {
+            episode_return: ret,
+            length,
+            evaluation,
+            ..Default::default()
+        };
+        tracker.record(&[ep(1.0, 30, false), ep(9.0, 500, true), ep(3.0, 10, false)]);
+        // A non-finite return is left out of the means, its steps still happened.
+        tracker.record(&[ep(f64::NAN, 5, false)]);
+        let seen = seen.0.lock().unwrap();
+        assert_eq!((seen[0].training, seen[0].training_steps), (2, 40));
+        assert_eq!((seen[0].mean_return, seen[0].mean_eval_return), (2.0, 9.0));
+        assert_eq!((seen[1].training, seen[1].training_steps), (1, 5));
+        assert_eq!(seen[1].mean_return, 2.0);
     }
 }

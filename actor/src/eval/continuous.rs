@@ -113,7 +113,7 @@ pub(super) async fn continuous(
         let r = evaluate(cfg, rom, addr, &snap, &p, dir.clone()).await?;
         p.baseline = r.baseline.clone();
         p.history.push((snap.version as f64, r.reward.mean));
-        log_scalars(tb.as_mut(), snap.version, &r);
+        log_scalars(tb.as_mut(), &snap, &r);
         // Evaluation episodes drive the learner's best-checkpoint selection.
         report_eval_episodes(&mut feed.client, &r).await;
         keep_best(cfg, &mut p.best, &snap, &r, dir.as_deref())?;
@@ -186,11 +186,18 @@ async fn evaluate(
     Ok(r)
 }
 
-fn log_scalars(tb: Option<&mut warpzone_telemetry::EventWriter>, version: u64, r: &EvalReport) {
+/// At the agent steps the learner had seen when it exported the weights, so the curve
+/// lines up with train's and the learner's; the version is a series of its own.
+fn log_scalars(
+    tb: Option<&mut warpzone_telemetry::EventWriter>,
+    snap: &WeightsSnapshot,
+    r: &EvalReport,
+) {
     let Some(w) = tb else { return };
     let _ = w.scalars(
-        version,
+        snap.agent_steps,
         &[
+            ("eval/weights_version", snap.version as f64),
             ("eval/reward_mean", r.reward.mean),
             ("eval/reward_std", r.reward.std),
             ("eval/win_rate", r.win_rate),

@@ -56,7 +56,7 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
 
     // Handlers first: a Ctrl-C during start-up then stops the children started so far.
     let stop = supervisor::stop_on_signals()?;
-    let mut sup = Supervisor::start(&plan, &rom, &stop)?;
+    let mut sup = Supervisor::start(&plan, &rom, stop.flag())?;
     let replay = if plan.uses_replay() {
         format!("replay server {}, ", sup.addrs.replay)
     } else if plan.neat() {
@@ -70,13 +70,13 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         plan.logs.display()
     );
     let mut progress = Progress::new(&plan, &sup.addrs)?;
-    let failed = sup.watch(&stop, &mut progress, &plan, &rom);
+    let failed = sup.watch(stop.flag(), &mut progress, &plan, &rom);
     progress.end_line();
 
     eprintln!("stopping: evaluator and actors, then learner and replay server (they checkpoint)");
     let summary = sup.stop(|| {
         // With the actors stopped and flushed, replay and the learner hold the run's totals.
-        let s = summarise(&mut progress, failed.is_some(), supervisor::stopped(&stop));
+        let s = summarise(&mut progress, failed.is_some(), supervisor::stopped(stop.flag()));
         s.print_replay();
         s
     });
@@ -199,7 +199,9 @@ fn plan_processes(mut cfg: RunConfig, run_dir: PathBuf, resuming: bool) -> Resul
     // learner would only know a rolling mean of recent evaluation episodes and would save
     // the weights it holds when they arrive, which are newer than the ones evaluated.
     cfg.learner.checkpoint.keep_best = !cfg.run.evaluator;
-    cfg.learner.metrics.log_dir = Some(run_dir.join("tensorboard"));
+    // A TensorBoard run of its own: its tags (losses/, perf/) would otherwise share series
+    // with train's, at other moments.
+    cfg.learner.metrics.log_dir = Some(run_dir.join("tensorboard").join("learner"));
     cfg.learner.neat.out_dir = Some(run_dir.join("neat"));
     cfg.eval.curves.episodes = episode_logs.clone();
     cfg.eval.curves.tensorboard_dir = Some(run_dir.join("tensorboard"));

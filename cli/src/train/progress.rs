@@ -8,10 +8,11 @@ use super::Plan;
 use super::supervisor::Addrs;
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use warpzone_proto::v1::InfoResponse;
+use warpzone_learner::status::StatusClient;
+use warpzone_proto::v1::{InfoResponse, LearnerStatusReply};
 use warpzone_replay::client::ReplayClient;
 
 /// Time since the children started, against `run.minutes` (none: until Ctrl-C).
@@ -132,23 +133,6 @@ impl EpisodeTail {
     }
 }
 
-/// Scrapes one gauge or counter from Prometheus text.
-pub(super) fn metric(text: &str, name: &str) -> Option<f64> {
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
-}
-
-fn http_get(addr: &str, path: &str) -> Option<String> {
-    let mut s =
-        std::net::TcpStream::connect_timeout(&addr.parse().ok()?, Duration::from_secs(1)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").ok()?;
-    let mut body = String::new();
-    std::io::Read::read_to_string(&mut s, &mut body).ok()?;
-    body.split_once("\r\n\r\n").map(|(_, b)| b.to_owned())
-}
-
 /// What one report shows.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub(super) struct Status {
@@ -247,6 +231,8 @@ enum Budget {
 }
 
 /// Columns the bar's template takes before the fields (see [`bar_style`]).
+/// How long one status call may take before the line shows zeros for this report.
+const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
 const BAR_PREFIX: usize = "00:00:00 [############] 100% eta 00:00:00 ".len();
 const CLOCK_PREFIX: usize = "00:00:00 ".len();
 
@@ -269,7 +255,9 @@ pub(super) struct Progress {
     rt: tokio::runtime::Runtime,
     /// None when the replay server could not be reached: the line then shows zeros.
     client: Option<ReplayClient>,
-    metrics: String,
+    /// The learner's status RPC; connected again on the next tick when it does not answer.
+    learner: Option<StatusClient>,
+    learner_addr: String,
     /// On a terminal, the redrawn line; in a log, none (one line per report).
     bar: Option<ProgressBar>,
     budget: Budget,
@@ -322,7 +310,8 @@ impl Progress {
             eval_dir: plan.run_dir.join("eval"),
             rt,
             client,
-            metrics: addrs.metrics.clone(),
+            learner: None,
+            learner_addr: format!("http://{}", addrs.learner),
             bar,
             budget,
             every: Duration::from_secs_f64(plan.cfg.run.progress_every_s),
@@ -355,16 +344,16 @@ impl Progress {
         self.last_print = Instant::now();
         self.tail.poll(&self.episode_logs);
         let info = self.replay_info();
-        let m = self.learner_metrics();
+        let m = self.learner_status().unwrap_or_else(|| LearnerStatusReply {
+            loss: f64::NAN,
+            mean_q: f64::NAN,
+            ..Default::default()
+        });
         // Without a replay server (PPO), the steps the learner has learned from count instead.
-        let (size, inserts) = info.as_ref().map_or_else(
-            || {
-                let learned = metric(&m, "warpzone_learner_samples_total").unwrap_or(0.0);
-                (0, learned as u64)
-            },
-            |i| (i.size, i.inserts_total),
-        );
-        let updates = metric(&m, "warpzone_learner_updates_total").unwrap_or(0.0);
+        let (size, inserts) = info
+            .as_ref()
+            .map_or((0, m.samples), |i| (i.size, i.inserts_total));
+        let updates = m.updates as f64;
         let dt = self.last_t.elapsed().as_secs_f64().max(1e-9);
         let steps_per_s = inserts.saturating_sub(self.last_inserts) as f64 / dt;
         let updates_per_s = (updates - self.last_updates).max(0.0) / dt;
@@ -381,7 +370,7 @@ impl Progress {
             size,
             steps_per_s,
             updates_per_s,
-            metrics: &m,
+            learner: &m,
             eval: eval.as_ref(),
         });
         let status = Status {
@@ -389,13 +378,13 @@ impl Progress {
             frames_per_s: steps_per_s * self.frame_skip as f64,
             updates_per_s,
             replay: info.as_ref().map(|_| (size, ratio)),
-            stale: metric(&m, "warpzone_learner_stale_segments_total").unwrap_or(0.0),
+            stale: m.stale_segments as f64,
             episodes: self.tail.episodes,
             best_x: self.tail.best_x,
             flags: self.tail.flags,
             eval: eval.as_ref().map(|e| (e.max_x, e.flag_rate)),
-            loss: metric(&m, "warpzone_learner_loss").unwrap_or(f64::NAN),
-            version: metric(&m, "warpzone_learner_weights_version").unwrap_or(0.0) as u64,
+            loss: m.loss,
+            version: m.weights_version,
             neat: self.neat,
         };
         self.show(&status, inserts);
@@ -414,11 +403,11 @@ impl Progress {
             ("perf/env_frames_per_s", t.steps_per_s * skip),
             ("perf/updates_per_s", t.updates_per_s),
         ];
-        for (tag, name) in [
-            ("losses/loss", "warpzone_learner_loss"),
-            ("losses/mean_q", "warpzone_learner_mean_q"),
+        for (tag, v) in [
+            ("losses/loss", t.learner.loss),
+            ("losses/mean_q", t.learner.mean_q),
         ] {
-            if let Some(v) = metric(t.metrics, name).filter(|v| v.is_finite()) {
+            if v.is_finite() {
                 tick.push((tag, v));
             }
         }
@@ -496,9 +485,25 @@ impl Progress {
             .and_then(|c| self.rt.block_on(c.info()).ok())
     }
 
-    /// The learner's Prometheus text; empty when it does not answer.
-    pub(super) fn learner_metrics(&self) -> String {
-        http_get(&self.metrics, "/metrics").unwrap_or_default()
+    /// The learner's status; none when it does not answer (the next call reconnects).
+    pub(super) fn learner_status(&mut self) -> Option<LearnerStatusReply> {
+        if self.learner.is_none() {
+            self.learner = self
+                .rt
+                .block_on(StatusClient::connect(&self.learner_addr))
+                .ok();
+        }
+        let c = self.learner.as_mut()?;
+        let r = self
+            .rt
+            .block_on(tokio::time::timeout(STATUS_TIMEOUT, c.status()));
+        match r {
+            Ok(Ok(s)) => Some(s),
+            _ => {
+                self.learner = None;
+                None
+            }
+        }
     }
 }
 
@@ -509,7 +514,7 @@ struct TickScalars<'a> {
     size: u64,
     steps_per_s: f64,
     updates_per_s: f64,
-    metrics: &'a str,
+    learner: &'a LearnerStatusReply,
     eval: Option<&'a EvalSeen>,
 }
 
@@ -544,6 +549,7 @@ fn newest_eval(dir: &std::path::Path) -> Option<EvalSeen> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Write;
 
     #[test]
     fn clock_shows_a_bar_up_to_the_limit() {
@@ -687,13 +693,6 @@ mod tests {
         assert_eq!(steps, vec![100, 400]);
         assert_eq!(t.fresh[1].ret, 2.5);
         assert_eq!(t.fresh[1].length, 9);
-    }
-
-    #[test]
-    fn metric_reads_one_sample_and_skips_comments() {
-        let text = "# HELP warpzone_learner_loss x\nwarpzone_learner_loss 0.25\nwarpzone_learner_loss_sum 9\n";
-        assert_eq!(metric(text, "warpzone_learner_loss"), Some(0.25));
-        assert_eq!(metric(text, "warpzone_learner_updates_total"), None);
     }
 
     #[test]

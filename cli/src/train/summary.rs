@@ -1,7 +1,7 @@
 //! summary.json: the run's totals and why it ended, taken once the actors have stopped while
 //! the learner and the replay server still answer.
 
-use super::progress::{Progress, metric};
+use super::progress::Progress;
 use std::path::Path;
 
 /// What a run did, written to `summary.json` in its directory when `train` ends (read by
@@ -57,10 +57,7 @@ pub(super) fn summarise(progress: &mut Progress, failed: bool, signalled: bool) 
         episodes,
         best_x,
         flags,
-        learner_updates: metric(
-            &progress.learner_metrics(),
-            "warpzone_learner_updates_total",
-        ),
+        learner_updates: progress.learner_status().map(|s| s.updates as f64),
         replay: progress.replay_info().map(|i| ReplaySummary {
             inserts_total: i.inserts_total,
             samples_total: i.samples_total,

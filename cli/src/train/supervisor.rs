@@ -382,38 +382,49 @@ fn listen_addr(role: Role, child: &mut Child, log: &Path) -> Result<String> {
     Ok(addr)
 }
 
-static STOP: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+/// A flag that SIGINT and SIGTERM set (through `tokio::signal`, on a runtime of its own
+/// that lives as long as the flag is watched); the watch loop ends when it is.
+pub(super) struct StopSignals {
+    flag: Arc<AtomicBool>,
+    _rt: tokio::runtime::Runtime,
+}
 
-extern "C" fn on_signal(_: i32) {
-    if let Some(s) = STOP.get() {
-        s.store(true, Ordering::SeqCst);
+impl StopSignals {
+    /// The flag, shared with whoever polls it.
+    pub(super) fn flag(&self) -> &AtomicBool {
+        &self.flag
     }
 }
 
-/// A flag that SIGINT and SIGTERM set; the watch loop ends when it is.
-pub(super) fn stop_on_signals() -> Result<Arc<AtomicBool>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        let s = stop.clone();
-        // A second Ctrl-C still works: the flag is simply set again.
-        signal_flag(sig, s)?;
-    }
-    Ok(stop)
+/// Installs the handlers now, so a Ctrl-C during start-up already counts.
+pub(super) fn stop_on_signals() -> Result<StopSignals> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("train-signals")
+        .enable_all()
+        .build()
+        .context("cannot start the signal runtime")?;
+    let flag = Arc::new(AtomicBool::new(false));
+    let set = flag.clone();
+    let first = {
+        let _in_rt = rt.enter();
+        crate::rt::shutdown_signal()
+    };
+    rt.spawn(async move {
+        first.await;
+        set.store(true, Ordering::SeqCst);
+        // A second Ctrl-C sets the flag again; the handlers stay installed.
+        loop {
+            crate::rt::shutdown_signal().await;
+            set.store(true, Ordering::SeqCst);
+        }
+    });
+    Ok(StopSignals { flag, _rt: rt })
 }
 
 /// Whether a signal asked the run to stop.
 pub(super) fn stopped(stop: &AtomicBool) -> bool {
     stop.load(Ordering::SeqCst)
-}
-
-fn signal_flag(sig: i32, flag: Arc<AtomicBool>) -> Result<()> {
-    let _ = STOP.set(flag);
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    let r = unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
-    if r == libc::SIG_ERR {
-        bail!("cannot install the handler for signal {sig}");
-    }
-    Ok(())
 }
 
 #[cfg(test)]

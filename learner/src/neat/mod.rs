@@ -190,6 +190,8 @@ fn record_generations(
                     .metrics
                     .weights_version
                     .set((s.generation + 1) as f64);
+                shared.metrics.best_fitness.set(s.best_ever_fitness);
+                shared.metrics.species.set(s.num_species as f64);
             }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
                 let finished = coordinator

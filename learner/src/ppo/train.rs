@@ -63,7 +63,7 @@ pub fn train_ppo(
     let mut run = ckpt.resume(&mut learner)?;
     shared.metrics.updates.add(run.updates);
     shared.metrics.stale_segments.add(run.stale);
-    publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+    publish(&learner, shared, &inputs.version, &run)?;
 
     let started = Instant::now();
     let first_samples = run.samples;
@@ -85,7 +85,7 @@ pub fn train_ppo(
                 "segments acted with weights newer than this learner's (a restart from an older checkpoint): dropped; publishing past them"
             );
             run.version = ahead + 1;
-            publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+            publish(&learner, shared, &inputs.version, &run)?;
         }
         if stats.steps == 0 {
             continue;
@@ -94,12 +94,12 @@ pub fn train_ppo(
         run.samples += stats.steps as u64;
         if run.updates.is_multiple_of(config.publish_every.max(1)) {
             run.version += 1;
-            publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+            publish(&learner, shared, &inputs.version, &run)?;
         }
         record(shared, &stats);
         if let Some(w) = &mut events {
             let rate = (run.samples - first_samples) as f64 / started.elapsed().as_secs_f64();
-            log_scalars(w, run.updates, &stats, run.stale, rate)?;
+            log_scalars(w, &run, &stats, rate)?;
         }
         if run.updates.is_multiple_of(config.metrics.log_every.max(1)) {
             tracing::info!(
@@ -118,7 +118,7 @@ pub fn train_ppo(
         ckpt.maybe_save(&learner, &run, shared)?;
     }
     run.version += 1;
-    publish(&learner, shared, &inputs.version, run.version, run.updates)?;
+    publish(&learner, shared, &inputs.version, &run)?;
     ckpt.save(&learner, &run, shared)?;
     if let Some(w) = &mut events {
         w.flush()?;
@@ -250,6 +250,8 @@ impl<'a> Checkpoints<'a> {
                 adam_steps: learner.gradient_steps(),
                 weights_version: run.version,
                 samples: run.samples,
+                // PPO's x axis is `samples`, the steps learned from.
+                agent_steps: run.samples,
                 seed: self.config.seed,
                 rng: PPO_RNG_SCHEME.to_owned(),
                 eval_return,
@@ -287,16 +289,14 @@ fn publish(
     learner: &PpoLearner,
     shared: &Shared,
     ack_version: &AtomicU64,
-    version: u64,
-    updates: u64,
+    run: &RunState,
 ) -> Result<(), PpoError> {
+    let version = run.version;
     let bytes = learner.weights(version)?;
-    shared.weights.publish(WeightsSnapshot::new(
-        version,
-        updates,
-        learner.model().clone(),
-        bytes,
-    ));
+    shared.weights.publish(
+        WeightsSnapshot::new(version, run.updates, learner.model().clone(), bytes)
+            .at_agent_steps(run.samples),
+    );
     ack_version.store(version, Ordering::Relaxed);
     shared.metrics.weights_version.set(version as f64);
     Ok(())
@@ -310,25 +310,27 @@ fn record(shared: &Shared, stats: &PpoStats) {
     m.policy_lag.set(stats.policy_lag);
 }
 
+/// CleanRL's PPO tags; the step is the agent steps learned from, so runs on other
+/// hardware line up.
 fn log_scalars(
     w: &mut EventWriter,
-    updates: u64,
+    run: &RunState,
     s: &PpoStats,
-    stale: u64,
     samples_per_s: f64,
 ) -> Result<(), PpoError> {
     w.scalars(
-        updates,
+        run.samples,
         &[
-            ("ppo/policy_loss", s.policy_loss),
-            ("ppo/value_loss", s.value_loss),
-            ("ppo/entropy", s.entropy),
-            ("ppo/approx_kl", s.approx_kl),
-            ("ppo/clip_fraction", s.clip_fraction),
-            ("ppo/explained_variance", s.explained_variance),
-            ("ppo/policy_lag", s.policy_lag),
-            ("ppo/stale_segments_total", stale as f64),
-            ("learner/samples_per_s", samples_per_s),
+            ("losses/policy_loss", s.policy_loss),
+            ("losses/value_loss", s.value_loss),
+            ("losses/entropy", s.entropy),
+            ("losses/approx_kl", s.approx_kl),
+            ("losses/clipfrac", s.clip_fraction),
+            ("losses/explained_variance", s.explained_variance),
+            ("charts/updates", run.updates as f64),
+            ("charts/policy_lag", s.policy_lag),
+            ("charts/stale_segments", run.stale as f64),
+            ("perf/samples_per_s", samples_per_s),
         ],
     )?;
     Ok(())
