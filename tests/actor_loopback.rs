@@ -176,6 +176,14 @@ async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> 
 
     let logs = [dir.path().join("a0.jsonl"), dir.path().join("a1.jsonl")];
     let stats: Vec<Arc<ActorStats>> = (0..2).map(|_| Arc::new(ActorStats::default())).collect();
+    // Actor 0's metrics endpoint, as `warpzone actor --metrics-listen` serves it.
+    let metrics_listener = TcpListener::bind("127.0.0.1:0").await?;
+    let metrics_addr = metrics_listener.local_addr()?;
+    let metrics_server = tokio::spawn(warpzone_telemetry::metrics::serve(
+        metrics_listener,
+        Arc::new(warpzone_actor::metrics::registry(stats[0].clone())),
+        stop_future(&stop_rx),
+    ));
     let mut actors = Vec::new();
     for i in 0..2 {
         let cfg = actor_cfg(i, replay_addr, learner_addr, logs[i].clone());
@@ -214,6 +222,34 @@ async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> 
             .all(|s| ActorStats::get(&s.episodes_reported) > 0)
     })
     .await?;
+
+    // Its /metrics over a real socket: steps taken, forward passes and env steps timed.
+    let text = scrape(metrics_addr).await?;
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(
+        sample(&text, "warpzone_actor_agent_steps_total").is_some_and(|n| n > 0.0),
+        "{text}"
+    );
+    assert!(
+        sample(&text, "warpzone_actor_inference_seconds_count").is_some_and(|n| n > 0.0),
+        "{text}"
+    );
+    assert!(
+        sample(&text, "warpzone_actor_env_step_seconds_count").is_some_and(|n| n > 0.0),
+        "{text}"
+    );
+    assert!(
+        sample(&text, "warpzone_actor_episodes_total").is_some_and(|n| n > 0.0),
+        "{text}"
+    );
+    assert!(
+        sample(&text, "warpzone_actor_chunks_sent_total").is_some_and(|n| n > 0.0),
+        "{text}"
+    );
+    assert!(
+        sample(&text, "warpzone_actor_weights_version").is_some_and(|v| v > 0.0),
+        "{text}"
+    );
 
     // Kill actor 1 mid-stream (drop its future: no graceful flush). Everything it saw
     // acknowledged must be in the server's counts; at most its in-flight chunks more.
@@ -263,8 +299,36 @@ async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> 
         report_to_learner: true,
         ..EvalConfig::default()
     };
-    let report = eval::run_eval(ecfg, rom.clone(), std::future::pending()).await?;
+    let eval_metrics = eval::EvalMetrics::default();
+    let report =
+        eval::run_eval_with(ecfg, rom.clone(), &eval_metrics, std::future::pending()).await?;
     assert_eq!(report.episodes, 3);
+    let text = warpzone_telemetry::metrics::render(&eval_metrics.registry())?;
+    assert_eq!(
+        sample(&text, "warpzone_evaluator_evaluations_total"),
+        Some(1.0),
+        "{text}"
+    );
+    assert_eq!(
+        sample(&text, "warpzone_evaluator_episodes_total"),
+        Some(3.0),
+        "{text}"
+    );
+    assert_eq!(
+        sample(&text, "warpzone_evaluator_weights_version"),
+        report.version.map(|v| v as f64),
+        "{text}"
+    );
+    assert_eq!(
+        sample(&text, "warpzone_evaluator_reward_mean"),
+        Some(report.reward.mean),
+        "{text}"
+    );
+    assert_eq!(
+        sample(&text, "warpzone_evaluator_evaluation_seconds_count"),
+        Some(1.0),
+        "{text}"
+    );
     assert!(report.version.is_some());
     assert!(report.welch.is_some() && report.baseline.is_some());
     for f in [
@@ -345,7 +409,25 @@ async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> 
     replay.await??;
     let learned = learner.await??;
     assert!(learned.updates >= 10);
+    metrics_server.await?;
     Ok(())
+}
+
+/// One `GET /metrics`, read until the server closes.
+async fn scrape(addr: SocketAddr) -> Result<String> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut sock = tokio::net::TcpStream::connect(addr).await?;
+    sock.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n")
+        .await?;
+    let mut text = String::new();
+    tokio::time::timeout(LIMIT, sock.read_to_string(&mut text)).await??;
+    Ok(text)
+}
+
+/// The value of `series` (its name and labels, exactly) in a Prometheus exposition.
+fn sample(text: &str, series: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.parse().ok())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -247,7 +247,10 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     let project = format!("wztest{}", std::process::id());
     let env: Vec<(String, String)> = [
         ("WARPZONE_IMAGE", "warpzone:compose-test"),
-        ("WARPZONE_PROMETHEUS_IMAGE", "warpzone-prometheus:compose-test"),
+        (
+            "WARPZONE_PROMETHEUS_IMAGE",
+            "warpzone-prometheus:compose-test",
+        ),
         ("WARPZONE_BASE_IMAGE", "warpzone-base:bookworm"),
         ("WARPZONE_BUILDER_IMAGE", "warpzone-builder:bookworm"),
         ("WARPZONE_PRESET", "smoke"),
@@ -420,15 +423,26 @@ fn monitoring(c: &Compose) -> Result<()> {
     // Samples of each component's own series, histograms included.
     for (q, what) in [
         ("sum(warpzone_actor_agent_steps_total)", "actor agent steps"),
-        ("sum(warpzone_replay_insert_seconds_count)", "replay insert timings"),
-        ("warpzone_learner_update_seconds_count", "learner update timings"),
+        (
+            "sum(warpzone_replay_insert_seconds_count)",
+            "replay insert timings",
+        ),
+        (
+            "warpzone_learner_update_seconds_count",
+            "learner update timings",
+        ),
         ("warpzone_evaluator_evaluations_total", "evaluations"),
     ] {
         let v = wait_for(what, Duration::from_secs(120), || {
             let text = query(q)?;
-            let value = text
-                .lines()
-                .find_map(|l| l.split("=> ").nth(1)?.split_whitespace().next()?.parse::<f64>().ok());
+            let value = text.lines().find_map(|l| {
+                l.split("=> ")
+                    .nth(1)?
+                    .split_whitespace()
+                    .next()?
+                    .parse::<f64>()
+                    .ok()
+            });
             Ok(value.filter(|v| *v > 0.0))
         })?;
         eprintln!("compose: prometheus has {what}: {q} = {v}");

@@ -282,12 +282,49 @@ async fn full_run_publishes_logs_and_checkpoints() {
     assert!(status.updates >= 20, "{status:?}");
     assert!(status.weights_version >= stamped.version, "{status:?}");
     assert_eq!(status.eval_return, 7.5);
-    assert!(status.loss.is_finite() && status.mean_q.is_finite(), "{status:?}");
+    assert!(
+        status.loss.is_finite() && status.mean_q.is_finite(),
+        "{status:?}"
+    );
     assert!(status.best_fitness.is_nan() && status.generation == 0);
     let text = scrape(maddr).await;
     assert!(text.starts_with("HTTP/1.1 200"), "{text}");
-    assert!(text.contains("warpzone_learner_updates_total"), "{text}");
-    assert!(text.contains("warpzone_learner_eval_return 7.5"), "{text}");
+    assert!(text.ends_with("# EOF\n"), "{text}");
+    let value = |series: &str| {
+        text.lines().find_map(|l| {
+            l.strip_prefix(series)?
+                .strip_prefix(' ')?
+                .parse::<f64>()
+                .ok()
+        })
+    };
+    // The watch above saw 20 updates published, so at least as many were counted and timed.
+    assert!(
+        value("warpzone_learner_updates_total").is_some_and(|n| n >= 20.0),
+        "{text}"
+    );
+    assert!(
+        value("warpzone_learner_update_seconds_count").is_some_and(|n| n >= 20.0),
+        "{text}"
+    );
+    assert_eq!(value("warpzone_learner_eval_return"), Some(7.5), "{text}");
+    assert_eq!(
+        value("warpzone_learner_episode_return"),
+        Some(2.0),
+        "{text}"
+    );
+    // Training episodes only: the evaluation episode counts in eval_return, not here.
+    assert_eq!(
+        value("warpzone_learner_episodes_total"),
+        Some(1.0),
+        "{text}"
+    );
+    // Only the training episode's steps: evaluation episodes are not agent steps of training.
+    assert_eq!(
+        value("warpzone_learner_agent_steps_total"),
+        Some(40.0),
+        "{text}"
+    );
     let _ = stop_tx.send(());
     let summary = run.await.unwrap().unwrap();
     assert!(

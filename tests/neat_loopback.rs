@@ -234,7 +234,10 @@ async fn neat_learner_and_actor_on_loopback_survive_a_lost_lease_and_resume() ->
         .await?;
     assert_eq!(status.algorithm, "neat");
     assert!(status.generation >= 3 && status.species >= 1, "{status:?}");
-    assert!(status.best_fitness.is_finite() && status.samples > 0, "{status:?}");
+    assert!(
+        status.best_fitness.is_finite() && status.samples > 0,
+        "{status:?}"
+    );
     assert!(status.loss.is_nan(), "{status:?}");
     let h = history(dir.path())?;
     assert_eq!(

@@ -161,6 +161,12 @@ async fn slow_consumer_holds_actors_back() {
     server.stop().await;
 }
 
+/// The value of `series` (name and labels, exactly) in a Prometheus text exposition.
+fn sample_value(text: &str, series: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' ')?.parse().ok())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_and_metrics_endpoints() {
     let metrics = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -191,6 +197,11 @@ async fn health_and_metrics_endpoints() {
         tonic_health::pb::health_check_response::ServingStatus::Serving as i32
     );
 
+    // One sample batch, so the sample histogram has something to count.
+    let mut batches = client.sample_stream(4, 0.5, 1).await.unwrap();
+    batches.next().await.unwrap().unwrap();
+    drop(batches);
+
     let mut sock = tokio::net::TcpStream::connect(maddr).await.unwrap();
     sock.write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n")
         .await
@@ -199,7 +210,37 @@ async fn health_and_metrics_endpoints() {
     sock.read_to_string(&mut body).await.unwrap();
     assert!(body.starts_with("HTTP/1.1 200"), "{body}");
     assert!(
-        body.contains("warpzone_replay_size{selector=\"prioritized\"} 10"),
+        body.contains("application/openmetrics-text; version=1.0.0"),
+        "{body}"
+    );
+    assert!(body.ends_with("# EOF\n"), "{body}");
+    let value = |series: &str| sample_value(&body, series);
+    assert_eq!(
+        value("warpzone_replay_size{selector=\"prioritized\"}"),
+        Some(10.0),
+        "{body}"
+    );
+    assert_eq!(
+        value("warpzone_replay_inserts_total{selector=\"prioritized\"}"),
+        Some(10.0),
+        "{body}"
+    );
+    // The episode went in as two chunks: one insert observation each.
+    assert_eq!(
+        value("warpzone_replay_insert_seconds_count"),
+        Some(2.0),
+        "{body}"
+    );
+    assert!(
+        value("warpzone_replay_insert_seconds_sum").is_some_and(|s| s > 0.0),
+        "{body}"
+    );
+    // The stream may have drawn a batch ahead before it was dropped: one or two.
+    let batches = value("warpzone_replay_sample_seconds_count").unwrap_or(0.0);
+    assert!(batches >= 1.0, "{body}");
+    assert!(
+        value("warpzone_replay_samples_total{selector=\"prioritized\"}")
+            .is_some_and(|n| n >= 4.0 && n % 4.0 == 0.0),
         "{body}"
     );
     for name in [
@@ -208,11 +249,11 @@ async fn health_and_metrics_endpoints() {
         "bytes",
         "sample_blocked_seconds_total",
         "priority_mean",
+        "evictions_total",
+        "checkpoints_total",
     ] {
-        assert!(
-            body.contains(&format!("warpzone_replay_{name}")),
-            "missing {name}"
-        );
+        let series = format!("warpzone_replay_{name}{{selector=\"prioritized\"}}");
+        assert!(value(&series).is_some(), "missing {series} in {body}");
     }
     let mut sock = tokio::net::TcpStream::connect(maddr).await.unwrap();
     sock.write_all(b"GET /other HTTP/1.1\r\n\r\n")

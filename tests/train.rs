@@ -237,7 +237,10 @@ assert updates == sorted(updates) and updates[-1] > 0, updates
     // MP4 through a real ffmpeg (the imageio-ffmpeg wheel's, which scripts/test.sh puts in
     // .venv), found on the PATH as `warpzone play` looks for it.
     let ffmpeg = std::process::Command::new(&venv_python)
-        .args(["-c", "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())"])
+        .args([
+            "-c",
+            "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())",
+        ])
         .output()
         .unwrap();
     assert!(
@@ -253,7 +256,11 @@ assert updates == sorted(updates) and updates[-1] > 0, updates
     )
     .unwrap();
     let mp4 = dir.path().join("watch.mp4");
-    let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
     let out = warpzone()
         .env("PATH", &path)
         .args(["play", "--run", &run_arg, "--gif"])
@@ -262,7 +269,11 @@ assert updates == sorted(updates) and updates[-1] > 0, updates
         .arg(&mp4)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let bytes = std::fs::read(&mp4).unwrap();
     // An ISO media file: its first box is `ftyp`, and a real video follows.
     assert_eq!(&bytes[4..8], b"ftyp", "not an MP4");

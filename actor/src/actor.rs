@@ -21,6 +21,7 @@ use warpzone_policy::QPolicy;
 use warpzone_policy::model::ModelConfig;
 use warpzone_policy::weights::{WeightsClient, WeightsSnapshot};
 use warpzone_replay::chunk::{Chunk, ChunkError};
+use warpzone_telemetry::metrics::timed;
 
 use crate::config::{ActorConfig, WeightSync};
 use crate::episode_log::EpisodeLog;
@@ -323,8 +324,11 @@ fn acting_loop(mut a: Acting) -> Result<(), ActorError> {
         if !send_all(&mut s.out, &a.chunks) {
             break Ok(());
         }
-        let step = match s.venv.step(&s.actions) {
-            Ok(step) => step.clone(),
+        let stepped = timed(&a.stats.times.env_step_seconds, || {
+            s.venv.step(&s.actions).cloned()
+        });
+        let step = match stepped {
+            Ok(step) => step,
             Err(e) => break Err(e.into()),
         };
         s.steps += s.cfg.num_envs as u64;
@@ -489,10 +493,14 @@ impl ActingState {
         let need_q = self.cfg.priorities || !warm;
         let q = if !need_q {
             Vec::new()
-        } else if self.noisy {
-            self.policy.act_noisy(self.venv.obs(), n)?
         } else {
-            self.policy.act(self.venv.obs(), n)?
+            timed(&a.stats.times.inference_seconds, || {
+                if self.noisy {
+                    self.policy.act_noisy(self.venv.obs(), n)
+                } else {
+                    self.policy.act(self.venv.obs(), n)
+                }
+            })?
         };
         for i in 0..n {
             let row = if need_q {
@@ -582,8 +590,8 @@ impl ActingState {
         i: usize,
         ep: warpzone_env::EpisodeStats,
     ) -> Result<(), ActorError> {
-        ActorStats::add(&a.stats.episodes, 1);
         let rec = EpisodeRecord::of(&self.cfg, i, self.steps, ep, self.ep_versions[i]);
+        a.stats.count_episode(&rec);
         self.ep_versions[i] = self.version;
         tracing::debug!(
             env = i,

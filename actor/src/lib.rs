@@ -13,7 +13,8 @@
 //! - [`bench`](mod@bench): agent steps/s per core of the whole actor, streaming included.
 //!
 //! Layout: [`config`], [`transitions`] (n-step priorities, chunking; sans I/O), [`net`]
-//! (tokio tasks), [`actor`] (the acting thread and `run_actor`), [`stats`].
+//! (tokio tasks), [`actor`] (the acting thread and `run_actor`), [`stats`] and [`metrics`]
+//! (the live counters and their `/metrics` registry).
 
 #![warn(missing_docs)]
 
@@ -23,6 +24,7 @@ pub mod config;
 pub mod episode_log;
 pub mod error;
 pub mod eval;
+pub mod metrics;
 pub mod neat;
 pub mod net;
 pub mod ppo;

@@ -10,7 +10,7 @@
 use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc, watch};
 use tonic::service::interceptor::InterceptedService;
@@ -212,6 +212,11 @@ async fn lease_loop(
             continue;
         }
         let generation = reply.generation;
+        // A NEAT actor's "weights" are the generation whose genomes it plays.
+        evaluator
+            .stats
+            .weights_version
+            .store(generation, Ordering::Relaxed);
         let (back, results) = tokio::task::spawn_blocking(move || {
             let r = evaluator.evaluate(generation, genomes);
             (evaluator, r)
@@ -367,14 +372,21 @@ impl Evaluator {
         }
         let mut results = Vec::new();
         while games.iter().any(Option::is_some) && !self.stop.load(Ordering::Relaxed) {
+            // One pass over the envs is this actor's batch: its genomes' forward passes and
+            // its env steps are each summed over the pass and observed once.
+            let (mut inference, mut env_steps) = (Duration::ZERO, Duration::ZERO);
             // An index, not an iterator: the body borrows `self` (the env, `start`) and `games`.
             #[allow(clippy::needless_range_loop)]
             for env in 0..self.envs.len() {
                 let Some(game) = games[env].as_mut() else {
                     continue;
                 };
+                let t0 = Instant::now();
                 let action = game.policy.act_one(self.envs[env].obs())?;
+                let t1 = Instant::now();
                 let step = self.envs[env].step(action)?;
+                inference += t1 - t0;
+                env_steps += t1.elapsed();
                 ActorStats::add(&self.stats.agent_steps, 1);
                 game.ret += f64::from(step.reward);
                 let info = step.info;
@@ -389,6 +401,7 @@ impl Evaluator {
                 }
                 let scored = game.eval.score(&self.acting.rules);
                 self.finish_episode(env, generation, game, &step);
+                ActorStats::add(&self.stats.genomes_scored, 1);
                 results.push(pb::GenomeResult {
                     genome_id: game.id,
                     fitness: scored.fitness,
@@ -402,6 +415,9 @@ impl Evaluator {
                     None => None,
                 };
             }
+            let t = &self.stats.times;
+            t.inference_seconds.observe(inference.as_secs_f64());
+            t.env_step_seconds.observe(env_steps.as_secs_f64());
         }
         Ok(results)
     }
@@ -433,7 +449,7 @@ impl Evaluator {
         if let Err(e) = self.log.write(&rec) {
             tracing::warn!(error = %e, "cannot write the episode log");
         }
-        ActorStats::add(&self.stats.episodes, 1);
+        self.stats.count_episode(&rec);
         if self.episodes.try_send(rec).is_err() {
             ActorStats::add(&self.stats.episodes_unreported, 1);
         }

@@ -24,6 +24,7 @@ use warpzone_policy::model::ModelConfig;
 use warpzone_policy::rollout::{RolloutClient, Segment};
 use warpzone_policy::weights::{WeightsClient, WeightsSnapshot};
 use warpzone_proto::v1 as pb;
+use warpzone_telemetry::metrics::timed;
 
 use crate::config::ActorConfig;
 use crate::episode_log::EpisodeLog;
@@ -238,8 +239,10 @@ fn acting_loop(mut a: PpoActing) -> Result<(), ActorError> {
             s.refresh_weights(&mut a);
         }
         let obs = s.venv.obs().to_vec();
-        let chosen = s.choose_actions(&obs)?;
-        let step = s.venv.step(&s.actions)?.clone();
+        let chosen = timed(&a.stats.times.inference_seconds, || s.choose_actions(&obs))?;
+        let step = timed(&a.stats.times.env_step_seconds, || {
+            s.venv.step(&s.actions).cloned()
+        })?;
         s.steps += a.cfg.num_envs as u64;
         ActorStats::add(&a.stats.agent_steps, a.cfg.num_envs as u64);
         s.record_steps(&obs, &chosen, &step)?;
@@ -359,7 +362,7 @@ impl PpoState {
                 let rec = EpisodeRecord::of(&a.cfg, i, self.steps, ep, self.ep_versions[i]);
                 self.ep_versions[i] = self.version;
                 self.log.write(&rec)?;
-                ActorStats::add(&a.stats.episodes, 1);
+                a.stats.count_episode(&rec);
                 if a.episodes.try_send(rec).is_err() {
                     ActorStats::add(&a.stats.episodes_unreported, 1);
                 }

@@ -1,7 +1,9 @@
-//! Counters an actor exposes while it runs (tests and the bench poll them) and the summary
-//! it returns.
+//! Counters an actor exposes while it runs (tests and the bench poll them, `/metrics`
+//! encodes them) and the summary it returns.
 
 use std::sync::atomic::{AtomicU64, Ordering};
+
+use warpzone_telemetry::metrics::Histogram;
 
 /// Live counters; every field only grows except `weights_version`.
 #[derive(Debug, Default)]
@@ -10,6 +12,12 @@ pub struct ActorStats {
     pub agent_steps: AtomicU64,
     /// Episodes finished, all envs together.
     pub episodes: AtomicU64,
+    /// Finished episodes that reached the flag (or axe).
+    pub flags: AtomicU64,
+    /// NES frames of the finished episodes, as their records count them.
+    pub env_frames: AtomicU64,
+    /// NEAT: genomes played to the end of their game and scored.
+    pub genomes_scored: AtomicU64,
     /// Chunks handed to the replay server's insert stream, each counted once (sending one
     /// again after a reconnection counts in `resent_chunks`). Every one of them is either
     /// acknowledged or counted in `unconfirmed_steps`.
@@ -60,6 +68,27 @@ pub struct ActorStats {
     pub episodes_reported: AtomicU64,
     /// Episode reports dropped (stats queue full or the learner unreachable too long).
     pub episodes_unreported: AtomicU64,
+    /// How long acting's steps take, one observation per batch.
+    pub times: ActingTimes,
+}
+
+/// Wall times of acting's two halves, observed once per batch of envs (never per frame).
+#[derive(Debug, Clone)]
+pub struct ActingTimes {
+    /// One policy forward pass over the envs' observations (NEAT: the pass's genomes, one
+    /// env after the other, summed).
+    pub inference_seconds: Histogram,
+    /// One vectorised env step (NEAT: each env's step in one pass, summed).
+    pub env_step_seconds: Histogram,
+}
+
+impl Default for ActingTimes {
+    fn default() -> Self {
+        ActingTimes {
+            inference_seconds: warpzone_telemetry::metrics::latency_histogram(),
+            env_step_seconds: warpzone_telemetry::metrics::latency_histogram(),
+        }
+    }
 }
 
 impl ActorStats {
@@ -70,6 +99,13 @@ impl ActorStats {
 
     pub(crate) fn add(c: &AtomicU64, n: u64) {
         c.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// Counts a finished episode: it, its flag and its frames.
+    pub(crate) fn count_episode(&self, rec: &EpisodeRecord) {
+        Self::add(&self.episodes, 1);
+        Self::add(&self.flags, u64::from(rec.flag));
+        Self::add(&self.env_frames, rec.frames);
     }
 }
 

@@ -6,10 +6,10 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::time::Duration;
 use tonic_health::pb::HealthCheckRequest;
-use warpzone_learner::status::StatusClient;
-use warpzone_proto::v1::LearnerStatusReply;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
+use warpzone_learner::status::StatusClient;
+use warpzone_proto::v1::LearnerStatusReply;
 
 #[derive(Args, Debug)]
 pub struct HealthArgs {

@@ -47,7 +47,7 @@ pub fn replay_server(a: &ReplayArgs) -> Result<()> {
     runtime()?.block_on(async {
         let listener = bind(&a.listen, "the replay server").await?;
         let metrics = match &a.metrics_listen {
-            Some(m) => Some(bind(m, "replay metrics").await?),
+            Some(m) => Some(bind(m, "replay metrics (--metrics-listen)").await?),
             None => None,
         };
         let stop = shutdown_signal();
@@ -106,7 +106,7 @@ pub fn learner(a: &LearnerArgs) -> Result<()> {
     runtime()?.block_on(async {
         let weights = bind(&a.listen, "the weight service").await?;
         let metrics = match &a.metrics_listen {
-            Some(m) => Some(bind(m, "learner metrics").await?),
+            Some(m) => Some(bind(m, "learner metrics (--metrics-listen)").await?),
             None => None,
         };
         let stop = shutdown_signal();
@@ -148,6 +148,9 @@ pub struct ActorArgs {
     /// Append one JSON line per episode here.
     #[arg(long)]
     episodes_log: Option<PathBuf>,
+    /// Prometheus /metrics address (default: none).
+    #[arg(long, env = "WARPZONE_ACTOR_METRICS")]
+    metrics_listen: Option<String>,
 }
 
 pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
@@ -189,19 +192,49 @@ pub fn actor(rom: Option<&Path>, a: &ActorArgs) -> Result<()> {
         }
     });
     runtime()?.block_on(async {
+        let stats = std::sync::Arc::new(warpzone_actor::ActorStats::default());
+        let metrics = serve_metrics(
+            a.metrics_listen.as_deref(),
+            "actor",
+            warpzone_actor::metrics::registry(stats.clone()),
+        )
+        .await?;
         let s = match neat {
             // The run's [learner] says which kind of actor this is: a NEAT learner serves
             // genomes, not weights.
             Some(acting) => {
-                let stats = std::sync::Arc::new(warpzone_actor::ActorStats::default());
                 warpzone_actor::run_neat_actor(cfg.actor, acting, rom, stats, shutdown_signal())
                     .await?
             }
-            None => warpzone_actor::run_actor(cfg.actor, rom, shutdown_signal()).await?,
+            None => {
+                warpzone_actor::run_actor_with(cfg.actor, rom, stats, shutdown_signal()).await?
+            }
         };
+        if let Some(m) = metrics {
+            m.abort();
+        }
         tracing::info!(summary = ?s, "actor stopped");
         Ok(())
     })
+}
+
+/// Serves `registry` on `/metrics` at `addr` when one is given (`--metrics-listen`); the
+/// caller aborts the returned task once its component has stopped.
+async fn serve_metrics(
+    addr: Option<&str>,
+    component: &str,
+    registry: warpzone_telemetry::metrics::Registry,
+) -> Result<Option<tokio::task::JoinHandle<()>>> {
+    let Some(addr) = addr else {
+        return Ok(None);
+    };
+    let l = bind(addr, &format!("{component} metrics (--metrics-listen)")).await?;
+    println!("{component} metrics on http://{}/metrics", l.local_addr()?);
+    Ok(Some(tokio::spawn(warpzone_telemetry::metrics::serve(
+        l,
+        std::sync::Arc::new(registry),
+        std::future::pending(),
+    ))))
 }
 
 /// This machine's (or container's) host name.
@@ -260,6 +293,9 @@ pub struct EvalArgs {
     /// Keep evaluating new weight versions (every Nth) until stopped.
     #[arg(long)]
     continuous: Option<u64>,
+    /// Prometheus /metrics address (default: none).
+    #[arg(long, env = "WARPZONE_EVAL_METRICS")]
+    metrics_listen: Option<String>,
 }
 
 pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
@@ -308,7 +344,14 @@ pub fn eval(rom: Option<&Path>, a: &EvalArgs) -> Result<()> {
     e.out_dir = Some(out.clone());
     let rom = load_rom(rom)?;
     runtime()?.block_on(async {
-        let r = warpzone_actor::eval::run_eval(e, rom, shutdown_signal()).await?;
+        let metrics = warpzone_actor::eval::EvalMetrics::default();
+        let server =
+            serve_metrics(a.metrics_listen.as_deref(), "evaluator", metrics.registry()).await?;
+        let r = warpzone_actor::eval::run_eval_with(e, rom, &metrics, shutdown_signal()).await;
+        if let Some(m) = server {
+            m.abort();
+        }
+        let r = r?;
         println!(
             "{} episodes: reward {:.1} +- {:.1}, final x {:.0}, win rate {:.2}; report in {}",
             r.episodes,

@@ -175,7 +175,7 @@ fn sampler_loop(
                         }
                     }
                     Err(e) => {
-                        shared.metrics.bad_batches.add(1);
+                        shared.metrics.bad_batches.inc();
                         tracing::warn!(error = %e, "refused batch");
                     }
                 }
@@ -401,10 +401,10 @@ impl<'a> TrainingThread<'a> {
         {
             version = meta.weights_version;
             samples = meta.samples;
-            shared.metrics.agent_steps.add(meta.agent_steps);
+            shared.metrics.agent_steps.inc_by(meta.agent_steps);
             resumed_from = Some(meta.updates);
         }
-        shared.metrics.updates.add(trainer.updates());
+        shared.metrics.updates.inc_by(trainer.updates());
 
         let beta = Arc::new(AtomicU64::new(
             config.replay.beta_at(trainer.updates()).to_bits(),
@@ -493,8 +493,8 @@ impl<'a> TrainingThread<'a> {
         };
         self.shared
             .metrics
-            .batch_wait_us
-            .add(t0.elapsed().as_micros() as u64);
+            .batch_wait
+            .inc_by(t0.elapsed().as_secs_f64());
         got
     }
 
@@ -509,10 +509,17 @@ impl<'a> TrainingThread<'a> {
             .sum::<f64>()
             / n.max(1) as f64;
         let db = hb.tensors.to_device(self.device, self.pin);
+        // The host's wall time of the step: on CUDA the kernels may still run after it
+        // returns, so there this is the launch time until a later sync catches up.
+        let started = Instant::now();
         let out = self.trainer.step(&db)?;
+        self.shared
+            .metrics
+            .update_seconds
+            .observe(started.elapsed().as_secs_f64());
         self.samples += n;
-        self.shared.metrics.updates.add(1);
-        self.shared.metrics.samples.add(n);
+        self.shared.metrics.updates.inc();
+        self.shared.metrics.samples.inc_by(n);
         if self.config.replay.prioritized {
             // Read the previous update's priorities after queuing this one, so on CUDA the
             // device-to-host copy overlaps the next step instead of stalling it.
@@ -535,7 +542,9 @@ impl<'a> TrainingThread<'a> {
                 Ok(()) => {}
                 // Never block the training thread on the network: a dropped update only
                 // leaves an old priority in place.
-                Err(TrySendError::Full(_)) => self.shared.metrics.priority_updates_dropped.add(1),
+                Err(TrySendError::Full(_)) => {
+                    self.shared.metrics.priority_updates_dropped.inc();
+                }
                 Err(TrySendError::Disconnected(_)) => {}
             },
             Err(e) => tracing::warn!(error = %e, "reading priorities failed"),

@@ -48,7 +48,7 @@ pub enum LearnerError {
 pub struct Listeners {
     /// Weight service + episode stats (gRPC), and PPO's rollout service.
     pub weights: tokio::net::TcpListener,
-    /// Prometheus text metrics over HTTP, if wanted.
+    /// Prometheus metrics (`/metrics`, OpenMetrics text) over HTTP, if wanted.
     pub metrics: Option<tokio::net::TcpListener>,
 }
 
@@ -208,10 +208,9 @@ async fn serve_and_train(
     ));
     let metrics_server = listeners.metrics.map(|l| {
         let mut rx = stop_rx.clone();
-        let metrics = shared.metrics.clone();
-        tokio::spawn(warpzone_telemetry::metrics_http::serve_metrics(
+        tokio::spawn(warpzone_telemetry::metrics::serve(
             l,
-            move || metrics.render(),
+            Arc::new(shared.metrics.registry()),
             async move {
                 let _ = rx.wait_for(|s| *s).await;
             },

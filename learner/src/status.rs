@@ -81,11 +81,7 @@ impl StatusService {
             } else {
                 0
             },
-            best_fitness: if neat {
-                m.best_fitness.get()
-            } else {
-                f64::NAN
-            },
+            best_fitness: if neat { m.best_fitness.get() } else { f64::NAN },
             species: if neat { m.species.get() as u32 } else { 0 },
         }
     }

@@ -260,7 +260,10 @@ impl StatsTracker {
     pub fn record(&self, episodes: &[pb::ActorEpisode]) {
         let mut g = self.lock();
         let training = episodes.iter().filter(|e| !e.evaluation);
-        let training_steps = training.clone().map(|e| e.length).fold(0u64, u64::saturating_add);
+        let training_steps = training
+            .clone()
+            .map(|e| e.length)
+            .fold(0u64, u64::saturating_add);
         let training = training.count() as u64;
         for e in episodes.iter().filter(|e| e.episode_return.is_finite()) {
             if e.evaluation {

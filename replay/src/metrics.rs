@@ -1,9 +1,16 @@
-//! Prometheus text exposition of the table's state (served by
-//! [`warpzone_telemetry::metrics_http`]).
+//! The replay server's Prometheus metrics: the table's state, encoded from a
+//! [`TableInfo`] snapshot taken at scrape time ([`TableCollector`]), and the server's
+//! insert and sample latencies ([`ServerMetrics`]). Served by
+//! [`warpzone_telemetry::metrics::serve`].
 
-use std::fmt::Write as _;
+use std::sync::{Arc, Mutex};
 
-use crate::table::TableInfo;
+use warpzone_telemetry::metrics::prometheus_client::encoding::DescriptorEncoder;
+use warpzone_telemetry::metrics::prometheus_client::metrics::counter::ConstCounter;
+use warpzone_telemetry::metrics::prometheus_client::metrics::gauge::ConstGauge;
+use warpzone_telemetry::metrics::{Collector, Histogram, Registry, encode_value};
+
+use crate::table::{Table, TableInfo};
 
 /// Rates over the last second, kept by the server's metrics ticker.
 #[derive(Debug, Default, Clone, Copy)]
@@ -14,203 +21,292 @@ pub struct Rates {
     pub samples_per_s: f64,
 }
 
-/// The table's metrics in the Prometheus text format, each labelled with `selector`.
-pub fn render(info: &TableInfo, rates: Rates, selector: &str) -> String {
+/// What the server measures as it handles requests.
+#[derive(Debug, Clone)]
+pub struct ServerMetrics {
+    /// Seconds from an insert chunk's arrival to the table holding it (decoding, checks and
+    /// any wait for the lock or the rate limiter), once per chunk.
+    pub insert_seconds: Histogram,
+    /// Seconds to draw one sample batch, any wait for the rate limiter included.
+    pub sample_seconds: Histogram,
+}
+
+impl Default for ServerMetrics {
+    fn default() -> Self {
+        ServerMetrics {
+            insert_seconds: warpzone_telemetry::metrics::latency_histogram(),
+            sample_seconds: warpzone_telemetry::metrics::latency_histogram(),
+        }
+    }
+}
+
+/// The replay server's registry (`warpzone_replay_*`): the table's state from `table` and
+/// `rates` at each scrape, and `server`'s histograms.
+pub fn registry(table: Arc<Table>, rates: Arc<Mutex<Rates>>, server: &ServerMetrics) -> Registry {
+    let mut r = warpzone_telemetry::metrics::registry("replay");
+    r.register_collector(Box::new(TableCollector { table, rates }));
+    r.register(
+        "insert_seconds",
+        "Seconds from an insert chunk's arrival to the table holding it",
+        server.insert_seconds.clone(),
+    );
+    r.register(
+        "sample_seconds",
+        "Seconds to draw one sample batch, rate-limiter waits included",
+        server.sample_seconds.clone(),
+    );
+    r
+}
+
+/// Encodes the table's state as it is when scraped, each value labelled with `selector`.
+#[derive(Debug)]
+pub struct TableCollector {
+    table: Arc<Table>,
+    rates: Arc<Mutex<Rates>>,
+}
+
+impl Collector for TableCollector {
+    fn encode(&self, encoder: DescriptorEncoder<'_>) -> Result<(), std::fmt::Error> {
+        let info = self.table.info();
+        let rates = *self.rates.lock().unwrap_or_else(|e| e.into_inner());
+        encode_info(encoder, &info, rates, self.table.selector_kind().name())
+    }
+}
+
+/// Encodes `info` and `rates`, each value labelled with `selector`.
+pub fn encode_info(
+    encoder: DescriptorEncoder<'_>,
+    info: &TableInfo,
+    rates: Rates,
+    selector: &str,
+) -> Result<(), std::fmt::Error> {
     let mut m = Exposition {
-        text: String::with_capacity(2048),
-        selector,
+        encoder,
+        labels: [("selector", selector)],
     };
-    size(&mut m, info);
-    traffic(&mut m, info, rates);
-    waits(&mut m, info);
-    streams(&mut m, info);
-    priorities(&mut m, info);
-    checkpoints(&mut m, info);
-    m.text
+    size(&mut m, info)?;
+    traffic(&mut m, info, rates)?;
+    waits(&mut m, info)?;
+    streams(&mut m, info)?;
+    priorities(&mut m, info)?;
+    checkpoints(&mut m, info)
 }
 
-/// The text being written, each metric labelled with the table's selector.
-struct Exposition<'a> {
-    text: String,
-    selector: &'a str,
+/// The exposition being written, each value labelled with the table's selector.
+struct Exposition<'e, 's> {
+    encoder: DescriptorEncoder<'e>,
+    labels: [(&'static str, &'s str); 1],
 }
 
-impl Exposition<'_> {
-    fn metric(&mut self, name: &str, kind: &str, help: &str, value: f64) {
-        let (s, selector) = (&mut self.text, self.selector);
-        let _ = writeln!(s, "# HELP warpzone_replay_{name} {help}");
-        let _ = writeln!(s, "# TYPE warpzone_replay_{name} {kind}");
-        let _ = writeln!(
-            s,
-            "warpzone_replay_{name}{{selector=\"{selector}\"}} {value}"
-        );
+type Written = Result<(), std::fmt::Error>;
+
+impl Exposition<'_, '_> {
+    fn gauge(&mut self, name: &str, help: &str, v: u64) -> Written {
+        encode_value(
+            &mut self.encoder,
+            name,
+            help,
+            &self.labels,
+            &ConstGauge::new(v),
+        )
+    }
+    fn gauge_f(&mut self, name: &str, help: &str, v: f64) -> Written {
+        encode_value(
+            &mut self.encoder,
+            name,
+            help,
+            &self.labels,
+            &ConstGauge::new(v),
+        )
+    }
+    /// `name` without `_total`: the encoder appends it.
+    fn counter(&mut self, name: &str, help: &str, v: u64) -> Written {
+        encode_value(
+            &mut self.encoder,
+            name,
+            help,
+            &self.labels,
+            &ConstCounter::new(v),
+        )
+    }
+    fn counter_f(&mut self, name: &str, help: &str, v: f64) -> Written {
+        encode_value(
+            &mut self.encoder,
+            name,
+            help,
+            &self.labels,
+            &ConstCounter::new(v),
+        )
     }
 }
 
 /// How full the table is, in transitions and bytes.
-fn size(m: &mut Exposition<'_>, info: &TableInfo) {
-    m.metric(
-        "size",
-        "gauge",
-        "Transitions in the table.",
-        info.size as f64,
-    );
-    m.metric(
+fn size(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
+    m.gauge("size", "Transitions in the table.", info.size)?;
+    m.gauge(
         "capacity",
-        "gauge",
         "Most transitions the table holds.",
-        info.capacity as f64,
-    );
-    m.metric(
-        "bytes",
-        "gauge",
-        "Bytes of frames and item bookkeeping.",
-        info.bytes as f64,
-    );
-    m.metric(
+        info.capacity,
+    )?;
+    m.gauge("bytes", "Bytes of frames and item bookkeeping.", info.bytes)?;
+    m.gauge(
         "byte_budget",
-        "gauge",
         "Most bytes the table may use.",
-        info.byte_budget as f64,
-    );
-    m.metric(
+        info.byte_budget,
+    )?;
+    m.gauge_f(
         "bytes_per_transition",
-        "gauge",
         "Bytes per stored transition.",
         info.bytes_per_transition(),
-    );
-    m.metric(
-        "frames",
-        "gauge",
-        "Distinct frames stored.",
-        info.frames as f64,
-    );
+    )?;
+    m.gauge("frames", "Distinct frames stored.", info.frames)
 }
 
 /// What went in and out: totals and the last second's rates.
-fn traffic(m: &mut Exposition<'_>, info: &TableInfo, rates: Rates) {
-    m.metric(
-        "inserts_total",
-        "counter",
-        "Transitions inserted.",
-        info.inserts_total as f64,
-    );
-    m.metric(
-        "samples_total",
-        "counter",
-        "Transitions sampled.",
-        info.samples_total as f64,
-    );
-    m.metric(
-        "evictions_total",
-        "counter",
+fn traffic(m: &mut Exposition<'_, '_>, info: &TableInfo, rates: Rates) -> Written {
+    m.counter("inserts", "Transitions inserted.", info.inserts_total)?;
+    m.counter("samples", "Transitions sampled.", info.samples_total)?;
+    m.counter(
+        "evictions",
         "Transitions evicted (FIFO).",
-        info.evictions_total as f64,
-    );
-    m.metric(
+        info.evictions_total,
+    )?;
+    m.gauge_f(
         "inserts_per_second",
-        "gauge",
         "Transitions inserted per second, last second.",
         rates.inserts_per_s,
-    );
-    m.metric(
+    )?;
+    m.gauge_f(
         "samples_per_second",
-        "gauge",
         "Transitions sampled per second, last second.",
         rates.samples_per_s,
-    );
+    )
 }
 
 /// Time and calls held back by the rate limiter.
-fn waits(m: &mut Exposition<'_>, info: &TableInfo) {
-    m.metric(
-        "insert_blocked_seconds_total",
-        "counter",
+fn waits(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
+    m.counter_f(
+        "insert_blocked_seconds",
         "Time inserts waited on the rate limiter.",
         info.insert_blocked.as_secs_f64(),
-    );
-    m.metric(
-        "sample_blocked_seconds_total",
-        "counter",
+    )?;
+    m.counter_f(
+        "sample_blocked_seconds",
         "Time samples waited on the rate limiter.",
         info.sample_blocked.as_secs_f64(),
-    );
-    m.metric(
+    )?;
+    m.gauge(
         "inserts_waiting",
-        "gauge",
         "Insert calls waiting on the rate limiter now.",
-        info.inserts_waiting as f64,
-    );
-    m.metric(
+        info.inserts_waiting,
+    )?;
+    m.gauge(
         "samples_waiting",
-        "gauge",
         "Sample calls waiting on the rate limiter now.",
-        info.samples_waiting as f64,
-    );
+        info.samples_waiting,
+    )
 }
 
 /// The env streams' open episodes and what they sent again or left unfinished.
-fn streams(m: &mut Exposition<'_>, info: &TableInfo) {
-    m.metric(
+fn streams(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
+    m.gauge(
         "open_streams",
-        "gauge",
         "Env streams with an open episode.",
-        info.open_streams as f64,
-    );
-    m.metric(
-        "abandoned_steps_total",
-        "counter",
+        info.open_streams,
+    )?;
+    m.counter(
+        "abandoned_steps",
         "Pending steps dropped by episodes that never ended.",
-        info.abandoned_steps as f64,
-    );
-    m.metric(
-        "expired_streams_total",
-        "counter",
+        info.abandoned_steps,
+    )?;
+    m.counter(
+        "expired_streams",
         "Open episodes dropped because their actor disconnected and did not come back in time.",
-        info.expired_streams as f64,
-    );
-    m.metric(
-        "duplicate_chunks_total",
-        "counter",
+        info.expired_streams,
+    )?;
+    m.counter(
+        "duplicate_chunks",
         "Exact resends of stored chunks, acknowledged without storing them again.",
-        info.duplicate_chunks as f64,
-    );
+        info.duplicate_chunks,
+    )
 }
 
 /// The priorities of stored items.
-fn priorities(m: &mut Exposition<'_>, info: &TableInfo) {
-    m.metric(
+fn priorities(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
+    m.gauge_f(
         "priority_max",
-        "gauge",
         "Largest priority seen (new items without one get it).",
         info.priority_max,
-    );
-    m.metric(
+    )?;
+    m.gauge_f(
         "priority_mean",
-        "gauge",
         "Mean priority of stored items.",
         info.priority_mean,
-    );
+    )
 }
 
 /// What came from the checkpoint at start, and checkpoints since.
-fn checkpoints(m: &mut Exposition<'_>, info: &TableInfo) {
-    m.metric(
+fn checkpoints(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
+    m.gauge(
         "restored_items",
-        "gauge",
         "Transitions restored from the checkpoint at start.",
-        info.restored_items as f64,
-    );
-    m.metric(
+        info.restored_items,
+    )?;
+    m.gauge(
         "restored_streams",
-        "gauge",
         "Open streams restored from the checkpoint at start.",
-        info.restored_streams as f64,
-    );
-    m.metric(
-        "checkpoints_total",
-        "counter",
+        info.restored_streams,
+    )?;
+    m.counter(
+        "checkpoints",
         "Checkpoints written.",
-        info.checkpoints_total as f64,
-    );
+        info.checkpoints_total,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug)]
+    struct Fixed(TableInfo);
+
+    impl Collector for Fixed {
+        fn encode(&self, e: DescriptorEncoder<'_>) -> Result<(), std::fmt::Error> {
+            let rates = Rates {
+                inserts_per_s: 12.5,
+                samples_per_s: 0.0,
+            };
+            encode_info(e, &self.0, rates, "prioritized")
+        }
+    }
+
+    #[test]
+    fn the_snapshot_keeps_todays_names_and_values() {
+        let info = TableInfo {
+            size: 10,
+            inserts_total: 12,
+            checkpoints_total: 2,
+            insert_blocked: std::time::Duration::from_millis(1500),
+            ..TableInfo::default()
+        };
+        let mut r = warpzone_telemetry::metrics::registry("replay");
+        r.register_collector(Box::new(Fixed(info)));
+        let text = warpzone_telemetry::metrics::render(&r).unwrap();
+        for line in [
+            "warpzone_replay_size{selector=\"prioritized\"} 10",
+            "warpzone_replay_inserts_total{selector=\"prioritized\"} 12",
+            "warpzone_replay_checkpoints_total{selector=\"prioritized\"} 2",
+            "warpzone_replay_insert_blocked_seconds_total{selector=\"prioritized\"} 1.5",
+            "warpzone_replay_inserts_per_second{selector=\"prioritized\"} 12.5",
+            "# TYPE warpzone_replay_evictions counter",
+            "# HELP warpzone_replay_size Transitions in the table.",
+        ] {
+            assert!(
+                text.contains(&format!("{line}\n")),
+                "missing {line:?} in\n{text}"
+            );
+        }
+        assert!(!text.contains("_total_total"), "{text}");
+    }
 }

@@ -20,7 +20,7 @@ use warpzone_proto::v1::{self};
 use crate::checkpoint::{self, CheckpointError, Written};
 use crate::chunk::{Chunk, ChunkError, ChunkLimits};
 use crate::config::{ConfigError, ReplayConfig};
-use crate::metrics::{self, Rates};
+use crate::metrics::{self, Rates, ServerMetrics};
 use crate::table::{LOCAL_OWNER, Table, TableError};
 
 /// Largest message the server sends (sample batches).
@@ -158,6 +158,8 @@ struct Shared {
     message_timeout: Duration,
     /// The next insert stream's owner number (see `Table::insert_from`).
     next_owner: AtomicU64,
+    /// Insert and sample latencies, exposed on `/metrics`.
+    metrics: ServerMetrics,
 }
 
 /// Transitions one sample stream may hold in batches made ahead of the learner's reads
@@ -286,6 +288,7 @@ impl Replay for ReplayService {
                 };
                 let table = shared.table.clone();
                 let c = cancel.clone();
+                let started = Instant::now();
                 let mut job = tokio::task::spawn_blocking(move || {
                     table.sample(batch_size, beta, timeout, &c)
                 });
@@ -299,7 +302,13 @@ impl Replay for ReplayService {
                     }
                 };
                 match result {
-                    Ok(Ok(batch)) => permit.send(Ok(batch.into_proto())),
+                    Ok(Ok(batch)) => {
+                        shared
+                            .metrics
+                            .sample_seconds
+                            .observe(started.elapsed().as_secs_f64());
+                        permit.send(Ok(batch.into_proto()))
+                    }
                     Ok(Err(e)) => {
                         permit.send(Err(ServiceError::from(e).into()));
                         break;
@@ -441,6 +450,7 @@ pub async fn serve_with(
         max_streams_per_connection: config.max_streams_per_connection,
         message_timeout: Duration::from_secs(config.message_timeout_s),
         next_owner: AtomicU64::new(LOCAL_OWNER + 1),
+        metrics: ServerMetrics::default(),
     });
 
     let background = spawn_background(&config, &shared, metrics_listener, &shutdown_rx);
@@ -573,7 +583,8 @@ async fn serve_insert_stream(
         };
         // Decoding and checking a chunk takes microseconds: here, on the async thread, and
         // so does storing it unless it has to wait for the lock or the rate limiter, which a
-        // blocking thread does.
+        // blocking thread does. Timed per chunk (two clock reads, ~50 ns), never per item.
+        let started = Instant::now();
         let table = shared.table.clone();
         let max = shared.max_streams_per_connection;
         let fast = req
@@ -600,6 +611,10 @@ async fn serve_insert_stream(
         };
         match result {
             Ok(ack) => {
+                shared
+                    .metrics
+                    .insert_seconds
+                    .observe(started.elapsed().as_secs_f64());
                 let resp = v1::InsertResponse {
                     stream_id: ack.stream_id,
                     episode_id: ack.episode_id,
@@ -638,15 +653,13 @@ fn spawn_background(
         shutdown_rx.clone(),
     )));
     if let Some(l) = metrics_listener {
-        let (table, rates) = (table.clone(), rates.clone());
-        let render = move || {
-            let r = *rates.lock().unwrap_or_else(|e| e.into_inner());
-            metrics::render(&table.info(), r, table.selector_kind().name())
-        };
+        let registry = metrics::registry(table.clone(), rates.clone(), &shared.metrics);
         // Aborted with the other background tasks once the server has stopped.
-        background.push(tokio::spawn(
-            warpzone_telemetry::metrics_http::serve_metrics(l, render, std::future::pending()),
-        ));
+        background.push(tokio::spawn(warpzone_telemetry::metrics::serve(
+            l,
+            Arc::new(registry),
+            std::future::pending(),
+        )));
     }
     background.push(tokio::spawn(expire_detached_periodically(
         table.clone(),

@@ -1,12 +1,10 @@
-//! Telemetry shared by every service: TensorBoard event files ([`tensorboard`]), the
-//! Prometheus counters and gauges services expose ([`prometheus`]), and the `/metrics` HTTP
-//! endpoint that serves their rendered text ([`metrics_http`]). The first two are plain,
-//! blocking code; only the endpoint needs tokio.
+//! Telemetry shared by every service: TensorBoard event files ([`tensorboard`]), and the
+//! Prometheus metrics each component registers and serves on `/metrics` ([`metrics`]). The
+//! first is plain, blocking code; only the endpoint needs tokio.
 
 #![warn(missing_docs)]
 
-pub mod metrics_http;
-pub mod prometheus;
+pub mod metrics;
 pub mod tensorboard;
 
 pub use tensorboard::{EventWriter, TensorboardError, read_events};

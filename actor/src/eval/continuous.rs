@@ -10,6 +10,7 @@ use super::EvalError;
 use super::config::{Continuous, EvalConfig};
 use super::job::{Job, run_blocking};
 use super::learner::report_eval_episodes;
+use super::metrics::EvalMetrics;
 use super::report::{BaselineSummary, EvalReport, write_file};
 
 /// Best evaluation so far (continuous mode), written as `best.json` next to `best.safetensors`.
@@ -89,6 +90,7 @@ pub(super) async fn continuous(
     addr: &str,
     mut client: WeightsClient,
     first: WeightsSnapshot,
+    metrics: &EvalMetrics,
 ) -> Result<EvalReport, EvalError> {
     let mut tb = open_tensorboard(cont)?;
     let watch = client.watch(0).await.ok();
@@ -110,7 +112,7 @@ pub(super) async fn continuous(
             .out_dir
             .as_ref()
             .map(|d| d.join(format!("v{:06}", snap.version)));
-        let r = evaluate(cfg, rom, addr, &snap, &p, dir.clone()).await?;
+        let r = evaluate(cfg, rom, addr, &snap, &p, dir.clone(), metrics).await?;
         p.baseline = r.baseline.clone();
         p.history.push((snap.version as f64, r.reward.mean));
         log_scalars(tb.as_mut(), &snap, &r);
@@ -164,6 +166,7 @@ async fn evaluate(
     snap: &WeightsSnapshot,
     p: &Progress,
     dir: Option<std::path::PathBuf>,
+    metrics: &EvalMetrics,
 ) -> Result<EvalReport, EvalError> {
     let job = Job {
         cfg: cfg.clone(),
@@ -176,7 +179,7 @@ async fn evaluate(
         out_dir: dir,
         history: p.history.clone(),
     };
-    let r = run_blocking(job).await?;
+    let r = run_blocking(job, metrics).await?;
     tracing::info!(
         version = snap.version,
         reward = r.reward.mean,

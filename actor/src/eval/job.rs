@@ -7,6 +7,7 @@ use warpzone_policy::model::ModelConfig;
 
 use super::EvalError;
 use super::config::{Baseline, EvalConfig};
+use super::metrics::EvalMetrics;
 use super::play::play;
 use super::report::{BaselineSummary, EvalReport, MeanStd, load_baseline, summarise, write_report};
 use crate::net;
@@ -62,10 +63,14 @@ fn run_job(j: Job) -> Result<EvalReport, EvalError> {
     Ok(report)
 }
 
-pub(super) async fn run_blocking(j: Job) -> Result<EvalReport, EvalError> {
-    tokio::task::spawn_blocking(move || run_job(j))
+/// Runs `j` on a blocking thread; a finished evaluation is recorded in `metrics`.
+pub(super) async fn run_blocking(j: Job, metrics: &EvalMetrics) -> Result<EvalReport, EvalError> {
+    let started = std::time::Instant::now();
+    let r = tokio::task::spawn_blocking(move || run_job(j))
         .await
-        .map_err(|_| EvalError::Panicked)?
+        .map_err(|_| EvalError::Panicked)??;
+    metrics.record(&r, started.elapsed());
+    Ok(r)
 }
 
 pub(super) fn check(cfg: &EvalConfig, addr: &str, m: &ModelConfig) -> Result<(), EvalError> {

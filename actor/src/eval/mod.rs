@@ -22,6 +22,7 @@ mod continuous;
 mod curves;
 mod job;
 mod learner;
+mod metrics;
 
 pub mod config;
 pub mod play;
@@ -39,6 +40,7 @@ use crate::net::NetError;
 
 pub use config::{Baseline, Continuous, CurveSources, EvalConfig, PolicySource, parse_stages};
 pub use continuous::BestRecord;
+pub use metrics::EvalMetrics;
 pub use play::{EpisodeResult, load_checkpoint, play};
 pub use report::{BaselineSummary, EvalReport, MeanStd};
 
@@ -130,6 +132,16 @@ pub async fn run_eval(
     rom: Rom,
     shutdown: impl Future<Output = ()>,
 ) -> Result<EvalReport, EvalError> {
+    run_eval_with(config, rom, &EvalMetrics::default(), shutdown).await
+}
+
+/// [`run_eval`] recording each evaluation in `metrics` (which `/metrics` serves).
+pub async fn run_eval_with(
+    config: EvalConfig,
+    rom: Rom,
+    metrics: &EvalMetrics,
+    shutdown: impl Future<Output = ()>,
+) -> Result<EvalReport, EvalError> {
     config.validate()?;
     let (stop_tx, stop_rx) = watch::channel(false);
     tokio::pin!(shutdown);
@@ -147,7 +159,7 @@ pub async fn run_eval(
                     out_dir: config.out_dir.clone(),
                     history: Vec::new(),
                 };
-                run_blocking(job).await
+                run_blocking(job, metrics).await
             }
             PolicySource::Checkpoint { path } => {
                 // A NEAT genome file names its own shape; weights carry a model config.
@@ -170,7 +182,7 @@ pub async fn run_eval(
                     out_dir: config.out_dir.clone(),
                     history: Vec::new(),
                 };
-                run_blocking(job).await
+                run_blocking(job, metrics).await
             }
             PolicySource::Learner { addr, version } => {
                 let (mut client, snap) =
@@ -189,14 +201,15 @@ pub async fn run_eval(
                             out_dir: config.out_dir.clone(),
                             history: Vec::new(),
                         };
-                        let r = run_blocking(job).await?;
+                        let r = run_blocking(job, metrics).await?;
                         if config.report_to_learner {
                             report_eval_episodes(&mut client, &r).await;
                         }
                         Ok(r)
                     }
                     Some(cont) => {
-                        continuous::continuous(&config, cont, &rom, &addr, client, snap).await
+                        continuous::continuous(&config, cont, &rom, &addr, client, snap, metrics)
+                            .await
                     }
                 }
             }

@@ -76,7 +76,11 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
     eprintln!("stopping: evaluator and actors, then learner and replay server (they checkpoint)");
     let summary = sup.stop(|| {
         // With the actors stopped and flushed, replay and the learner hold the run's totals.
-        let s = summarise(&mut progress, failed.is_some(), supervisor::stopped(stop.flag()));
+        let s = summarise(
+            &mut progress,
+            failed.is_some(),
+            supervisor::stopped(stop.flag()),
+        );
         s.print_replay();
         s
     });

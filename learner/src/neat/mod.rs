@@ -99,6 +99,9 @@ impl NeatRun {
     pub fn new(config: &LearnerConfig, shared: &Shared) -> Result<NeatRun, NeatRunError> {
         let (pool, resumed) = initial_pool(config)?;
         let start_generation = pool.generation();
+        if let Some(b) = pool.best() {
+            shared.metrics.best_fitness.set(b.fitness);
+        }
         let lease_for = Duration::from_secs_f64(config.neat.lease_s);
         let coordinator = Arc::new(Mutex::new(Coordinator::new(
             pool,
@@ -121,8 +124,9 @@ impl NeatRun {
             genome_env(config),
             start_generation,
         )?;
-        shared.metrics.updates.add(start_generation);
+        shared.metrics.updates.inc_by(start_generation);
         shared.metrics.weights_version.set(start_generation as f64);
+        shared.metrics.generation.set(start_generation as f64);
         tracing::info!(
             generation = start_generation,
             resumed,
@@ -185,13 +189,12 @@ fn record_generations(
                     reissued = g.reissued,
                     "generation done"
                 );
-                shared.metrics.updates.add(1);
-                shared
-                    .metrics
-                    .weights_version
-                    .set((s.generation + 1) as f64);
-                shared.metrics.best_fitness.set(s.best_ever_fitness);
-                shared.metrics.species.set(s.num_species as f64);
+                let m = &shared.metrics;
+                m.updates.inc();
+                m.weights_version.set((s.generation + 1) as f64);
+                m.generation.set((s.generation + 1) as f64);
+                m.best_fitness.set(s.best_ever_fitness);
+                m.species.set(s.num_species as f64);
             }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
                 let finished = coordinator

@@ -164,7 +164,10 @@ impl pb::neat_service_server::NeatService for NeatService {
         let reported = lock(&self.coordinator)
             .report(req.generation, &results)
             .map_err(status)?;
-        self.metrics.samples.add(reported.accepted_steps);
+        self.metrics.samples.inc_by(reported.accepted_steps);
+        self.metrics
+            .genome_evaluations
+            .inc_by(reported.accepted as u64);
         if let Some(done) = reported.done {
             let _ = self.done.send(done);
             self.advanced.notify_waiters();

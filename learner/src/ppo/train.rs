@@ -61,8 +61,8 @@ pub fn train_ppo(
     };
     let mut ckpt = Checkpoints::open(config);
     let mut run = ckpt.resume(&mut learner)?;
-    shared.metrics.updates.add(run.updates);
-    shared.metrics.stale_segments.add(run.stale);
+    shared.metrics.updates.inc_by(run.updates);
+    shared.metrics.stale_segments.inc_by(run.stale);
     publish(&learner, shared, &inputs.version, &run)?;
 
     let started = Instant::now();
@@ -72,12 +72,14 @@ pub fn train_ppo(
         let Some(batch) = gather(&mut inputs, config.ppo.segments_per_update, shared) else {
             break;
         };
+        let update_started = Instant::now();
         let stats = learner.update(&batch, run.version)?;
+        let took = update_started.elapsed();
         run.stale += stats.stale_segments as u64;
         shared
             .metrics
             .stale_segments
-            .add(stats.stale_segments as u64);
+            .inc_by(stats.stale_segments as u64);
         if let Some(ahead) = stats.ahead_of {
             tracing::warn!(
                 ahead,
@@ -90,6 +92,7 @@ pub fn train_ppo(
         if stats.steps == 0 {
             continue;
         }
+        shared.metrics.update_seconds.observe(took.as_secs_f64());
         run.updates += 1;
         run.samples += stats.steps as u64;
         if run.updates.is_multiple_of(config.publish_every.max(1)) {
@@ -304,8 +307,8 @@ fn publish(
 
 fn record(shared: &Shared, stats: &PpoStats) {
     let m = &shared.metrics;
-    m.updates.add(1);
-    m.samples.add(stats.steps as u64);
+    m.updates.inc();
+    m.samples.inc_by(stats.steps as u64);
     m.loss.set(stats.policy_loss + stats.value_loss);
     m.policy_lag.set(stats.policy_lag);
 }
