@@ -240,6 +240,28 @@ fn servers_and_clients_fail_closed_without_auth_or_tls() {
     );
 }
 
+#[test]
+fn a_taken_metrics_port_is_refused_naming_the_flag() {
+    // Held for the whole test, so the components' binds must fail, not serve without metrics.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    for args in [
+        vec!["actor", "--metrics-listen", &addr],
+        vec!["eval", "--policy", "random", "--metrics-listen", &addr],
+    ] {
+        let out = warpzone().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success(),
+            "{args:?} ran with its port taken: {err}"
+        );
+        assert!(
+            err.contains("--metrics-listen") && err.contains(&addr),
+            "{args:?}: {err}"
+        );
+    }
+}
+
 /// Out of file descriptors, a server's accept loop backs off instead of spinning a core, and
 /// serves again once descriptors are free: the replay server under a low RLIMIT_NOFILE, with
 /// more connections waiting in its backlog than it may open.
