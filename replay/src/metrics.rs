@@ -5,7 +5,9 @@
 
 use std::sync::{Arc, Mutex};
 
-use warpzone_telemetry::metrics::prometheus_client::encoding::DescriptorEncoder;
+use warpzone_telemetry::metrics::prometheus_client::encoding::{
+    DescriptorEncoder, EncodeCounterValue, EncodeGaugeValue,
+};
 use warpzone_telemetry::metrics::prometheus_client::metrics::counter::ConstCounter;
 use warpzone_telemetry::metrics::prometheus_client::metrics::gauge::ConstGauge;
 use warpzone_telemetry::metrics::{Collector, Histogram, Registry, encode_value};
@@ -101,16 +103,8 @@ struct Exposition<'e, 's> {
 type Written = Result<(), std::fmt::Error>;
 
 impl Exposition<'_, '_> {
-    fn gauge(&mut self, name: &str, help: &str, v: u64) -> Written {
-        encode_value(
-            &mut self.encoder,
-            name,
-            help,
-            &self.labels,
-            &ConstGauge::new(v),
-        )
-    }
-    fn gauge_f(&mut self, name: &str, help: &str, v: f64) -> Written {
+    // Generic over u64 and f64: the snapshot holds both.
+    fn gauge<N: EncodeGaugeValue>(&mut self, name: &str, help: &str, v: N) -> Written {
         encode_value(
             &mut self.encoder,
             name,
@@ -120,16 +114,7 @@ impl Exposition<'_, '_> {
         )
     }
     /// `name` without `_total`: the encoder appends it.
-    fn counter(&mut self, name: &str, help: &str, v: u64) -> Written {
-        encode_value(
-            &mut self.encoder,
-            name,
-            help,
-            &self.labels,
-            &ConstCounter::new(v),
-        )
-    }
-    fn counter_f(&mut self, name: &str, help: &str, v: f64) -> Written {
+    fn counter<N: EncodeCounterValue>(&mut self, name: &str, help: &str, v: N) -> Written {
         encode_value(
             &mut self.encoder,
             name,
@@ -154,7 +139,7 @@ fn size(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
         "Most bytes the table may use.",
         info.byte_budget,
     )?;
-    m.gauge_f(
+    m.gauge(
         "bytes_per_transition",
         "Bytes per stored transition.",
         info.bytes_per_transition(),
@@ -171,12 +156,12 @@ fn traffic(m: &mut Exposition<'_, '_>, info: &TableInfo, rates: Rates) -> Writte
         "Transitions evicted (FIFO).",
         info.evictions_total,
     )?;
-    m.gauge_f(
+    m.gauge(
         "inserts_per_second",
         "Transitions inserted per second, last second.",
         rates.inserts_per_s,
     )?;
-    m.gauge_f(
+    m.gauge(
         "samples_per_second",
         "Transitions sampled per second, last second.",
         rates.samples_per_s,
@@ -185,12 +170,12 @@ fn traffic(m: &mut Exposition<'_, '_>, info: &TableInfo, rates: Rates) -> Writte
 
 /// Time and calls held back by the rate limiter.
 fn waits(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
-    m.counter_f(
+    m.counter(
         "insert_blocked_seconds",
         "Time inserts waited on the rate limiter.",
         info.insert_blocked.as_secs_f64(),
     )?;
-    m.counter_f(
+    m.counter(
         "sample_blocked_seconds",
         "Time samples waited on the rate limiter.",
         info.sample_blocked.as_secs_f64(),
@@ -233,12 +218,12 @@ fn streams(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
 
 /// The priorities of stored items.
 fn priorities(m: &mut Exposition<'_, '_>, info: &TableInfo) -> Written {
-    m.gauge_f(
+    m.gauge(
         "priority_max",
         "Largest priority seen (new items without one get it).",
         info.priority_max,
     )?;
-    m.gauge_f(
+    m.gauge(
         "priority_mean",
         "Mean priority of stored items.",
         info.priority_mean,
