@@ -27,10 +27,14 @@ ENV LIBTORCH=/opt/libtorch \
     CARGO_TERM_PROGRESS_WHEN=never
 WORKDIR /src
 COPY . .
+# The Cargo profile: release for images you run; the compose test builds with image-test
+# (Cargo.toml), which compiles in far less time and plays the same.
+ARG CARGO_PROFILE=release
 # LIBTORCH from the environment wins over the .libtorch default in .cargo/config.toml.
-RUN cargo build --release --locked -p warpzone \
- && strip target/release/warpzone \
- && install -m 0755 target/release/warpzone /usr/local/bin/warpzone \
+RUN case "${CARGO_PROFILE}" in dev|test) echo "CARGO_PROFILE=${CARGO_PROFILE}: use release or a custom profile" >&2; exit 1;; esac \
+ && cargo build --profile "${CARGO_PROFILE}" --locked -p warpzone \
+ && strip "target/${CARGO_PROFILE}/warpzone" \
+ && install -m 0755 "target/${CARGO_PROFILE}/warpzone" /usr/local/bin/warpzone \
  && rm -rf target
 
 # TensorBoard for the compose profile `tensorboard` (`--target tensorboard`).

@@ -19,7 +19,8 @@
 #
 # Settings (environment or deploy/.env): WARPZONE_PRESET (default ddqn-1-1), WARPZONE_ACTORS
 # (epsilon spread, default 4), WARPZONE_ASSETS (folder with super-mario-bros.nes), WARPZONE_IMAGE, WARPZONE_BASE_IMAGE and
-# WARPZONE_BUILDER_IMAGE (see deploy/base/make-images.sh for machines without a registry).
+# WARPZONE_BUILDER_IMAGE (see deploy/base/make-images.sh for machines without a registry),
+# WARPZONE_CARGO_PROFILE (default release; the compose test uses image-test).
 # GPU learner: add -f docker-compose.gpu.yml. Ports are published on 127.0.0.1 only.
 #
 # The file uses the Compose Specification without a `version` key, which both `docker compose`
@@ -32,6 +33,7 @@ x-build: &build
     BASE_IMAGE: ${WARPZONE_BASE_IMAGE:-debian:bookworm-slim}
     BUILDER_IMAGE: ${WARPZONE_BUILDER_IMAGE:-rust:1.95-bookworm}
     TORCH_FLAVOUR: ${WARPZONE_TORCH_FLAVOUR:-cpu}
+    CARGO_PROFILE: ${WARPZONE_CARGO_PROFILE:-release}
   target: runtime
 
 x-env: &env
@@ -91,9 +93,11 @@ services:
       certs:
         condition: service_completed_successfully
     healthcheck:
-      test: ["CMD", "warpzone", "health", "127.0.0.1:50051"]
+      # Generous timeouts: a probe starts a process that loads libtorch, which takes seconds
+      # on a loaded 2-core machine.
+      test: ["CMD", "warpzone", "health", "--timeout=8", "127.0.0.1:50051"]
       interval: 5s
-      timeout: 5s
+      timeout: 10s
       retries: 12
       start_period: 10s
     restart: unless-stopped
@@ -118,9 +122,11 @@ services:
       replay-server:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "warpzone", "health", "127.0.0.1:50052"]
+      # Generous timeouts: a probe starts a process that loads libtorch, which takes seconds
+      # on a loaded 2-core machine.
+      test: ["CMD", "warpzone", "health", "--timeout=8", "127.0.0.1:50052"]
       interval: 5s
-      timeout: 5s
+      timeout: 10s
       retries: 12
       start_period: 20s
     restart: unless-stopped

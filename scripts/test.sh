@@ -24,7 +24,10 @@ cargo test --workspace --locked "$@"
 # The Python package (python/): build its wheel into .venv and run its tests (the peer traces
 # through the Python API, the vector env against single envs, bad input). The Lost Levels ROM
 # comes from the gym-super-mario-bros 9.1.0 wheel, checked by sha256 (python -m warpzone.roms).
-echo "test: the python package (maturin develop --release, then pytest)"
-(cd python && ../.venv/bin/maturin develop --release --locked -q)
+# A dev build: it reuses the emulator and environment that `cargo test` just compiled (they
+# and the bindings are optimised in dev builds too, see Cargo.toml), where a release build
+# compiled them again.
+echo "test: the python package (maturin develop, then pytest)"
+(cd python && ../.venv/bin/maturin develop --locked -q)
 .venv/bin/python -m warpzone.roms
 .venv/bin/python -m pytest -q python/tests

@@ -118,6 +118,21 @@ impl Compose {
         Ok(String::from_utf8_lossy(&o.stdout).into_owned())
     }
 
+    /// Docker's health record (status, failing streak, the last probes' output) of each of
+    /// `service`'s containers, for error messages.
+    fn health(&self, service: &str) -> String {
+        let ids = self.container_ids(service).unwrap_or_default();
+        let mut out = format!("health of {service}:");
+        for id in ids {
+            let o = Command::new("docker")
+                .args(["inspect", "--format", "{{json .State.Health}}", &id])
+                .output();
+            let text = o.map(|o| output_text(&o)).unwrap_or_else(|e| e.to_string());
+            out.push_str(&format!("\n{id}: {}", text.trim()));
+        }
+        out
+    }
+
     fn container_ids(&self, service: &str) -> Result<Vec<String>> {
         Ok(self
             .run(&["ps", "-q", service])?
@@ -253,6 +268,8 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
         ),
         ("WARPZONE_BASE_IMAGE", "warpzone-base:bookworm"),
         ("WARPZONE_BUILDER_IMAGE", "warpzone-builder:bookworm"),
+        // A quicker build than release (Cargo.toml says what it keeps).
+        ("WARPZONE_CARGO_PROFILE", "image-test"),
         ("WARPZONE_PRESET", "smoke"),
         ("WARPZONE_ACTORS", "4"),
         ("WARPZONE_EVAL_EVERY", "5"),
@@ -269,6 +286,9 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     if std::env::var_os("WARPZONE_COMPOSE_REUSE_IMAGE").is_none() {
         build_images(&env)?;
         c.run(&["build", "replay-server"])?;
+        // Before the stack runs: an image build beside it (dpkg, layer commits) starved the
+        // learner's health checks on a 2-core machine until Docker marked it unhealthy.
+        c.run(&["--profile", "monitoring", "build", "prometheus"])?;
     }
     let minute = Duration::from_secs(60);
 
@@ -304,8 +324,20 @@ fn compose_stack_trains_scales_and_recovers() -> Result<()> {
     .with_context(|| c.logs("evaluator"))?;
     monitoring(&c)?;
 
-    // Scale to 4 actors: the new two name themselves after their containers.
-    c.run(&["up", "-d", "--no-recreate", "--scale", "actor=4"])?;
+    // Scale to 4 actors: the new two name themselves after their containers. `--no-deps`:
+    // this step is about actors, and docker-compose v1 fails at once, without waiting, when a
+    // running dependency's last health checks failed; whether training goes on is checked
+    // below through status.
+    c.run(&[
+        "up",
+        "-d",
+        "--no-recreate",
+        "--no-deps",
+        "--scale",
+        "actor=4",
+        "actor",
+    ])
+    .with_context(|| c.health("learner"))?;
     let ids = wait_for("4 running actors", 2 * minute, || {
         let ids = c.container_ids("actor")?;
         Ok((ids.len() == 4).then_some(ids))
@@ -384,9 +416,6 @@ fn monitoring(c: &Compose) -> Result<()> {
         all.extend_from_slice(args);
         c.run(&all)
     };
-    if std::env::var_os("WARPZONE_COMPOSE_REUSE_IMAGE").is_none() {
-        prom(&["build", "prometheus"])?;
-    }
     prom(&["up", "-d", "--no-deps", "prometheus"])?;
     let query = |q: &str| {
         prom(&[
