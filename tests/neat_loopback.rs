@@ -309,6 +309,12 @@ async fn neat_learner_and_actor_on_loopback_survive_a_lost_lease_and_resume() ->
 
     // A restarted learner resumes at generation 3 and evolves the fourth.
     let learner = start_learner(learner_cfg(dir.path(), 4, true)).await?;
+    // The learner loads its pool before it serves: a status answer comes after the load.
+    let status = warpzone_learner::status::StatusClient::connect(&learner.addr.to_string())
+        .await?
+        .status()
+        .await?;
+    assert_eq!(status.generation, 3, "{status:?}");
     assert_eq!(learner.shared.metrics.updates.get(), 3);
     let stats = Arc::new(ActorStats::default());
     let (_keep, actor_stop) = watch::channel(false);

@@ -494,9 +494,10 @@ impl Progress {
                 .ok();
         }
         let c = self.learner.as_mut()?;
+        // The timeout inside the block: its timer must be made in the runtime's context.
         let r = self
             .rt
-            .block_on(tokio::time::timeout(STATUS_TIMEOUT, c.status()));
+            .block_on(async { tokio::time::timeout(STATUS_TIMEOUT, c.status()).await });
         match r {
             Ok(Ok(s)) => Some(s),
             _ => {
