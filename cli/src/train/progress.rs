@@ -230,9 +230,10 @@ enum Budget {
     None,
 }
 
-/// Columns the bar's template takes before the fields (see [`bar_style`]).
-/// How long one status call may take before the line shows zeros for this report.
+/// How long connecting to the learner, or one status call, may take before the line shows
+/// zeros for this report.
 const STATUS_TIMEOUT: Duration = Duration::from_secs(2);
+/// Columns the bar's template takes before the fields (see [`bar_style`]).
 const BAR_PREFIX: usize = "00:00:00 [############] 100% eta 00:00:00 ".len();
 const CLOCK_PREFIX: usize = "00:00:00 ".len();
 
@@ -487,14 +488,18 @@ impl Progress {
 
     /// The learner's status; none when it does not answer (the next call reconnects).
     pub(super) fn learner_status(&mut self) -> Option<LearnerStatusReply> {
+        // The timeouts inside the blocks: their timers must be made in the runtime's context.
         if self.learner.is_none() {
+            let addr = &self.learner_addr;
             self.learner = self
                 .rt
-                .block_on(StatusClient::connect(&self.learner_addr))
-                .ok();
+                .block_on(async {
+                    tokio::time::timeout(STATUS_TIMEOUT, StatusClient::connect(addr)).await
+                })
+                .ok()
+                .and_then(Result::ok);
         }
         let c = self.learner.as_mut()?;
-        // The timeout inside the block: its timer must be made in the runtime's context.
         let r = self
             .rt
             .block_on(async { tokio::time::timeout(STATUS_TIMEOUT, c.status()).await });
