@@ -19,6 +19,32 @@ fi
 echo "test: python test packages into .venv (tensorboard, safetensors, imageio-ffmpeg, maturin, gymnasium, pytest)"
 .venv/bin/python -m pip install -q --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1,<2" \
   numpy pytest "safetensors>=0.4" "tensorboard>=2.16" "imageio-ffmpeg>=0.5"
+# The compose test's images start from two local base images (debootstrap) and a libtorch
+# stage that downloads about 1 GB of wheels: work for the network more than for the CPU, so
+# it runs in the background while cargo compiles. The test keeps what exists (make-images.sh
+# keeps images, the builder's cache the stage) and builds the rest; where this fails, the
+# test builds all and reports why. The stage is fetched with the classic builder, the one
+# docker-compose v1 builds with; Compose v2 builds with BuildKit, whose cache that would miss.
+prefetch=""
+if docker info >/dev/null 2>&1 && command -v debootstrap >/dev/null && [ "$(id -u)" = 0 ]; then
+  prefetch_log=$(mktemp)
+  stage=1
+  if docker compose version >/dev/null 2>&1; then stage=0; fi
+  (
+    deploy/base/make-images.sh
+    if [ $stage = 1 ]; then
+      DOCKER_BUILDKIT=0 docker build -q -f deploy/Dockerfile --target libtorch \
+        --build-arg BUILDER_IMAGE="${WARPZONE_BUILDER_IMAGE:-warpzone-builder:bookworm}" .
+    fi
+  ) >"$prefetch_log" 2>&1 &
+  prefetch=$!
+  echo "test: making the compose test's base images in the background (log $prefetch_log)"
+fi
+cargo test --workspace --locked --no-run "$@"
+if [ -n "$prefetch" ] && ! wait "$prefetch"; then
+  echo "test: the compose test's base images could not be made in the background; the test makes them itself:" >&2
+  tail -20 "$prefetch_log" >&2
+fi
 cargo test --workspace --locked "$@"
 
 # The Python package (python/): build its wheel into .venv and run its tests (the peer traces
