@@ -5,7 +5,8 @@
 //!
 //! The endpoint is hyper's HTTP/1 server with the protections a port open to a cluster
 //! needs: the request head bounded in size and in time, one request per connection, each
-//! connection bounded in time, a pause after a failed accept, and a graceful end.
+//! connection bounded in time, the connections served at once bounded in number, a pause
+//! after a failed accept, and a graceful end.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -112,6 +113,9 @@ pub struct ServeLimits {
     /// Largest request head read (hyper's read buffer; at least 8192, hyper's minimum); a
     /// longer one is answered 431 without reading the rest.
     pub max_head_bytes: usize,
+    /// Connections served at once; more wait in the kernel's backlog until one ends, so
+    /// the number of clients does not decide how many sockets and buffers the endpoint holds.
+    pub max_connections: usize,
 }
 
 impl Default for ServeLimits {
@@ -120,6 +124,9 @@ impl Default for ServeLimits {
             header_read_timeout: Duration::from_secs(5),
             connection_timeout: Duration::from_secs(30),
             max_head_bytes: 8192,
+            // Prometheus scrapes each target over one connection at a time; a few servers
+            // scraping and an operator's curl fit many times over.
+            max_connections: 64,
         }
     }
 }
@@ -153,12 +160,13 @@ pub async fn serve_with(
     let mut connections = JoinSet::new();
     tokio::pin!(shutdown);
     loop {
+        let full = connections.len() >= limits.max_connections.max(1);
         let accepted = tokio::select! {
             _ = &mut shutdown => break,
             // Reap finished connections as they end, so the set stays as small as the
             // connections open now.
             Some(_) = connections.join_next(), if !connections.is_empty() => continue,
-            r = listener.accept() => r,
+            r = listener.accept(), if !full => r,
         };
         match accepted {
             Ok((sock, _)) => {
@@ -415,6 +423,35 @@ mod tests {
         let text = e
             .exchange(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n")
             .await;
+        assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+        e.stop().await;
+    }
+
+    #[tokio::test]
+    async fn connections_past_the_limit_wait_until_one_ends() {
+        let (r, ..) = sample_registry();
+        let limits = ServeLimits {
+            max_connections: 1,
+            ..ServeLimits::default()
+        };
+        let e = Endpoint::start(r, limits).await;
+        // Takes the only slot (the kernel hands connections to accept in order): connected,
+        // nothing sent, so it holds it until the 5 s header timeout.
+        let idle = TcpStream::connect(e.addr).await.unwrap();
+        let mut waiting = TcpStream::connect(e.addr).await.unwrap();
+        waiting
+            .write_all(b"GET /metrics HTTP/1.1\r\nhost: x\r\n\r\n")
+            .await
+            .unwrap();
+        let mut byte = [0u8; 1];
+        let early = tokio::time::timeout(Duration::from_millis(300), waiting.read(&mut byte)).await;
+        assert!(
+            early.is_err(),
+            "answered past the connection limit: {early:?}"
+        );
+        // The slot comes back when the first connection ends; the waiting one is served.
+        drop(idle);
+        let text = read_to_eof(&mut waiting).await;
         assert!(text.starts_with("HTTP/1.1 200"), "{text}");
         e.stop().await;
     }
