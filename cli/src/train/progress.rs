@@ -488,28 +488,25 @@ impl Progress {
 
     /// The learner's status; none when it does not answer (the next call reconnects).
     pub(super) fn learner_status(&mut self) -> Option<LearnerStatusReply> {
-        // The timeouts inside the blocks: their timers must be made in the runtime's context.
-        if self.learner.is_none() {
-            let addr = &self.learner_addr;
-            self.learner = self
-                .rt
-                .block_on(async {
-                    tokio::time::timeout(STATUS_TIMEOUT, StatusClient::connect(addr)).await
-                })
-                .ok()
-                .and_then(Result::ok);
-        }
-        let c = self.learner.as_mut()?;
-        let r = self
-            .rt
-            .block_on(async { tokio::time::timeout(STATUS_TIMEOUT, c.status()).await });
-        match r {
-            Ok(Ok(s)) => Some(s),
-            _ => {
-                self.learner = None;
-                None
+        // One block: the timeouts' timers must be made in the runtime's context.
+        let (addr, slot) = (&self.learner_addr, &mut self.learner);
+        let status = self.rt.block_on(async {
+            if slot.is_none() {
+                *slot = tokio::time::timeout(STATUS_TIMEOUT, StatusClient::connect(addr))
+                    .await
+                    .ok()?
+                    .ok();
             }
+            let c = slot.as_mut()?;
+            tokio::time::timeout(STATUS_TIMEOUT, c.status())
+                .await
+                .ok()?
+                .ok()
+        });
+        if status.is_none() {
+            self.learner = None;
         }
+        status
     }
 }
 
