@@ -17,6 +17,7 @@ pub mod cpu;
 pub mod mapper;
 pub mod nes;
 pub mod palette;
+pub(crate) mod pattern;
 pub(crate) mod ppu;
 pub mod rom;
 pub mod snapshot;

@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 
+use crate::pattern;
 use crate::rom::{Mirroring, Rom};
 
 /// What a cartridge board does with the buses it sees.
@@ -14,6 +15,13 @@ pub trait Mapper {
     fn cpu_write(&mut self, addr: u16, value: u8);
     /// PPU read in $0000-$1FFF (pattern tables).
     fn ppu_read(&self, addr: u16) -> u8;
+    /// The eight pixels of the pattern row at `addr` (bit 3 clear): the reads at `addr`
+    /// and `addr | 8` decoded, one byte per pixel, colour 0..=3, leftmost pixel lowest.
+    /// Boards with CHR ROM may answer from a decoded copy.
+    #[inline(always)]
+    fn pattern_row(&self, addr: u16) -> u64 {
+        crate::pattern::pixels(self.ppu_read(addr), self.ppu_read(addr | 8))
+    }
     /// PPU write in $0000-$1FFF (ignored for CHR ROM).
     fn ppu_write(&mut self, addr: u16, value: u8);
     /// Current nametable mirroring.
@@ -45,6 +53,9 @@ pub struct Nrom {
     /// Always 32 KiB: a 16 KiB image is stored twice so `addr & 0x7FFF` needs no check.
     prg: Arc<[u8; 32768]>,
     chr_rom: Arc<[u8; 8192]>,
+    /// `chr_rom` decoded, row r of tile t at `t * 8 + r` (see [`Mapper::pattern_row`]):
+    /// decoding two planes per background tile was a tenth of the PPU's instructions.
+    chr_rows: Arc<[u64; 4096]>,
     chr_ram: Option<Box<[u8; 8192]>>,
     mirroring: Mirroring,
 }
@@ -67,9 +78,15 @@ impl Nrom {
             Mirroring::FourScreen => Mirroring::Vertical,
             m => m,
         };
+        let mut chr_rows = Box::new([0u64; 4096]);
+        for (i, row) in chr_rows.iter_mut().enumerate() {
+            let addr = (i >> 3) << 4 | (i & 7);
+            *row = pattern::pixels(chr_rom[addr], chr_rom[addr | 8]);
+        }
         Nrom {
             prg: Arc::from(prg),
             chr_rom: Arc::from(chr_rom),
+            chr_rows: Arc::from(chr_rows),
             chr_ram,
             mirroring,
         }
@@ -92,6 +109,16 @@ impl Mapper for Nrom {
         match &self.chr_ram {
             None => self.chr_rom[(addr & 0x1FFF) as usize],
             Some(ram) => ram[(addr & 0x1FFF) as usize],
+        }
+    }
+    #[inline(always)]
+    fn pattern_row(&self, addr: u16) -> u64 {
+        match &self.chr_ram {
+            None => self.chr_rows[((addr as usize & 0x1FF0) >> 1) | (addr as usize & 7)],
+            Some(ram) => {
+                let a = (addr & 0x1FF7) as usize;
+                pattern::pixels(ram[a], ram[a | 8])
+            }
         }
     }
     #[inline(always)]
@@ -161,6 +188,12 @@ impl Mapper for Cartridge {
         }
     }
     #[inline(always)]
+    fn pattern_row(&self, addr: u16) -> u64 {
+        match self {
+            Cartridge::Nrom(m) => m.pattern_row(addr),
+        }
+    }
+    #[inline(always)]
     fn ppu_write(&mut self, addr: u16, value: u8) {
         match self {
             Cartridge::Nrom(m) => m.ppu_write(addr, value),
@@ -185,6 +218,41 @@ impl Mapper for Cartridge {
     fn load_state(&mut self, state: &MapperState) {
         match self {
             Cartridge::Nrom(m) => m.load_state(state),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An NROM image with pseudo-random CHR (`chr_banks` 0: CHR RAM).
+    fn board(chr_banks: u8) -> Cartridge {
+        let mut img = vec![
+            b'N', b'E', b'S', 0x1A, 1, chr_banks, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        ];
+        img.extend(std::iter::repeat_n(0xEA, 16384));
+        let mut x = 0x9E37_79B9u32;
+        img.extend((0..chr_banks as usize * 8192).map(|_| {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as u8
+        }));
+        Cartridge::new(&Rom::from_bytes(&img).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn decoded_pattern_rows_match_the_two_plane_reads() {
+        let mut ram = board(0);
+        for a in 0..0x2000u16 {
+            ram.ppu_write(a, (a.wrapping_mul(31) >> 3) as u8);
+        }
+        for cart in [board(1), ram] {
+            for addr in (0..0x2000u16).filter(|a| a & 8 == 0) {
+                let want = pattern::pixels(cart.ppu_read(addr), cart.ppu_read(addr | 8));
+                assert_eq!(cart.pattern_row(addr), want, "row at {addr:#06x}");
+            }
         }
     }
 }

@@ -100,7 +100,7 @@ impl Bus for BusView<'_> {
                     for i in 0..256u16 {
                         let b = c.dma_read(page | i, self.cart);
                         let a = c.ppu.oam_addr.wrapping_add(i as u8);
-                        c.ppu.oam[a as usize] = b;
+                        c.ppu.set_oam(a, b);
                     }
                     c.cycles += 513 + (c.cycles & 1);
                 }
@@ -531,7 +531,7 @@ mod tests {
             assert_eq!(d, expect);
         }
         assert_eq!(deltas[2].0, 3);
-        assert_eq!(n.core.ppu.oam[5], 5);
+        assert_eq!(n.core.ppu.oam()[5], 5);
         // Both parities are exercised.
         assert_ne!(deltas[1].0, deltas[3].0);
     }
@@ -647,10 +647,10 @@ mod tests {
             b.write(0x2007, bg_tile);
         }
         for (i, v) in [y, spr_tile, 0, x].into_iter().enumerate() {
-            b.core.ppu.oam[i] = v;
+            b.core.ppu.set_oam(i as u8, v);
         }
         for i in 4..256 {
-            b.core.ppu.oam[i] = 0xFF;
+            b.core.ppu.set_oam(i as u8, 0xFF);
         }
         b.write(0x2006, 0x00);
         b.write(0x2006, 0x00);
@@ -705,10 +705,12 @@ mod tests {
             n.run_frame(false);
             {
                 let p = &mut n.core.ppu;
-                p.oam = [0xFF; 256];
+                for i in 0..=255 {
+                    p.set_oam(i, 0xFF);
+                }
                 for i in 0..count {
-                    p.oam[i * 4] = 100;
-                    p.oam[i * 4 + 3] = (i * 10) as u8;
+                    p.set_oam(i as u8 * 4, 100);
+                    p.set_oam(i as u8 * 4 + 3, (i * 10) as u8);
                 }
             }
             let mut b = bus(&mut n);

@@ -2,17 +2,19 @@
 //! from the frame buffer of palette indices to what an agent consumes (RGB, or
 //! grayscale area-downsampled like `cv2.cvtColor(RGB2GRAY)` + `cv2.resize(INTER_AREA)`).
 
-/// A standard 2C02 palette (the one nes-py/SimpleNES and many emulators ship), RGB.
+/// The 2C02 palette the peer renders with, RGB: nes-py's table (the same in 8.2.1, under
+/// gym-super-mario-bros 7.4, and 9.0, under 9.1), so observations equal the peer's byte for
+/// byte (`tests/data/peer/*.frames`, checked in tests/env_frames.rs and the Python tests).
 pub const NTSC_RGB: [[u8; 3]; 64] = {
     const HEX: [u32; 64] = [
-        0x666666, 0x002A88, 0x1412A7, 0x3B00A4, 0x5C007E, 0x6E0040, 0x6C0600, 0x561D00, //
-        0x333500, 0x0B4800, 0x005200, 0x004F08, 0x00404D, 0x000000, 0x000000, 0x000000, //
-        0xADADAD, 0x155FD9, 0x4240FF, 0x7527FE, 0xA01ACC, 0xB71E7B, 0xB53120, 0x994E00, //
-        0x6B6D00, 0x388700, 0x0C9300, 0x008F32, 0x007C8D, 0x000000, 0x000000, 0x000000, //
-        0xFFFEFF, 0x64B0FF, 0x9290FF, 0xC676FF, 0xF36AFF, 0xFE6ECC, 0xFE8170, 0xEA9E22, //
-        0xBCBE00, 0x88D800, 0x5CE430, 0x45E082, 0x48CDDE, 0x4F4F4F, 0x000000, 0x000000, //
-        0xFFFEFF, 0xC0DFFF, 0xD3D2FF, 0xE8C8FF, 0xFBC2FF, 0xFEC4EA, 0xFECCC5, 0xF7D8A5, //
-        0xE4E594, 0xCFEF96, 0xBDF4AB, 0xB3F3CC, 0xB5EBF2, 0xB8B8B8, 0x000000, 0x000000, //
+        0x7C7C7C, 0x0000FC, 0x0000BC, 0x4428BC, 0x940084, 0xA80020, 0xA81000, 0x881400, //
+        0x503000, 0x007800, 0x006800, 0x005800, 0x004058, 0x000000, 0x000000, 0x000000, //
+        0xBCBCBC, 0x0078F8, 0x0058F8, 0x6844FC, 0xD800CC, 0xE40058, 0xF83800, 0xE45C10, //
+        0xAC7C00, 0x00B800, 0x00A800, 0x00A844, 0x008888, 0x000000, 0x000000, 0x000000, //
+        0xF8F8F8, 0x3CBCFC, 0x6888FC, 0x9878F8, 0xF878F8, 0xF85898, 0xF87858, 0xFCA044, //
+        0xF8B800, 0xB8F818, 0x58D854, 0x58F898, 0x00E8D8, 0x787878, 0x000000, 0x000000, //
+        0xFCFCFC, 0xA4E4FC, 0xB8B8F8, 0xD8B8F8, 0xF8B8F8, 0xF8A4C0, 0xF0D0B0, 0xFCE0A8, //
+        0xF8D878, 0xD8F878, 0xB8F8B8, 0xB8F8D8, 0x00FCFC, 0xF8D8F8, 0x000000, 0x000000, //
     ];
     let mut out = [[0u8; 3]; 64];
     let mut i = 0;
@@ -121,9 +123,9 @@ mod tests {
     fn gray_matches_cv2_formula_on_known_colours() {
         let g = gray_lut();
         assert_eq!(g[0x0F], 0);
-        assert_eq!(g[0x30], 254); // (255,254,255)
-        // Sky blue 0x22 = (146,144,255): 0.299*146+0.587*144+0.114*255 = 157.2
-        assert_eq!(g[0x22], 157);
+        assert_eq!(g[0x30], 252); // (252,252,252)
+        // Blue 0x22 = (104,136,252): 0.299*104+0.587*136+0.114*252 = 139.66
+        assert_eq!(g[0x22], 140);
     }
 
     #[test]
@@ -139,7 +141,7 @@ mod tests {
         img[1] = 0x30;
         let mut o2 = vec![0u8; 128 * 120];
         downsample_gray_area(&img, 128, 120, &mut o2);
-        assert_eq!(o2[0], ((254u32 * 2 + 2) / 4) as u8);
+        assert_eq!(o2[0], ((252u32 * 2 + 2) / 4) as u8);
         assert_eq!(o2[1], 0);
     }
 
@@ -189,7 +191,7 @@ mod tests {
         idx[1] = 0x22;
         let mut out = vec![0u8; 256 * 240 * 3];
         to_rgb(&idx, &mut out);
-        assert_eq!(&out[0..3], &[0x66, 0x66, 0x66]);
-        assert_eq!(&out[3..6], &[0x92, 0x90, 0xFF]);
+        assert_eq!(&out[0..3], &[0x7C, 0x7C, 0x7C]);
+        assert_eq!(&out[3..6], &[0x68, 0x88, 0xFC]);
     }
 }

@@ -19,6 +19,8 @@
 use crate::mapper::{Cartridge, Mapper};
 use crate::rom::Mirroring;
 
+mod mix;
+
 pub const WIDTH: usize = 256;
 pub const HEIGHT: usize = 240;
 pub(crate) const NONE: u64 = u64::MAX;
@@ -40,7 +42,10 @@ pub(crate) struct Ppu {
     pub mask: u8,
     pub status: u8,
     pub oam_addr: u8,
-    pub oam: [u8; 256],
+    /// Private so that every write goes through [`Ppu::set_oam`], which keeps
+    /// `sprite_rows` in step with it.
+    oam: [u8; 256],
+    sprite_rows: SpriteRows,
     pub v: u16,
     pub t: u16,
     pub fine_x: u8,
@@ -48,7 +53,10 @@ pub(crate) struct Ppu {
     pub read_buf: u8,
     /// The PPU's I/O data latch (what write-only registers read back as).
     pub latch: u8,
-    pub vram: [u8; 2048],
+    /// Private so that every write goes through [`Ppu::vram_mut`] or `mem_write`, which
+    /// keep `row_cache` in step with it.
+    vram: [u8; 2048],
+    row_cache: RowCache,
     pub pal: [u8; 32],
     /// Position of the next dot to process.
     pub scanline: u16,
@@ -88,6 +96,7 @@ impl Default for Ppu {
             status: 0,
             oam_addr: 0,
             oam: [0; 256],
+            sprite_rows: SpriteRows::default(),
             v: 0,
             t: 0,
             fine_x: 0,
@@ -95,6 +104,7 @@ impl Default for Ppu {
             read_buf: 0,
             latch: 0,
             vram: [0; 2048],
+            row_cache: RowCache::default(),
             pal: [0; 32],
             // Power on on the pre-render line, as the peer's core does, so the first
             // vblank comes 341 * 242 + 1 dots after power on.
@@ -121,22 +131,80 @@ impl Default for Ppu {
     }
 }
 
-/// `SPREAD[b]` has byte i = bit (7 - i) of b: a pattern byte as eight 0/1 pixels.
-static SPREAD: [u64; 256] = {
-    let mut t = [0u64; 256];
-    let mut b = 0;
-    while b < 256 {
-        let mut i = 0;
-        while i < 8 {
-            if b & (0x80 >> i) != 0 {
-                t[b] |= 1 << (8 * i);
-            }
-            i += 1;
+/// The nametable and attribute fetches of the last background line built: the other
+/// seven lines of its tile row fetch the same tiles and palettes with another fine Y, and
+/// these fetches were half of the background's instructions.
+#[derive(Debug, Clone)]
+struct RowCache {
+    /// v's nametable and coarse bits (`v & 0x0FFF`) and the mirroring the row was read
+    /// with; `NO_ROW` when VRAM changed since.
+    key: u32,
+    tiles: [u8; 34],
+    pals: [u8; 34],
+}
+
+const NO_ROW: u32 = u32::MAX;
+
+impl Default for RowCache {
+    fn default() -> Self {
+        Self {
+            key: NO_ROW,
+            tiles: [0; 34],
+            pals: [0; 34],
         }
-        b += 1;
     }
-    t
-};
+}
+
+/// A cache of VRAM: two PPUs with the same VRAM are equal whatever their caches hold.
+impl PartialEq for RowCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+impl Eq for RowCache {}
+
+/// Which sprites cover each visible line: bit i of `rows[line]` is set when sprite i's Y
+/// range (OAM byte 4i, `height` lines) includes `line`. It is derived from OAM and the
+/// sprite height alone, so it is rebuilt, not saved: sprite evaluation scanned all 64
+/// Y bytes on each of 240 lines, about a quarter of the PPU's time, where OAM changes a
+/// few times a frame (the DMA in vblank).
+#[derive(Debug, Clone)]
+struct SpriteRows {
+    rows: [u64; 240],
+    /// The sprite height the rows were built for; 0 when OAM changed since.
+    height: u16,
+}
+
+impl Default for SpriteRows {
+    fn default() -> Self {
+        Self {
+            rows: [0; 240],
+            height: 0,
+        }
+    }
+}
+
+/// A cache of OAM: two PPUs with the same OAM are equal whatever their caches hold.
+impl PartialEq for SpriteRows {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+impl Eq for SpriteRows {}
+
+impl SpriteRows {
+    fn rebuild(&mut self, oam: &[u8; 256], height: u16) {
+        self.rows = [0; 240];
+        for i in 0..64 {
+            let y = oam[i * 4] as usize;
+            let end = (y + height as usize).min(240);
+            for row in self.rows.iter_mut().take(end).skip(y) {
+                *row |= 1 << i;
+            }
+        }
+        self.height = height;
+    }
+}
 
 #[inline(always)]
 fn nt_index(m: Mirroring, addr: u16) -> usize {
@@ -399,14 +467,42 @@ impl Ppu {
     }
 
     fn build_bg(&mut self, v0: u16, cart: &Cartridge, mir: Mirroring) {
-        for k in 0..34u16 {
-            let (lo, hi, pal) = self.fetch_tile(v0, k, cart, mir);
+        let key = (v0 & 0x0FFF) as u32 | (mir as u32) << 12;
+        if self.row_cache.key != key {
+            self.fetch_row(v0, mir);
+            self.row_cache.key = key;
+        }
+        let table = ((self.ctrl as u16) & 0x10) << 8;
+        let fine_y = (v0 >> 12) & 7;
+        let RowCache { tiles, pals, .. } = &self.row_cache;
+        for (k, (&tile, &pal)) in tiles.iter().zip(pals).enumerate() {
             // Eight pixels at once: one byte per pixel, leftmost pixel in the lowest byte.
-            let px = SPREAD[lo as usize] | (SPREAD[hi as usize] << 1);
+            let px = cart.pattern_row(table | (tile as u16) << 4 | fine_y);
             let opaque = (px | (px >> 1)) & 0x0101_0101_0101_0101;
             let px = px | (opaque * ((pal as u64) << 2));
-            let base = k as usize * 8;
-            self.bg[base..base + 8].copy_from_slice(&px.to_le_bytes());
+            self.bg[k * 8..k * 8 + 8].copy_from_slice(&px.to_le_bytes());
+        }
+    }
+
+    /// Reads the 34 tiles and palettes of the line whose first tile `v0` addresses.
+    fn fetch_row(&mut self, v0: u16, mir: Mirroring) {
+        // Where each of the four logical nametables lives in VRAM under this mirroring:
+        // a tile's cells are then one add away, not a mirroring decode per fetch.
+        let nt_base: [usize; 4] = std::array::from_fn(|n| nt_index(mir, 0x2000 | (n as u16) << 10));
+        let cy = ((v0 >> 5) & 0x1F) as usize;
+        let (tile_row, attr_row) = (cy << 5, 0x3C0 | ((cy >> 2) << 3));
+        let attr_shift = (cy & 2) << 1;
+        // The 6-bit (nametable-x, coarse-x) counter; bit 1 of the nametable is fixed.
+        let h0 = (((v0 >> 10) & 1) << 5) | (v0 & 0x1F);
+        let nt_y = ((v0 >> 11) & 1) << 1;
+        let RowCache { tiles, pals, .. } = &mut self.row_cache;
+        for (k, (tile, pal)) in tiles.iter_mut().zip(pals.iter_mut()).enumerate() {
+            let h = (h0 + k as u16) & 63;
+            let cx = (h & 0x1F) as usize;
+            let base = nt_base[(nt_y | (h >> 5)) as usize];
+            *tile = self.vram[(base + tile_row + cx) & 0x7FF];
+            let at = self.vram[(base + attr_row + (cx >> 2)) & 0x7FF];
+            *pal = (at >> (attr_shift | (cx & 2))) & 3;
         }
     }
 
@@ -465,33 +561,14 @@ impl Ppu {
             } else {
                 0
             };
-            out[x] = if s & 3 != 0 && (b & 3 == 0 || s & 0x20 == 0) {
-                spc[(s & 15) as usize]
-            } else {
-                bgc[b as usize]
-            };
+            out[x] = mix::pixel(b, s, &bgc, &spc);
             x += 1;
         }
         if x >= x1 {
             return;
         }
-        let bg = &self.bg[x + fx..x1 + fx];
-        let dst = &mut out[x..x1];
-        if !show_spr {
-            for (o, &b) in dst.iter_mut().zip(bg) {
-                *o = bgc[(b & 15) as usize];
-            }
-        } else {
-            let sp = &self.spr_line[x..x1];
-            for ((o, &b), &s) in dst.iter_mut().zip(bg).zip(sp) {
-                let b = b & 15;
-                *o = if s & 3 != 0 && (b & 3 == 0 || s & 0x20 == 0) {
-                    spc[(s & 15) as usize]
-                } else {
-                    bgc[b as usize]
-                };
-            }
-        }
+        let spr = show_spr.then_some(&self.spr_line[x..x1]);
+        mix::mix(&mut out[x..x1], &self.bg[x + fx..x1 + fx], spr, &bgc, &spc);
     }
 
     /// Sprite evaluation on line `scanline` for the next line, with the hardware's
@@ -499,46 +576,52 @@ impl Ppu {
     fn evaluate_sprites(&mut self, cart: &Cartridge) {
         let sl = self.scanline;
         let h: u16 = if self.ctrl & 0x20 != 0 { 16 } else { 8 };
-        let in_range = |y: u8| sl >= y as u16 && sl - (y as u16) < h;
+        if self.sprite_rows.height != h {
+            self.sprite_rows.rebuild(&self.oam, h);
+        }
+        let mut in_line = self.sprite_rows.rows[sl as usize];
         let mut n = 0usize;
-        let mut i = 0usize;
+        // The OAM index after the last sprite taken (where the overflow scan starts).
+        let mut next = 64usize;
         self.next_has0 = false;
-        while i < 64 && n < 8 {
+        while in_line != 0 && n < 8 {
+            let i = in_line.trailing_zeros() as usize;
+            in_line &= in_line - 1;
             let y = self.oam[i * 4];
-            if in_range(y) {
-                let tile = self.oam[i * 4 + 1];
-                let attr = self.oam[i * 4 + 2];
-                let x = self.oam[i * 4 + 3];
-                let mut row = sl - y as u16;
-                if attr & 0x80 != 0 {
-                    row = h - 1 - row;
-                }
-                let addr = if h == 8 {
-                    (((self.ctrl as u16) & 0x08) << 9) | ((tile as u16) << 4) | row
-                } else {
-                    let mut t = (tile & 0xFE) as u16;
-                    if row >= 8 {
-                        t += 1;
-                        row -= 8;
-                    }
-                    (((tile as u16) & 1) << 12) | (t << 4) | row
-                };
-                let mut lo = cart.ppu_read(addr);
-                let mut hi = cart.ppu_read(addr + 8);
-                if attr & 0x40 != 0 {
-                    lo = lo.reverse_bits();
-                    hi = hi.reverse_bits();
-                }
-                self.next_spr[n] = LineSprite { x, attr, lo, hi };
-                if i == 0 {
-                    self.next_has0 = true;
-                }
-                n += 1;
+            let tile = self.oam[i * 4 + 1];
+            let attr = self.oam[i * 4 + 2];
+            let x = self.oam[i * 4 + 3];
+            let mut row = sl - y as u16;
+            if attr & 0x80 != 0 {
+                row = h - 1 - row;
             }
-            i += 1;
+            let addr = if h == 8 {
+                (((self.ctrl as u16) & 0x08) << 9) | ((tile as u16) << 4) | row
+            } else {
+                let mut t = (tile & 0xFE) as u16;
+                if row >= 8 {
+                    t += 1;
+                    row -= 8;
+                }
+                (((tile as u16) & 1) << 12) | (t << 4) | row
+            };
+            let mut lo = cart.ppu_read(addr);
+            let mut hi = cart.ppu_read(addr + 8);
+            if attr & 0x40 != 0 {
+                lo = lo.reverse_bits();
+                hi = hi.reverse_bits();
+            }
+            self.next_spr[n] = LineSprite { x, attr, lo, hi };
+            if i == 0 {
+                self.next_has0 = true;
+            }
+            n += 1;
+            next = i + 1;
         }
         self.next_n = n as u8;
         if n == 8 {
+            let in_range = |y: u8| sl >= y as u16 && sl - (y as u16) < h;
+            let mut i = next;
             let mut m = 0usize;
             while i < 64 {
                 if in_range(self.oam[i * 4 + m]) {
@@ -548,6 +631,31 @@ impl Ppu {
                 i += 1;
                 m = (m + 1) & 3;
             }
+        }
+    }
+
+    /// The 2 KiB of nametable RAM.
+    pub fn vram(&self) -> &[u8; 2048] {
+        &self.vram
+    }
+
+    /// The nametable RAM for a bulk write (a snapshot restore).
+    pub fn vram_mut(&mut self) -> &mut [u8; 2048] {
+        self.row_cache.key = NO_ROW;
+        &mut self.vram
+    }
+
+    /// OAM as the CPU and DMA wrote it.
+    pub fn oam(&self) -> &[u8; 256] {
+        &self.oam
+    }
+
+    /// Writes OAM byte `addr` (a $2004 write or one byte of OAM DMA).
+    #[inline]
+    pub fn set_oam(&mut self, addr: u8, value: u8) {
+        self.oam[addr as usize] = value;
+        if addr & 3 == 0 {
+            self.sprite_rows.height = 0;
         }
     }
 
@@ -569,6 +677,7 @@ impl Ppu {
             cart.ppu_write(addr, value);
         } else if addr < 0x3F00 {
             self.vram[nt_index(cart.mirroring(), addr)] = value;
+            self.row_cache.key = NO_ROW;
         } else {
             self.pal[pal_index(addr)] = value & 0x3F;
         }
@@ -642,7 +751,7 @@ impl Ppu {
             1 => self.mask = value,
             3 => self.oam_addr = value,
             4 => {
-                self.oam[self.oam_addr as usize] = value;
+                self.set_oam(self.oam_addr, value);
                 self.oam_addr = self.oam_addr.wrapping_add(1);
             }
             5 => {

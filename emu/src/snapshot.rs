@@ -299,14 +299,14 @@ fn write_ppu(w: &mut W, p: &Ppu) {
     for v in [p.ctrl, p.mask, p.status, p.oam_addr] {
         w.u8(v);
     }
-    w.bytes(&p.oam);
+    w.bytes(p.oam());
     w.u16(p.v);
     w.u16(p.t);
     w.u8(p.fine_x);
     w.b(p.w);
     w.u8(p.read_buf);
     w.u8(p.latch);
-    w.bytes(&p.vram);
+    w.bytes(p.vram());
     w.bytes(&p.pal);
     w.u16(p.scanline);
     w.u16(p.dot);
@@ -334,7 +334,11 @@ fn read_ppu(r: &mut R, p: &mut Ppu) -> Res<()> {
     p.mask = r.u8()?;
     p.status = r.u8()?;
     p.oam_addr = r.u8()?;
-    r.fill(&mut p.oam)?;
+    let mut oam = [0u8; 256];
+    r.fill(&mut oam)?;
+    for (a, b) in (0..=255).zip(oam) {
+        p.set_oam(a, b);
+    }
     p.v = r.u16()?;
     p.t = r.u16()?;
     check(p.v < 0x8000 && p.t < 0x8000, "ppu.v/t")?;
@@ -343,7 +347,7 @@ fn read_ppu(r: &mut R, p: &mut Ppu) -> Res<()> {
     p.w = r.b("ppu.w")?;
     p.read_buf = r.u8()?;
     p.latch = r.u8()?;
-    r.fill(&mut p.vram)?;
+    r.fill(p.vram_mut())?;
     r.fill(&mut p.pal)?;
     check(p.pal.iter().all(|&c| c < 64), "ppu.palette")?;
     p.scanline = r.u16()?;

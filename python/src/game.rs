@@ -37,31 +37,33 @@ impl Reward {
     }
 }
 
-/// Each palette index's RGB as the low three bytes of a little-endian u32.
-const RGB32: [u32; 64] = {
-    let mut t = [0u32; 64];
+/// The RGB of each pair of palette indices `p0 | p1 << 8` as the low six bytes of a
+/// little-endian u64. Indexed by two frame bytes as they lie in memory, so a pair costs one
+/// load; 127 KiB, of which a frame touches the few hundred pairs its colours make.
+static RGB_PAIRS: [u64; 0x3F40] = {
+    let mut t = [0u64; 0x3F40];
     let mut i = 0;
-    while i < 64 {
-        let [r, g, b] = NTSC_RGB[i];
-        t[i] = r as u32 | (g as u32) << 8 | (b as u32) << 16;
+    while i < 0x3F40 {
+        let ([r0, g0, b0], [r1, g1, b1]) = (NTSC_RGB[i & 63], NTSC_RGB[(i >> 8) & 63]);
+        t[i] = u64::from_le_bytes([r0, g0, b0, r1, g1, b1, 0, 0]);
         i += 1;
     }
     t
 };
 
 /// Expands palette indices into RGB, like `palette::to_rgb` (which the tests compare
-/// with) but 4 pixels at a time as one 8-byte and one 4-byte store: the per-pixel 3-byte
-/// copies measured ~100 us a frame from Python, more than emulating the frame.
+/// with) but four pixels as one 4-byte load, two pair lookups and one 8-byte and one 4-byte
+/// store: per-pixel 3-byte copies measured ~100 us a frame from Python, more than emulating
+/// it, and a lookup per pixel ~50 us (a quarter of a raw step's instructions).
 pub fn expand_rgb(frame: &[u8], out: &mut [u8]) {
-    let lut = |p: u8| RGB32[(p & 63) as usize];
     let mut src = frame.chunks_exact(4);
     let mut dst = out.chunks_exact_mut(12);
     for (s, d) in (&mut src).zip(&mut dst) {
-        let (a, b, c, e) = (lut(s[0]) as u64, lut(s[1]) as u64, lut(s[2]), lut(s[3]));
-        let lo = a | b << 24 | (c as u64) << 48;
-        let hi = (c >> 16) | e << 8;
-        d[..8].copy_from_slice(&lo.to_le_bytes());
-        d[8..].copy_from_slice(&hi.to_le_bytes());
+        let w = u32::from_le_bytes([s[0], s[1], s[2], s[3]]) & 0x3F3F_3F3F;
+        let lo = RGB_PAIRS[(w & 0xFFFF) as usize];
+        let hi = RGB_PAIRS[(w >> 16) as usize];
+        d[..8].copy_from_slice(&(lo | hi << 48).to_le_bytes());
+        d[8..].copy_from_slice(&((hi >> 16) as u32).to_le_bytes());
     }
     let done = frame.len() / 4 * 4;
     for (p, o) in frame[done..]
@@ -289,11 +291,14 @@ mod tests {
 
     #[test]
     fn fast_rgb_matches_the_palette() {
-        let frame: Vec<u8> = (0..SRC_W * SRC_H).map(|i| (i * 7 % 256) as u8).collect();
-        let mut want = vec![0u8; frame.len() * 3];
-        warpzone_emu::palette::to_rgb(&frame, &mut want);
-        let mut got = vec![1u8; frame.len() * 3];
-        expand_rgb(&frame, &mut got);
-        assert_eq!(got, want);
+        // A whole frame, and odd and tiny lengths for the tail paths.
+        for len in [SRC_W * SRC_H, 7, 2, 1, 0] {
+            let frame: Vec<u8> = (0..len).map(|i| (i * 7 % 256) as u8).collect();
+            let mut want = vec![0u8; frame.len() * 3];
+            warpzone_emu::palette::to_rgb(&frame, &mut want);
+            let mut got = vec![1u8; frame.len() * 3];
+            expand_rgb(&frame, &mut got);
+            assert_eq!(got, want, "{len} pixels");
+        }
     }
 }

@@ -16,6 +16,11 @@ def peer_trace(name):
     return actions, rows
 
 
+def peer_frames(name):
+    """The CRC-32 of each step's peer observation without line 0 (record_frames.py)."""
+    return [int(x, 16) for x in (PEER / f"{name}.frames").read_text().split()]
+
+
 @pytest.fixture(scope="session")
 def rom():
     return roms.find_rom()
