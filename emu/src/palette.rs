@@ -4,7 +4,7 @@
 
 /// The 2C02 palette the peer renders with, RGB: nes-py's table (the same in 8.2.1, under
 /// gym-super-mario-bros 7.4, and 9.0, under 9.1), so observations equal the peer's byte for
-/// byte (`tests/data/peer/*.frames`, checked in tests/env_frames.rs and the Python tests).
+/// byte (`tests/data/peer/*.frames`, checked in tests/env_parity.rs and the Python tests).
 pub const NTSC_RGB: [[u8; 3]; 64] = {
     const HEX: [u32; 64] = [
         0x7C7C7C, 0x0000FC, 0x0000BC, 0x4428BC, 0x940084, 0xA80020, 0xA81000, 0x881400, //

@@ -2,7 +2,7 @@
 """Records the peer's frames for a recorded trace: replays ACTIONS (one action index per
 line, as scripts/peer/record_trace.py writes them) through gym-super-mario-bros 7.4.0 on
 nes-py 8.2.1 and writes FRAMES: for each step, the CRC-32 of its 240x256x3 RGB observation
-without line 0, as 8 hex digits a line. tests/env_frames.rs and python/tests/test_parity.py
+without line 0, as 8 hex digits a line. tests/env_parity.rs and python/tests/test_parity.py
 compare warpzone's frames with these, byte for byte.
 
 Line 0 is left out because the peer draws on it the sprites it selected on line 239 (for
@@ -24,11 +24,8 @@ import sys
 import zlib
 
 from gym_super_mario_bros import SuperMarioBrosEnv
-from gym_super_mario_bros.actions import COMPLEX_MOVEMENT, RIGHT_ONLY, SIMPLE_MOVEMENT
 
-BUTTONS = {"right": 0x80, "left": 0x40, "down": 0x20, "up": 0x10, "start": 0x08,
-           "select": 0x04, "B": 0x02, "A": 0x01, "NOOP": 0x00}
-SETS = {"right-only": RIGHT_ONLY, "simple": SIMPLE_MOVEMENT, "complex": COMPLEX_MOVEMENT}
+from record_trace import BUTTONS, SETS  # the same button table and action sets
 
 
 def main():
