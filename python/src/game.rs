@@ -294,8 +294,17 @@ mod tests {
         // A whole frame, and odd and tiny lengths for the tail paths.
         for len in [SRC_W * SRC_H, 7, 2, 1, 0] {
             let frame: Vec<u8> = (0..len).map(|i| (i * 7 % 256) as u8).collect();
-            let mut want = vec![0u8; frame.len() * 3];
-            warpzone_emu::palette::to_rgb(&frame, &mut want);
+            // `palette::to_rgb` takes whole frames only: the short cases use the table.
+            let want: Vec<u8> = if len == SRC_W * SRC_H {
+                let mut want = vec![0u8; len * 3];
+                warpzone_emu::palette::to_rgb(&frame, &mut want);
+                want
+            } else {
+                frame
+                    .iter()
+                    .flat_map(|&p| NTSC_RGB[(p & 63) as usize])
+                    .collect()
+            };
             let mut got = vec![1u8; frame.len() * 3];
             expand_rgb(&frame, &mut got);
             assert_eq!(got, want, "{len} pixels");
