@@ -11,13 +11,14 @@ Measures, each for --seconds, random SIMPLE_MOVEMENT actions on 1-1:
 
 Set-up: the peer venv of scripts/peer/record_trace.py plus opencv-python-headless<4.11 and
 gymnasium (for AsyncVectorEnv); warpzone installed into .venv (the README, "Python: a Gymnasium package").
-Usage:  .venv/bin/python scripts/bench/gym_peer.py [--seconds 10] [--peer-python .peer-venv/bin/python]
+Usage:  .venv/bin/python scripts/bench/gym_peer.py [--seconds 10] [--rounds 1] [--peer-python .peer-venv/bin/python]
 The peer's half runs in a subprocess of the peer's interpreter (`--peer MODE`).
 """
 import argparse
 import json
 import os
 import random
+import statistics
 import subprocess
 import sys
 import time
@@ -169,30 +170,44 @@ def main():
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--num-envs", type=int, default=8, help="envs of the vector runs")
     p.add_argument("--peer-python", default=".peer-venv/bin/python")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="measure everything this many times, peer and warpzone back to back "
+                        "each time, and report the medians")
     p.add_argument("--peer", default=None, help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.peer:
         print(json.dumps({"rate": peer(a.peer, a.seconds, min(a.num_envs, 2))}))
         return 0
     all_cores = os.sched_getaffinity(0)
-    r = {}
-    for mode in ("single", "wrapped"):
-        r[f"peer_{mode}"] = run_peer(a.peer_python, mode, a.seconds, 2)
-        os.sched_setaffinity(0, {min(all_cores)})
-        r[f"warpzone_{mode}"] = ours(mode, a.seconds, 1, 1)
-        os.sched_setaffinity(0, all_cores)
-    r["peer_async_2_workers"] = run_peer(a.peer_python, "vector", a.seconds, 2)
-    r["warpzone_vec_1_thread"] = ours("vector", a.seconds, a.num_envs, 1)
-    r["warpzone_vec_2_threads"] = ours("vector", a.seconds, a.num_envs, 2)
-    r = {k: round(v, 1) for k, v in r.items()}
-    r["single_ratio"] = round(r["warpzone_single"] / r["peer_single"], 2)
-    r["wrapped_ratio"] = round(r["warpzone_wrapped"] / r["peer_wrapped"], 2)
-    r["vec_thread_scaling"] = round(r["warpzone_vec_2_threads"] / r["warpzone_vec_1_thread"], 2)
-    r["vec_vs_peer_async"] = round(r["warpzone_vec_2_threads"] / r["peer_async_2_workers"], 2)
+    rounds = []
+    for k in range(a.rounds):
+        if a.rounds > 1:
+            print(f"round {k + 1} of {a.rounds}", file=sys.stderr)
+        r = {}
+        for mode in ("single", "wrapped"):
+            r[f"peer_{mode}"] = run_peer(a.peer_python, mode, a.seconds, 2)
+            os.sched_setaffinity(0, {min(all_cores)})
+            r[f"warpzone_{mode}"] = ours(mode, a.seconds, 1, 1)
+            os.sched_setaffinity(0, all_cores)
+        r["peer_async_2_workers"] = run_peer(a.peer_python, "vector", a.seconds, 2)
+        r["warpzone_vec_1_thread"] = ours("vector", a.seconds, a.num_envs, 1)
+        r["warpzone_vec_2_threads"] = ours("vector", a.seconds, a.num_envs, 2)
+        r = {k: round(v, 1) for k, v in r.items()}
+        r["single_ratio"] = round(r["warpzone_single"] / r["peer_single"], 2)
+        r["wrapped_ratio"] = round(r["warpzone_wrapped"] / r["peer_wrapped"], 2)
+        r["vec_thread_scaling"] = round(r["warpzone_vec_2_threads"] / r["warpzone_vec_1_thread"], 2)
+        r["vec_vs_peer_async"] = round(r["warpzone_vec_2_threads"] / r["peer_async_2_workers"], 2)
+        rounds.append(r)
+    # Each round measures the peer and warpzone back to back; on a shared VM whose speed
+    # drifts by minutes, the median over rounds of the per-round ratios is the figure.
+    r = {k: round(statistics.median(x[k] for x in rounds), 2) for k in rounds[0]}
     print(f"single env, raw frames   peer {r['peer_single']:8.1f}  warpzone {r['warpzone_single']:9.1f} steps/s  {r['single_ratio']:6.2f}x")
     print(f"single env, wrapped      peer {r['peer_wrapped']:8.1f}  warpzone {r['warpzone_wrapped']:9.1f} steps/s  {r['wrapped_ratio']:6.2f}x")
     print(f"vector ({a.num_envs} envs)          peer async x2 {r['peer_async_2_workers']:8.1f}  warpzone 1 thread {r['warpzone_vec_1_thread']:8.1f}  2 threads {r['warpzone_vec_2_threads']:8.1f} agent steps/s")
     print(f"                         2 vs 1 thread {r['vec_thread_scaling']:.2f}x   vs peer async {r['vec_vs_peer_async']:.2f}x")
+    if a.rounds > 1:
+        print(f"(medians over {a.rounds} rounds; each round's figures are under \"rounds\")")
+        r["rounds"] = rounds
     print(json.dumps(r))
     return 0
 
