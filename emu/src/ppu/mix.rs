@@ -19,7 +19,16 @@ pub(super) fn pixel(b: u8, s: u8, bgc: &[u8; 16], spc: &[u8; 16]) -> u8 {
 /// Writes `out[i]` for each i from `bg[i]` and, when sprites show, `spr[i]` (all the same
 /// length), with the colour tables `bgc` (16 background cells) and `spc` (16 sprite cells).
 pub(super) fn mix(out: &mut [u8], bg: &[u8], spr: Option<&[u8]>, bgc: &[u8; 16], spc: &[u8; 16]) {
-    let done = simd::mix(out, bg, spr, bgc, spc);
+    // The SSSE3 loop does the leading multiple of 16 pixels where the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    let done = if std::is_x86_feature_detected!("ssse3") {
+        // SAFETY: SSSE3 was detected just above.
+        unsafe { ssse3::mix(out, bg, spr, bgc, spc) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
     let (out, bg) = (&mut out[done..], &bg[done..]);
     match spr {
         None => {
@@ -36,30 +45,15 @@ pub(super) fn mix(out: &mut [u8], bg: &[u8], spr: Option<&[u8]>, bgc: &[u8; 16],
 }
 
 #[cfg(target_arch = "x86_64")]
-mod simd {
+mod ssse3 {
     use std::arch::x86_64::{
         __m128i, _mm_and_si128, _mm_andnot_si128, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_or_si128,
         _mm_set1_epi8, _mm_setzero_si128, _mm_shuffle_epi8, _mm_storeu_si128,
     };
 
-    /// Mixes the leading multiple of 16 pixels when the CPU has SSSE3; returns how many it
-    /// did (0 without SSSE3, leaving all to the scalar loop).
-    pub(super) fn mix(
-        out: &mut [u8],
-        bg: &[u8],
-        spr: Option<&[u8]>,
-        bgc: &[u8; 16],
-        spc: &[u8; 16],
-    ) -> usize {
-        if !std::is_x86_feature_detected!("ssse3") {
-            return 0;
-        }
-        // SAFETY: SSSE3 was detected just above.
-        unsafe { mix_ssse3(out, bg, spr, bgc, spc) }
-    }
-
+    /// Mixes the leading multiple of 16 pixels; returns how many it did.
     #[target_feature(enable = "ssse3")]
-    fn mix_ssse3(
+    pub(super) fn mix(
         out: &mut [u8],
         bg: &[u8],
         spr: Option<&[u8]>,
@@ -105,19 +99,6 @@ mod simd {
             unsafe { _mm_storeu_si128(o.as_mut_ptr().cast::<__m128i>(), px) };
         }
         n
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-mod simd {
-    pub(super) fn mix(
-        _: &mut [u8],
-        _: &[u8],
-        _: Option<&[u8]>,
-        _: &[u8; 16],
-        _: &[u8; 16],
-    ) -> usize {
-        0
     }
 }
 
