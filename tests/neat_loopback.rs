@@ -340,3 +340,46 @@ async fn neat_learner_and_actor_on_loopback_survive_a_lost_lease_and_resume() ->
     );
     Ok(())
 }
+
+/// Training under exploration noise: a genome's game depends on its generation and id, not
+/// on which actor or env slot plays it (a re-leased genome scores the same), and the noise
+/// does change the games.
+#[test]
+fn noisy_scores_follow_the_genome_not_the_actor() -> Result<()> {
+    let rom = rom();
+    let pool = warpzone_neat::Pool::new(
+        warpzone_neat::NeatConfig {
+            population: POPULATION,
+            ..Default::default()
+        },
+        13 * 16,
+        14,
+        11,
+    )?;
+    let genomes: Vec<(u64, warpzone_neat::Genome)> = pool
+        .genomes()
+        .iter()
+        .map(|m| (m.id, m.genome.clone()))
+        .collect();
+    let score = |epsilon: f64, num_envs: usize, order_reversed: bool| {
+        let mut acting = acting();
+        acting.rules.epsilon = epsilon;
+        let mut cfg = actor_cfg("127.0.0.1:9".parse().expect("addr"));
+        cfg.num_envs = num_envs;
+        let mut g = genomes.clone();
+        if order_reversed {
+            g.reverse();
+        }
+        warpzone_actor::neat::score_genomes(&cfg, acting, &rom, g)
+    };
+    let noisy = score(0.3, 3, false)?;
+    assert_eq!(noisy.len(), POPULATION);
+    assert_eq!(
+        noisy,
+        score(0.3, 1, true)?,
+        "the same genomes on other env slots"
+    );
+    let quiet = score(0.0, 3, false)?;
+    assert_ne!(noisy, quiet, "epsilon 0.3 played the genomes' own games");
+    Ok(())
+}

@@ -16,6 +16,7 @@ use tokio::sync::{mpsc, watch};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 use warpzone_common::batch::ObsShape;
+use warpzone_common::rng::Rng;
 use warpzone_emu::Rom;
 use warpzone_env::MarioEnv;
 use warpzone_neat::Genome;
@@ -293,6 +294,8 @@ struct Game {
     policy: NeatPolicy,
     eval: Evaluation,
     ret: f64,
+    /// The game's exploration draws (`EvaluationRules::epsilon`).
+    noise: Rng,
 }
 
 /// The actor's envs and what they are playing.
@@ -342,7 +345,13 @@ impl Evaluator {
         })
     }
 
-    fn start(&mut self, env: usize, id: u64, genome: &Genome) -> Result<Game, ActorError> {
+    fn start(
+        &mut self,
+        env: usize,
+        generation: u64,
+        id: u64,
+        genome: &Genome,
+    ) -> Result<Game, ActorError> {
         let policy = NeatPolicy::new(genome, self.acting.encoding, self.obs, self.num_actions, id)?;
         let e = &mut self.envs[env];
         e.reset()?;
@@ -351,6 +360,7 @@ impl Evaluator {
             policy,
             eval: Evaluation::new(e.info().x_pos),
             ret: 0.0,
+            noise: EvaluationRules::noise(generation, id),
         })
     }
 
@@ -365,7 +375,7 @@ impl Evaluator {
         let mut games: Vec<Option<Game>> = Vec::with_capacity(self.envs.len());
         for env in 0..self.envs.len() {
             let g = match queue.next() {
-                Some((id, genome)) => Some(self.start(env, id, &genome)?),
+                Some((id, genome)) => Some(self.start(env, generation, id, &genome)?),
                 None => None,
             };
             games.push(g);
@@ -382,7 +392,11 @@ impl Evaluator {
                     continue;
                 };
                 let t0 = Instant::now();
-                let action = game.policy.act_one(self.envs[env].obs())?;
+                let greedy = game.policy.act_one(self.envs[env].obs())?;
+                let action = self
+                    .acting
+                    .rules
+                    .act(&mut game.noise, greedy, self.num_actions);
                 let t1 = Instant::now();
                 let step = self.envs[env].step(action)?;
                 inference += t1 - t0;
@@ -411,7 +425,7 @@ impl Evaluator {
                     steps: scored.steps,
                 });
                 games[env] = match queue.next() {
-                    Some((id, genome)) => Some(self.start(env, id, &genome)?),
+                    Some((id, genome)) => Some(self.start(env, generation, id, &genome)?),
                     None => None,
                 };
             }

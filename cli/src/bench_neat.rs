@@ -65,8 +65,13 @@ pub fn bench_neat(rom: Option<&Path>, a: &BenchNeatArgs) -> Result<()> {
     if let Some(e) = a.envs {
         actor.num_envs = e;
     }
+    // The peer script plays each genome's own actions, and the comparison is genome by
+    // genome: no exploration noise here, whatever the preset trains with.
     let acting = warpzone_actor::NeatActing {
-        rules: cfg.learner.neat.evaluation.clone(),
+        rules: warpzone_policy::neat::EvaluationRules {
+            epsilon: 0.0,
+            ..cfg.learner.neat.evaluation.clone()
+        },
         encoding: cfg.learner.neat.encoding,
     };
     let rom = load_rom(rom)?;

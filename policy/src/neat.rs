@@ -7,6 +7,7 @@ use std::cell::RefCell;
 
 use serde::{Deserialize, Serialize};
 use warpzone_common::batch::ObsShape;
+use warpzone_common::rng::Rng;
 use warpzone_neat::{Genome, Network};
 
 use crate::inference::Policy;
@@ -72,6 +73,14 @@ pub struct EvaluationRules {
     pub frame_penalty: f64,
     /// Fitness added for reaching the flag (MarI/O's 1000; the seed is silent).
     pub flag_bonus: f64,
+    /// Chance that an agent step plays a uniformly random action instead of the genome's
+    /// (0, the default, plays the seed's deterministic games). Every game of a
+    /// deterministic genome from the same start is the same game, so without noise
+    /// evolution can reward a memorised run that one stray action ends; scoring under the
+    /// evaluation protocol's noise (`warpzone eval`: 0.05) selects genomes that recover.
+    /// The draws depend only on the generation and the genome id, so a re-leased genome
+    /// scores the same on any actor.
+    pub epsilon: f64,
 }
 
 impl Default for EvaluationRules {
@@ -81,6 +90,7 @@ impl Default for EvaluationRules {
             timeout_growth: 4.0,
             frame_penalty: 0.5,
             flag_bonus: 1000.0,
+            epsilon: 0.0,
         }
     }
 }
@@ -107,7 +117,32 @@ impl EvaluationRules {
                 ));
             }
         }
+        if !(0.0..=1.0).contains(&self.epsilon) {
+            return Err(format!(
+                "learner.neat.evaluation.epsilon is {}, must be in 0..=1 (0 plays the genome's own actions; the evaluation protocol uses 0.05)",
+                self.epsilon
+            ));
+        }
         Ok(())
+    }
+
+    /// The exploration draws of one genome's game: seeded by the generation and the genome
+    /// id alone, so that whichever actor plays it (a lapsed lease re-issued) plays the
+    /// same game.
+    pub fn noise(generation: u64, genome_id: u64) -> Rng {
+        let mixed = Rng::new(generation ^ 0x4E45_4154_0000_0000).next_u64()
+            ^ genome_id.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        Rng::new(mixed)
+    }
+
+    /// The action to play: the genome's `greedy` one, or with chance `epsilon` one drawn
+    /// uniformly from `num_actions` (the draws `warpzone eval` makes at its epsilon).
+    pub fn act(&self, rng: &mut Rng, greedy: usize, num_actions: usize) -> usize {
+        if self.epsilon > 0.0 && rng.next_f64() < self.epsilon {
+            rng.below(num_actions)
+        } else {
+            greedy
+        }
     }
 }
 
@@ -425,6 +460,41 @@ mod tests {
             ..rules
         };
         assert!(bad.validate().unwrap_err().contains("timeout_growth"));
+    }
+
+    #[test]
+    fn noise_is_a_function_of_generation_and_genome_and_epsilon_is_its_rate() {
+        let draws = |g, id| {
+            let mut r = EvaluationRules::noise(g, id);
+            (0..4).map(|_| r.next_u64()).collect::<Vec<_>>()
+        };
+        assert_eq!(draws(3, 17), draws(3, 17));
+        assert_ne!(draws(3, 17), draws(3, 18));
+        assert_ne!(draws(3, 17), draws(4, 17));
+        let count_random = |epsilon: f64| {
+            let rules = EvaluationRules {
+                epsilon,
+                ..EvaluationRules::default()
+            };
+            let mut rng = EvaluationRules::noise(1, 1);
+            (0..10_000)
+                .filter(|_| rules.act(&mut rng, 99, 14) != 99)
+                .count()
+        };
+        assert_eq!(count_random(0.0), 0);
+        assert_eq!(count_random(1.0), 10_000);
+        // 5% of steps draw, and a draw is any of the 14 actions (so never the greedy 99
+        // here): about 500 of 10,000.
+        let n = count_random(0.05);
+        assert!(
+            (400..600).contains(&n),
+            "{n} random actions at epsilon 0.05"
+        );
+        let bad = EvaluationRules {
+            epsilon: 1.5,
+            ..EvaluationRules::default()
+        };
+        assert!(bad.validate().unwrap_err().contains("epsilon is 1.5"));
     }
 
     #[test]
