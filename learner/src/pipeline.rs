@@ -211,11 +211,13 @@ fn publisher_loop(rx: Receiver<Publish>, cfg: LearnerConfig, shared: Shared) {
     for p in rx {
         match encode_weights(&p.tensors, &cfg.model, p.version) {
             Ok(bytes) => {
+                // The gauge first: whoever has seen a version published (a watcher) must
+                // find the status at least at it.
+                shared.metrics.weights_version.set(p.version as f64);
                 shared.weights.publish(
                     WeightsSnapshot::new(p.version, p.updates, cfg.model.clone(), bytes)
                         .at_agent_steps(p.agent_steps),
                 );
-                shared.metrics.weights_version.set(p.version as f64);
             }
             Err(e) => tracing::error!(error = %e, "encoding weights failed"),
         }
