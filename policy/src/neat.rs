@@ -77,7 +77,8 @@ pub struct EvaluationRules {
     /// (0, the default, plays the seed's deterministic games). Every game of a
     /// deterministic genome from the same start is the same game, so without noise
     /// evolution can reward a memorised run that one stray action ends; scoring under the
-    /// evaluation protocol's noise (`warpzone eval`: 0.05) selects genomes that recover.
+    /// evaluation protocol's noise (`warpzone eval`: 0.05) measures fitness the way the
+    /// genome will be judged.
     /// The draws depend only on the generation and the genome id, so a re-leased genome
     /// scores the same on any actor.
     pub epsilon: f64,
