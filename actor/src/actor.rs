@@ -16,10 +16,10 @@ use tracing::Instrument;
 use warpzone_common::nstep::StepEnd;
 use warpzone_emu::Rom;
 use warpzone_env::VecEnv;
-use warpzone_policy::Exploration;
 use warpzone_policy::QPolicy;
 use warpzone_policy::model::ModelConfig;
 use warpzone_policy::weights::{WeightsClient, WeightsSnapshot};
+use warpzone_policy::{Exploration, explore};
 use warpzone_replay::chunk::{Chunk, ChunkError};
 use warpzone_telemetry::metrics::timed;
 
@@ -517,10 +517,10 @@ impl ActingState {
             } else {
                 self.cfg.epsilon(self.steps, i)
             };
-            let act = if warm || self.rng.next_f64() < eps {
+            let act = if warm {
                 self.rng.below(num_actions)
             } else {
-                max_row(row).0
+                explore(&mut self.rng, eps, num_actions).unwrap_or_else(|| max_row(row).0)
             };
             self.actions[i] = act;
             self.q_taken[i] = row.get(act).copied().unwrap_or(0.0);

@@ -1,6 +1,7 @@
 //! Exploration schedules: the epsilon each env of the fleet acts with at a given step.
 
 use serde::{Deserialize, Serialize};
+use warpzone_common::rng::Rng;
 
 /// Exploration schedule for the actors using these weights. Steps count agent steps of
 /// the whole fleet (every env of every actor), so a schedule means the same amount of
@@ -53,6 +54,14 @@ pub enum Exploration {
     /// Noisy nets explore: actors act greedily under noise drawn afresh for each env at
     /// each step.
     Noisy,
+}
+
+/// The epsilon-greedy draw every acting loop makes (actors, evaluators, NEAT games): with
+/// chance `epsilon` an action drawn uniformly from `num_actions`, else `None` (play the
+/// greedy one). It always consumes one draw, then one more when it explores, so a stream
+/// seeded the same way plays the same game whatever the epsilon schedule did before.
+pub fn explore(rng: &mut Rng, epsilon: f64, num_actions: usize) -> Option<usize> {
+    (rng.next_f64() < epsilon).then(|| rng.below(num_actions))
 }
 
 impl Default for Exploration {

@@ -31,7 +31,7 @@ pub mod rollout;
 pub mod weights;
 
 pub use actor_critic::{ActorCriticPolicy, Sampled};
-pub use exploration::Exploration;
+pub use exploration::{Exploration, explore};
 pub use inference::{Policy, QPolicy, argmax_rows, max_row};
 pub use model::{ModelConfig, ModelError};
 pub use neat::{GenomeFile, InputEncoding, NeatPolicy};

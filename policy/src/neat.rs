@@ -139,11 +139,7 @@ impl EvaluationRules {
     /// The action to play: the genome's `greedy` one, or with chance `epsilon` one drawn
     /// uniformly from `num_actions` (the draws `warpzone eval` makes at its epsilon).
     pub fn act(&self, rng: &mut Rng, greedy: usize, num_actions: usize) -> usize {
-        if self.epsilon > 0.0 && rng.next_f64() < self.epsilon {
-            rng.below(num_actions)
-        } else {
-            greedy
-        }
+        crate::exploration::explore(rng, self.epsilon, num_actions).unwrap_or(greedy)
     }
 }
 

@@ -165,6 +165,25 @@ def run_peer(python, mode, seconds, num_envs):
     return json.loads(out.strip().splitlines()[-1])["rate"]
 
 
+def measure_round(a, all_cores):
+    """Every figure once, the peer and warpzone back to back, with the round's ratios."""
+    r = {}
+    for mode in ("single", "wrapped"):
+        r[f"peer_{mode}"] = run_peer(a.peer_python, mode, a.seconds, 2)
+        os.sched_setaffinity(0, {min(all_cores)})
+        r[f"warpzone_{mode}"] = ours(mode, a.seconds, 1, 1)
+        os.sched_setaffinity(0, all_cores)
+    r["peer_async_2_workers"] = run_peer(a.peer_python, "vector", a.seconds, 2)
+    r["warpzone_vec_1_thread"] = ours("vector", a.seconds, a.num_envs, 1)
+    r["warpzone_vec_2_threads"] = ours("vector", a.seconds, a.num_envs, 2)
+    r = {name: round(v, 1) for name, v in r.items()}
+    r["single_ratio"] = round(r["warpzone_single"] / r["peer_single"], 2)
+    r["wrapped_ratio"] = round(r["warpzone_wrapped"] / r["peer_wrapped"], 2)
+    r["vec_thread_scaling"] = round(r["warpzone_vec_2_threads"] / r["warpzone_vec_1_thread"], 2)
+    r["vec_vs_peer_async"] = round(r["warpzone_vec_2_threads"] / r["peer_async_2_workers"], 2)
+    return r
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=10.0)
@@ -183,21 +202,7 @@ def main():
     for k in range(a.rounds):
         if a.rounds > 1:
             print(f"round {k + 1} of {a.rounds}", file=sys.stderr)
-        r = {}
-        for mode in ("single", "wrapped"):
-            r[f"peer_{mode}"] = run_peer(a.peer_python, mode, a.seconds, 2)
-            os.sched_setaffinity(0, {min(all_cores)})
-            r[f"warpzone_{mode}"] = ours(mode, a.seconds, 1, 1)
-            os.sched_setaffinity(0, all_cores)
-        r["peer_async_2_workers"] = run_peer(a.peer_python, "vector", a.seconds, 2)
-        r["warpzone_vec_1_thread"] = ours("vector", a.seconds, a.num_envs, 1)
-        r["warpzone_vec_2_threads"] = ours("vector", a.seconds, a.num_envs, 2)
-        r = {k: round(v, 1) for k, v in r.items()}
-        r["single_ratio"] = round(r["warpzone_single"] / r["peer_single"], 2)
-        r["wrapped_ratio"] = round(r["warpzone_wrapped"] / r["peer_wrapped"], 2)
-        r["vec_thread_scaling"] = round(r["warpzone_vec_2_threads"] / r["warpzone_vec_1_thread"], 2)
-        r["vec_vs_peer_async"] = round(r["warpzone_vec_2_threads"] / r["peer_async_2_workers"], 2)
-        rounds.append(r)
+        rounds.append(measure_round(a, all_cores))
     # Each round measures the peer and warpzone back to back; on a shared VM whose speed
     # drifts by minutes, the median over rounds of the per-round ratios is the figure.
     r = {k: round(statistics.median(x[k] for x in rounds), 2) for k in rounds[0]}

@@ -10,7 +10,7 @@ use warpzone_emu::Rom;
 use warpzone_env::config::ObsKind;
 use warpzone_env::{MarioEnv, Stage};
 use warpzone_policy::model::{self, ModelConfig};
-use warpzone_policy::{Policy, max_row, policy_from_bytes};
+use warpzone_policy::{Policy, explore, max_row, policy_from_bytes};
 
 use super::EvalError;
 use super::config::EvalConfig;
@@ -141,10 +141,11 @@ pub fn play(
         };
         let mut still = Vec::with_capacity(active.len());
         for (j, &s) in active.iter().enumerate() {
-            let a = if policy.is_none() || rng.next_f64() < cfg.epsilon {
+            let a = if policy.is_none() {
                 rng.below(num_actions)
             } else {
-                max_row(&q[j * num_actions..(j + 1) * num_actions]).0
+                explore(&mut rng, cfg.epsilon, num_actions)
+                    .unwrap_or_else(|| max_row(&q[j * num_actions..(j + 1) * num_actions]).0)
             };
             hist[a] += 1;
             let slot = &mut slots[s];
