@@ -19,7 +19,9 @@ use warpzone_common::batch::ObsShape;
 use warpzone_env::EnvConfig;
 use warpzone_env::config::{ActionSpec, ObsKind};
 use warpzone_learner::LearnerConfig;
-use warpzone_learner::neat::recorder::{GenerationLine, HISTORY_FILE, POOL_FILE};
+use warpzone_learner::neat::recorder::{
+    GenerationLine, HISTORY_FILE, POOL_FILE, SELECTION_FILE, SelectionReport,
+};
 use warpzone_policy::neat::{GenomeFile, InputEncoding, NeatPolicy};
 use warpzone_policy::{ModelConfig, Policy};
 use warpzone_proto::net::ClientHeaders;
@@ -381,5 +383,78 @@ fn noisy_scores_follow_the_genome_not_the_actor() -> Result<()> {
     );
     let quiet = score(0.0, 3, false)?;
     assert_ne!(noisy, quiet, "epsilon 0.3 played the genomes' own games");
+    Ok(())
+}
+
+/// A noisy run ends with the selection: the actor plays the hall of fame's games after the
+/// last generation, then stops; the exported genome is the candidate with the best mean
+/// fitness, saved with that mean, and `selection.json` shows every candidate's games.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_noisy_run_ends_by_exporting_the_hall_of_fame_genome_with_the_best_mean() -> Result<()> {
+    const HALL: usize = 3;
+    const GAMES: usize = 4;
+    let dir = tempfile::tempdir()?;
+    let mut cfg = learner_cfg(dir.path(), 2, false);
+    cfg.neat.evaluation.epsilon = 0.2;
+    cfg.neat.evolution.hall_of_fame = HALL;
+    cfg.neat.selection_games = GAMES;
+    let rules = cfg.neat.evaluation.clone();
+    let learner = start_learner(cfg).await?;
+    let stats = Arc::new(ActorStats::default());
+    let (_keep, actor_stop) = watch::channel(false);
+    let mut acting = acting();
+    acting.rules = rules;
+    let actor = tokio::spawn(warpzone_actor::run_neat_actor(
+        actor_cfg(learner.addr),
+        acting,
+        rom(),
+        stats,
+        stop_future(&actor_stop),
+    ));
+    // The actor stops by itself once the selection is played.
+    let summary = tokio::time::timeout(LIMIT, actor).await???;
+    assert!(
+        summary.episodes >= (2 * POPULATION + HALL * GAMES) as u64,
+        "{summary:?}"
+    );
+    let neat = dir.path().join("neat");
+    wait_for("the selection recorded", || {
+        neat.join(SELECTION_FILE).is_file()
+    })
+    .await?;
+    let _ = learner.stop.send(true);
+    tokio::time::timeout(LIMIT, learner.task).await???;
+
+    let sel: SelectionReport = serde_json::from_slice(&std::fs::read(neat.join(SELECTION_FILE))?)?;
+    assert_eq!(sel.generation, 2);
+    assert_eq!(sel.candidates.len(), HALL);
+    assert!(sel.candidates.iter().all(|c| c.games == GAMES), "{sel:?}");
+    let h = history(dir.path())?;
+    let best_game = h.iter().map(|l| l.max_fitness).fold(f64::MIN, f64::max);
+    assert_eq!(
+        sel.candidates[0].training_fitness, best_game,
+        "fittest game first"
+    );
+    let best_mean = sel
+        .candidates
+        .iter()
+        .map(|c| c.mean_fitness)
+        .fold(f64::MIN, f64::max);
+    let chosen = sel
+        .candidates
+        .iter()
+        .find(|c| c.id == sel.chosen)
+        .expect("chosen is a candidate");
+    assert_eq!(chosen.mean_fitness, best_mean);
+    let file = GenomeFile::from_json(&std::fs::read(neat.join("best-genome.json"))?)?;
+    assert_eq!(
+        (file.genome_id, file.generation, file.fitness),
+        (chosen.id, chosen.generation, best_mean)
+    );
+    // The noise made the candidates' games differ (else there is nothing to select on).
+    assert!(
+        sel.candidates.iter().any(|c| c.std_fitness > 0.0),
+        "{sel:?}"
+    );
     Ok(())
 }

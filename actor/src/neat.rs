@@ -182,6 +182,7 @@ async fn lease_loop(
     let actor_id = cfg.actor_id();
     let want = (cfg.num_envs * LEASE_PER_ENV) as u32;
     let mut attempt = 0u32;
+    let mut told_selection = false;
     while !*stop.borrow() {
         if cfg
             .max_steps
@@ -205,8 +206,12 @@ async fn lease_loop(
         };
         attempt = 0;
         if reply.finished {
-            tracing::info!(actor = %actor_id, generation = reply.generation, "the learner's generation budget is spent");
+            tracing::info!(actor = %actor_id, generation = reply.generation, "the learner's generations and selection are done");
             return Ok(());
+        }
+        if reply.selection && !told_selection {
+            tracing::info!(actor = %actor_id, "playing the final selection's games");
+            told_selection = true;
         }
         let genomes = parse_genomes(&reply.genomes);
         if genomes.is_empty() {

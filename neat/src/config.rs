@@ -5,6 +5,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::NeatError;
 
+/// Most genomes a hall of fame may hold.
+pub const MAX_HALL_OF_FAME: usize = 1024;
+
 /// Every constant of the NEAT run. `Default` is SethBling's MarI/O (`neatevolve.lua`); each
 /// field names the MarI/O constant it stands for.
 ///
@@ -65,6 +68,11 @@ pub struct NeatConfig {
     /// Factor a mutation rate is multiplied by when it drifts up, the other half of the time
     /// (MarI/O's 1.05263, about 1 / 0.95).
     pub rate_increase: f64,
+    /// Distinct genomes the pool remembers as its hall of fame: the fittest single games of
+    /// the whole run, one entry per distinct genome (MarI/O keeps only the best). Under
+    /// noisy scoring the fittest game is partly luck; the learner replays these candidates
+    /// to pick the genome it exports. 0 keeps none. Bookkeeping only: evolution is the same.
+    pub hall_of_fame: usize,
 }
 
 impl Default for NeatConfig {
@@ -88,6 +96,7 @@ impl Default for NeatConfig {
             weight_range: 2.0,
             rate_decrease: 0.95,
             rate_increase: 1.05263,
+            hall_of_fame: 32,
         }
     }
 }
@@ -159,6 +168,13 @@ impl NeatConfig {
         positive("weight_range", self.weight_range)?;
         positive("rate_decrease", self.rate_decrease)?;
         positive("rate_increase", self.rate_increase)?;
+        if self.hall_of_fame > MAX_HALL_OF_FAME {
+            return Err(refuse(
+                "hall_of_fame",
+                self.hall_of_fame,
+                "must be at most 1024 genomes (each is kept in every checkpoint)",
+            ));
+        }
         Ok(())
     }
 }
@@ -206,6 +222,11 @@ mod tests {
         assert!(m.contains("max_nodes"), "{m}");
         let m = refused(|c| c.rate_increase = f64::INFINITY);
         assert!(m.contains("rate_increase"), "{m}");
+        let m = refused(|c| c.hall_of_fame = 5000);
+        assert!(
+            m.contains("hall_of_fame is 5000, must be at most 1024"),
+            "{m}"
+        );
     }
 
     #[test]

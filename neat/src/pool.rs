@@ -121,6 +121,7 @@ impl Pool {
                 genomes: members,
                 species,
                 best: None,
+                hall_of_fame: Vec::new(),
             },
         })
     }
@@ -166,6 +167,20 @@ impl Pool {
         self.state.best.as_ref()
     }
 
+    /// The id the next genome will get: no genome of the pool, past or present, has it or
+    /// any id above it.
+    pub fn next_genome_id(&self) -> GenomeId {
+        self.state.next_genome_id
+    }
+
+    /// The hall of fame: the fittest single games of the run so far, fittest first (equal
+    /// fitness: lower id first), one entry per distinct genome (a genome carried over and
+    /// scored again keeps its better game), at most `config.hall_of_fame` entries. Like
+    /// [`Pool::best`] it does not depend on the order fitnesses arrive in.
+    pub fn hall_of_fame(&self) -> &[BestGenome] {
+        &self.state.hall_of_fame
+    }
+
     /// Ids of the current generation that still lack a fitness.
     pub fn pending(&self) -> impl Iterator<Item = GenomeId> + '_ {
         self.state
@@ -207,18 +222,21 @@ impl Pool {
             Some(_) => return Ok(()),
             None => member.fitness = Some(fitness),
         }
-        let better = self
+        let scored = BestGenome {
+            id,
+            generation,
+            fitness,
+            genome: member.genome.clone(),
+        };
+        let capacity = self.state.config.hall_of_fame;
+        enter_hall_of_fame(&mut self.state.hall_of_fame, capacity, &scored);
+        if self
             .state
             .best
             .as_ref()
-            .is_none_or(|b| fitness > b.fitness || (fitness == b.fitness && id < b.id));
-        if better {
-            self.state.best = Some(BestGenome {
-                id,
-                generation,
-                fitness,
-                genome: member.genome.clone(),
-            });
+            .is_none_or(|b| ranks_before(&scored, b))
+        {
+            self.state.best = Some(scored);
         }
         Ok(())
     }
@@ -354,6 +372,31 @@ impl Pool {
     pub fn from_json(json: &str) -> Result<Pool, NeatError> {
         Pool::from_snapshot(serde_json::from_str(json)?)
     }
+}
+
+/// Whether `a` ranks before `b`: fitter, or as fit with the lower id.
+pub(crate) fn ranks_before(a: &BestGenome, b: &BestGenome) -> bool {
+    a.fitness > b.fitness || (a.fitness == b.fitness && a.id < b.id)
+}
+
+/// Puts `scored` in its place in `hall` (kept sorted by [`ranks_before`], `capacity` long,
+/// one entry per distinct genome): a genome already there keeps whichever game ranks first.
+fn enter_hall_of_fame(hall: &mut Vec<BestGenome>, capacity: usize, scored: &BestGenome) {
+    // Most games rank below a full hall's last entry: they cost one comparison.
+    if capacity == 0
+        || hall.len() == capacity && hall.last().is_some_and(|l| !ranks_before(scored, l))
+    {
+        return;
+    }
+    if let Some(i) = hall.iter().position(|h| h.genome == scored.genome) {
+        if !ranks_before(scored, &hall[i]) {
+            return;
+        }
+        hall.remove(i);
+    }
+    let at = hall.partition_point(|h| ranks_before(h, scored));
+    hall.insert(at, scored.clone());
+    hall.truncate(capacity);
 }
 
 fn members(genomes: Vec<Genome>, species: Vec<SpeciesId>, first_id: GenomeId) -> Vec<Member> {

@@ -75,6 +75,11 @@ pub struct PoolSnapshot {
     pub species: Vec<Species>,
     /// The best genome seen so far.
     pub best: Option<BestGenome>,
+    /// The hall of fame ([`crate::Pool::hall_of_fame`]): fittest first, one entry per
+    /// distinct genome, at most `config.hall_of_fame`. Absent in checkpoints written before
+    /// it existed, which resume with an empty one.
+    #[serde(default)]
+    pub hall_of_fame: Vec<BestGenome>,
 }
 
 fn refuse(message: String) -> NeatError {
@@ -116,15 +121,9 @@ impl PoolSnapshot {
         self.check_members()?;
         self.check_species()?;
         if let Some(best) = &self.best {
-            finite("best.fitness", best.fitness)?;
-            if best.id >= self.next_genome_id || best.generation > self.generation {
-                return Err(refuse(format!(
-                    "best genome {} of generation {} is newer than the pool's counters",
-                    best.id, best.generation
-                )));
-            }
-            self.check_genome(&format!("best genome {}", best.id), &best.genome)?;
+            self.check_scored("best genome", best)?;
         }
+        self.check_hall_of_fame()?;
         self.check_innovations_agree()
     }
 
@@ -161,6 +160,46 @@ impl PoolSnapshot {
                 )));
             }
             self.check_genome(&format!("genome {}", m.id), &m.genome)?;
+        }
+        Ok(())
+    }
+
+    /// A remembered genome: finite fitness, not newer than the counters, fits the pool.
+    fn check_scored(&self, what: &str, g: &BestGenome) -> Result<(), NeatError> {
+        finite(&format!("fitness of {what} {}", g.id), g.fitness)?;
+        if g.id >= self.next_genome_id || g.generation > self.generation {
+            return Err(refuse(format!(
+                "{what} {} of generation {} is newer than the pool's counters",
+                g.id, g.generation
+            )));
+        }
+        self.check_genome(&format!("{what} {}", g.id), &g.genome)
+    }
+
+    fn check_hall_of_fame(&self) -> Result<(), NeatError> {
+        let hall = &self.hall_of_fame;
+        if hall.len() > self.config.hall_of_fame {
+            return Err(refuse(format!(
+                "the hall of fame holds {} genomes, more than config.hall_of_fame {}",
+                hall.len(),
+                self.config.hall_of_fame
+            )));
+        }
+        for (i, g) in hall.iter().enumerate() {
+            self.check_scored("hall-of-fame genome", g)?;
+            if i > 0 && !crate::pool::ranks_before(&hall[i - 1], g) {
+                return Err(refuse(format!(
+                    "the hall of fame is not fittest first (genome {} before {})",
+                    hall[i - 1].id,
+                    g.id
+                )));
+            }
+            if hall[..i].iter().any(|h| h.genome == g.genome) {
+                return Err(refuse(format!(
+                    "hall-of-fame genome {} repeats an earlier entry's genes; one entry per genome",
+                    g.id
+                )));
+            }
         }
         Ok(())
     }
@@ -232,7 +271,8 @@ impl PoolSnapshot {
             .iter()
             .map(|m| &m.genome)
             .chain(self.species.iter().map(|s| &s.representative))
-            .chain(self.best.iter().map(|b| &b.genome));
+            .chain(self.best.iter().map(|b| &b.genome))
+            .chain(self.hall_of_fame.iter().map(|b| &b.genome));
         for g in genomes {
             for c in g.connections() {
                 let link = *links.entry(c.innovation).or_insert((c.in_node, c.out_node));

@@ -236,3 +236,46 @@ fn every_genome_compiles_and_acts_in_range() {
         "node mutations added hidden nodes"
     );
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+    /// The hall of fame is the `hall_of_fame` distinct genomes with the fittest games,
+    /// each with its fittest game (ties: lower id), whatever order the games arrive in:
+    /// checked against every game played, under noisy fitnesses that score a carried-over
+    /// genome differently each generation.
+    #[test]
+    fn hall_of_fame_holds_the_fittest_distinct_genomes_in_any_order(
+        seed in any::<u64>(),
+        capacity in 0usize..12,
+        order in any::<u64>(),
+    ) {
+        let mut pool = Pool::new(NeatConfig { hall_of_fame: capacity, ..config(16) }, 3, 2, seed).unwrap();
+        let mut games: Vec<warpzone_neat::BestGenome> = Vec::new();
+        let mut shuffle = warpzone_common::rng::Rng::new(order);
+        for _ in 0..6 {
+            let mut ids: Vec<u64> = pool.genomes().iter().map(|m| m.id).collect();
+            for i in (1..ids.len()).rev() {
+                ids.swap(i, shuffle.below(i + 1));
+            }
+            for id in ids {
+                // Coarse values make ties between distinct genomes common.
+                let f = (fitness_of(&pool, id) * 2.0).round() + (id % 3) as f64;
+                let m = pool.genome(id).unwrap();
+                games.push(warpzone_neat::BestGenome { id, generation: pool.generation(), fitness: f, genome: m.genome.clone() });
+                pool.set_fitness(id, f).unwrap();
+            }
+            pool.next_generation().unwrap();
+        }
+        games.sort_by(|a, b| b.fitness.total_cmp(&a.fitness).then(a.id.cmp(&b.id)));
+        let mut expected: Vec<warpzone_neat::BestGenome> = Vec::new();
+        for g in games {
+            if expected.len() < capacity && !expected.iter().any(|e| e.genome == g.genome) {
+                expected.push(g);
+            }
+        }
+        prop_assert_eq!(pool.hall_of_fame(), &expected[..]);
+        // The checkpoint keeps it.
+        let back = Pool::from_json(&pool.to_json().unwrap()).unwrap();
+        prop_assert_eq!(back.hall_of_fame(), &expected[..]);
+    }
+}

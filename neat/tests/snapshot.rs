@@ -101,6 +101,38 @@ fn inconsistent_snapshots_are_refused_naming_the_problem() {
 }
 
 #[test]
+fn a_bad_hall_of_fame_is_refused_and_an_old_checkpoint_has_none() {
+    let hall = |v: &Value| v["hall_of_fame"].as_array().unwrap().len();
+    let v: Value = serde_json::from_str(&pool().to_json().unwrap()).unwrap();
+    assert!(hall(&v) >= 3, "the pool remembered its fittest games");
+    let m = refused(|v| v["hall_of_fame"].as_array_mut().unwrap().swap(0, 2));
+    assert!(m.contains("the hall of fame is not fittest first"), "{m}");
+    let m = refused(|v| {
+        let first = v["hall_of_fame"][0].clone();
+        v["hall_of_fame"][1]["genome"] = first["genome"].clone();
+        v["hall_of_fame"][1]["fitness"] = json!(-1.0e9);
+    });
+    assert!(m.contains("repeats an earlier entry's genes"), "{m}");
+    let m = refused(|v| v["config"]["hall_of_fame"] = json!(1));
+    assert!(m.contains("more than config.hall_of_fame 1"), "{m}");
+    let m = refused(|v| v["hall_of_fame"][0]["generation"] = json!(99));
+    assert!(
+        m.contains("hall-of-fame genome") && m.contains("newer than the pool's counters"),
+        "{m}"
+    );
+    // Checkpoints from before the hall of fame load with an empty one.
+    let mut v = v;
+    v.as_object_mut().unwrap().remove("hall_of_fame");
+    v["config"].as_object_mut().unwrap().remove("hall_of_fame");
+    let old = Pool::from_json(&v.to_string()).unwrap();
+    assert!(old.hall_of_fame().is_empty());
+    assert_eq!(
+        old.config().hall_of_fame,
+        NeatConfig::default().hall_of_fame
+    );
+}
+
+#[test]
 fn snapshots_built_in_code_are_checked_too() {
     let mut s: PoolSnapshot = pool().to_snapshot();
     s.genomes[2].fitness = Some(f64::NAN);

@@ -233,7 +233,8 @@ pub struct GenomeFile {
     pub generation: u64,
     /// Its id in the pool.
     pub genome_id: u64,
-    /// The fitness it was scored with.
+    /// The fitness it was scored with: its training game's, or for the genome a run's
+    /// final selection chose, its mean over the selection's games.
     pub fitness: f64,
     /// The genome.
     pub genome: Genome,

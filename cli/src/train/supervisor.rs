@@ -215,7 +215,7 @@ impl Supervisor {
                 Children::BudgetDone => {
                     progress.println(&match budget_steps {
                         Some(n) => format!("the actors took their {n} agent steps"),
-                        None => "the actors are done: the generation budget is spent".to_owned(),
+                        None => "the actors are done: the generations and the final selection are played".to_owned(),
                     });
                     break;
                 }

@@ -12,6 +12,9 @@ use warpzone_policy::neat::{EvaluationRules, InputEncoding};
 /// on a whole generation.
 pub const MAX_LEASE_GENOMES: usize = 1024;
 
+/// Most selection games per candidate.
+pub const MAX_SELECTION_GAMES: usize = 1000;
+
 /// The NEAT coordinator's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -27,6 +30,12 @@ pub struct NeatSection {
     pub evolution: NeatConfig,
     /// When a genome's game ends and what fitness it earns; actors read these.
     pub evaluation: EvaluationRules,
+    /// After the last generation, each hall-of-fame genome (`evolution.hall_of_fame`) plays
+    /// this many more games under fresh noise and the best mean is the genome exported:
+    /// under noise the fittest single game is partly luck. Only with `evaluation.epsilon >
+    /// 0` (without noise every game of a genome is the same, so the best single game is
+    /// exported as the seed does); 0 turns it off.
+    pub selection_games: usize,
     /// How observations become a genome's inputs; `warpzone` sets it from `env.observation`.
     pub encoding: InputEncoding,
     /// The env's action set, named in exported genomes; `warpzone` sets it from `env.actions`.
@@ -44,6 +53,7 @@ impl Default for NeatSection {
             lease_genomes: 64,
             evolution: NeatConfig::default(),
             evaluation: EvaluationRules::default(),
+            selection_games: 10,
             encoding: InputEncoding::Tiles,
             action_set: "neat-14".into(),
             out_dir: None,
@@ -72,8 +82,23 @@ impl NeatSection {
                 self.lease_genomes
             ));
         }
+        if self.selection_games > MAX_SELECTION_GAMES {
+            return Err(format!(
+                "selection_games is {}, must be at most {MAX_SELECTION_GAMES} (10 to 20 games rank the candidates well)",
+                self.selection_games
+            ));
+        }
         self.evolution.validate().map_err(|e| e.to_string())?;
         self.evaluation.validate()
+    }
+
+    /// Games each hall-of-fame genome plays in the final selection: none without noise.
+    pub fn effective_selection_games(&self) -> usize {
+        if self.evaluation.epsilon > 0.0 {
+            self.selection_games
+        } else {
+            0
+        }
     }
 }
 
@@ -92,6 +117,15 @@ mod tests {
         assert!(bad(|s| s.generations = Some(0)).contains("generations is 0"));
         assert!(bad(|s| s.lease_s = f64::NAN).contains("lease_s is NaN"));
         assert!(bad(|s| s.lease_genomes = 0).contains("lease_genomes is 0"));
+        assert!(bad(|s| s.selection_games = 5000).contains("selection_games is 5000"));
+        let mut s = NeatSection::default();
+        assert_eq!(
+            s.effective_selection_games(),
+            0,
+            "no noise: nothing to average"
+        );
+        s.evaluation.epsilon = 0.05;
+        assert_eq!(s.effective_selection_games(), 10);
         assert!(bad(|s| s.evolution.population = 1).contains("neat.population is 1"));
         assert!(bad(|s| s.evaluation.timeout_frames = 0).contains("timeout_frames"));
         let e = toml::from_str::<NeatSection>("generation = 3").unwrap_err();

@@ -17,7 +17,7 @@ use warpzone_neat::Pool;
 
 use crate::config::LearnerConfig;
 use crate::pipeline::{RunSummary, Shared};
-use coordinator::{Coordinator, GenerationDone};
+use coordinator::{Coordinator, Done};
 use recorder::{GenomeEnv, POOL_FILE, Recorder};
 
 /// Why the NEAT learner stopped.
@@ -87,7 +87,7 @@ fn genome_env(config: &LearnerConfig) -> GenomeEnv {
 pub struct NeatRun {
     routes: tonic::service::Routes,
     recorder: Recorder,
-    done: std::sync::mpsc::Receiver<GenerationDone>,
+    done: std::sync::mpsc::Receiver<Done>,
     coordinator: Arc<Mutex<Coordinator>>,
     resumed: bool,
     start_generation: u64,
@@ -108,6 +108,7 @@ impl NeatRun {
             lease_for,
             config.neat.lease_genomes,
             config.neat.generations,
+            config.neat.effective_selection_games(),
         )));
         let (done_tx, done) = std::sync::mpsc::channel();
         let routes = service::NeatService::new(
@@ -165,49 +166,166 @@ impl NeatRun {
     }
 }
 
-/// The recorder thread: records each finished generation until the stop flag is set.
+/// The recorder thread: records each finished generation (and the selection) until the
+/// stop flag is set, then whatever finished before the stop but was not yet recorded.
 fn record_generations(
     recorder: &mut Recorder,
-    done: std::sync::mpsc::Receiver<GenerationDone>,
+    done: std::sync::mpsc::Receiver<Done>,
     coordinator: &Mutex<Coordinator>,
     shared: &Shared,
 ) -> Result<(), NeatRunError> {
     let mut logged_finish = false;
     while !shared.stop.load(std::sync::atomic::Ordering::Relaxed) {
         match done.recv_timeout(POLL) {
-            Ok(g) => {
-                let frames: u64 = g.outcomes.iter().map(|(_, o)| o.frames).sum();
-                recorder.record(&g)?;
-                let s = &g.stats;
-                tracing::info!(
-                    generation = s.generation,
-                    max_fitness = format!("{:.1}", s.max_fitness),
-                    mean_fitness = format!("{:.1}", s.mean_fitness),
-                    best = format!("{:.1}", s.best_ever_fitness),
-                    species = s.num_species,
-                    frames,
-                    reissued = g.reissued,
-                    "generation done"
-                );
-                let m = &shared.metrics;
-                m.updates.inc();
-                m.weights_version.set((s.generation + 1) as f64);
-                m.generation.set((s.generation + 1) as f64);
-                m.best_fitness.set(s.best_ever_fitness);
-                m.species.set(s.num_species as f64);
-            }
+            Ok(d) => record_done(recorder, d, coordinator, shared)?,
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
                 let finished = coordinator
                     .lock()
                     .unwrap_or_else(|p| p.into_inner())
                     .finished();
                 if finished && !logged_finish {
-                    tracing::info!("the generation budget is spent; waiting for shutdown");
+                    tracing::info!(
+                        "the generations and the selection are done; waiting for shutdown"
+                    );
                     logged_finish = true;
                 }
             }
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         }
     }
+    // The actors stop once the run is finished, and the stop can come before this thread
+    // saw the last report's result (the selection, which picks the exported genome).
+    for d in done.try_iter() {
+        record_done(recorder, d, coordinator, shared)?;
+    }
     Ok(())
+}
+
+fn record_done(
+    recorder: &mut Recorder,
+    done: Done,
+    coordinator: &Mutex<Coordinator>,
+    shared: &Shared,
+) -> Result<(), NeatRunError> {
+    match done {
+        Done::Selection(sel) => {
+            recorder.record_selection(&sel)?;
+            let chosen = sel.candidates.iter().find(|c| c.id == sel.chosen.id);
+            let (mean_x, flags, games) =
+                chosen.map_or((0.0, 0, 0), |c| (c.mean_max_x, c.flags, c.games));
+            tracing::info!(
+                candidates = sel.candidates.len(),
+                chosen = sel.chosen.id,
+                from_generation = sel.chosen.generation,
+                mean_fitness = format!("{:.1}", sel.chosen.fitness),
+                mean_max_x = format!("{mean_x:.0}"),
+                flags = format!("{flags}/{games}"),
+                reissued = sel.reissued,
+                "selection done: the exported genome has the best mean fitness"
+            );
+        }
+        Done::Generation(g) => {
+            let frames: u64 = g.outcomes.iter().map(|(_, o)| o.frames).sum();
+            recorder.record(&g)?;
+            let s = &g.stats;
+            tracing::info!(
+                generation = s.generation,
+                max_fitness = format!("{:.1}", s.max_fitness),
+                mean_fitness = format!("{:.1}", s.mean_fitness),
+                best = format!("{:.1}", s.best_ever_fitness),
+                species = s.num_species,
+                frames,
+                reissued = g.reissued,
+                "generation done"
+            );
+            let m = &shared.metrics;
+            m.updates.inc();
+            m.weights_version.set((s.generation + 1) as f64);
+            m.generation.set((s.generation + 1) as f64);
+            m.best_fitness.set(s.best_ever_fitness);
+            m.species.set(s.num_species as f64);
+            let c = coordinator.lock().unwrap_or_else(|p| p.into_inner());
+            if c.selecting() {
+                tracing::info!(
+                    candidates = c.pool().hall_of_fame().len(),
+                    games = c.progress().1,
+                    "the generation budget is spent; replaying the hall of fame to pick the genome to export"
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use coordinator::{CandidateScore, SelectionDone};
+    use warpzone_common::batch::ObsShape;
+    use warpzone_neat::{BestGenome, NeatConfig};
+
+    #[test]
+    fn a_selection_that_finished_before_the_stop_is_still_recorded() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = NeatConfig {
+            population: 4,
+            ..NeatConfig::default()
+        };
+        let pool = Pool::new(config, 6, 3, 1).unwrap();
+        let genome = pool.genomes()[0].genome.clone();
+        let env = GenomeEnv {
+            encoding: warpzone_policy::neat::InputEncoding::Tiles,
+            obs: ObsShape {
+                stack: 1,
+                height: 2,
+                width: 3,
+            },
+            action_set: "custom".into(),
+            action_labels: vec!["a".into(), "b".into(), "c".into()],
+        };
+        let mut recorder = Recorder::new(None, Some(dir.path().to_owned()), None, env, 0).unwrap();
+        let coordinator = Mutex::new(Coordinator::new(
+            pool,
+            Duration::from_secs(1),
+            4,
+            Some(1),
+            0,
+        ));
+        let shared = Shared::new();
+        let (tx, rx) = std::sync::mpsc::channel();
+        tx.send(Done::Selection(SelectionDone {
+            generation: 1,
+            candidates: vec![CandidateScore {
+                id: 2,
+                generation: 0,
+                training_fitness: 9.0,
+                games: 3,
+                mean_fitness: 4.5,
+                std_fitness: 1.0,
+                mean_max_x: 300.0,
+                flags: 1,
+            }],
+            chosen: BestGenome {
+                id: 2,
+                generation: 0,
+                fitness: 4.5,
+                genome,
+            },
+            reissued: 0,
+        }))
+        .unwrap();
+        // The stop came first: the loop does not run, the drain records the selection.
+        shared
+            .stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        record_generations(&mut recorder, rx, &coordinator, &shared).unwrap();
+        let best = std::fs::read(dir.path().join(recorder::BEST_FILE)).unwrap();
+        let best = warpzone_policy::neat::GenomeFile::from_json(&best).unwrap();
+        assert_eq!((best.genome_id, best.fitness), (2, 4.5));
+        let sel: recorder::SelectionReport = serde_json::from_slice(
+            &std::fs::read(dir.path().join(recorder::SELECTION_FILE)).unwrap(),
+        )
+        .unwrap();
+        assert_eq!((sel.chosen, sel.candidates.len()), (2, 1));
+    }
 }

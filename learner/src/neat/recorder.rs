@@ -1,7 +1,8 @@
 //! What a NEAT run leaves on disk, one finished generation at a time: the pool checkpoint
 //! (`neat-pool.json`, written atomically: resume starts from it), one JSON line per
 //! generation (`neat-history.jsonl`), the best genome as a genome file with a drawing of its
-//! network, TensorBoard scalars, and the seed's figures: max and mean fitness per generation
+//! network (after the final selection, the genome it chose; `selection.json` says how each
+//! candidate played), TensorBoard scalars, and the seed's figures: max and mean fitness per generation
 //! (its figure 6), best fitness per species (figure 7) and the distance histogram (figure 8).
 
 use std::collections::BTreeMap;
@@ -16,7 +17,7 @@ use warpzone_plot::{BandSeries, ChartText, NetworkSpec, Rendered};
 use warpzone_policy::neat::{GENOME_FILE_VERSION, GENOME_FORMAT, GenomeFile, InputEncoding};
 use warpzone_telemetry::tensorboard::EventWriter;
 
-use super::coordinator::GenerationDone;
+use super::coordinator::{CandidateScore, GenerationDone, SelectionDone};
 use crate::checkpoint::write_atomic;
 
 /// The pool checkpoint's file name in `checkpoint.dir`.
@@ -25,6 +26,19 @@ pub const POOL_FILE: &str = "neat-pool.json";
 pub const HISTORY_FILE: &str = "neat-history.jsonl";
 /// The best genome's file name in the output folder.
 pub const BEST_FILE: &str = "best-genome.json";
+/// The final selection's report in the output folder.
+pub const SELECTION_FILE: &str = "selection.json";
+
+/// What `selection.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SelectionReport {
+    /// The genome exported to `best-genome.json`.
+    pub chosen: u64,
+    /// The generation number the games were played under.
+    pub generation: u64,
+    /// Every candidate, in hall-of-fame order (fittest training game first).
+    pub candidates: Vec<CandidateScore>,
+}
 
 /// Why a record could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -187,12 +201,56 @@ impl Recorder {
             append_line(&path, &line)?;
         }
         if let Some(best) = &done.new_best {
-            self.write_best(best)?;
+            let title = format!(
+                "best genome {} (generation {}, fitness {:.0})",
+                best.id, best.generation, best.fitness
+            );
+            self.write_best(best, &title)?;
         }
         self.scalars(&line)?;
         self.history.push(line);
         if let Err(e) = self.charts() {
             tracing::warn!(error = %e, "cannot draw the fitness charts");
+        }
+        Ok(())
+    }
+
+    /// Records the final selection: its report, and its chosen genome as the best genome
+    /// (replacing the best single game).
+    pub fn record_selection(&mut self, done: &SelectionDone) -> Result<(), RecordError> {
+        let Some(dir) = self.out_dir() else {
+            return Ok(());
+        };
+        let report = SelectionReport {
+            chosen: done.chosen.id,
+            generation: done.generation,
+            candidates: done.candidates.clone(),
+        };
+        let json = serde_json::to_vec_pretty(&report).unwrap_or_default();
+        write_atomic(&dir.join(SELECTION_FILE), &json)?;
+        let games = done.candidates.first().map_or(0, |c| c.games);
+        self.write_best(
+            &done.chosen,
+            &format!(
+                "best genome {} (generation {}, mean fitness {:.0} over {games} games)",
+                done.chosen.id, done.chosen.generation, done.chosen.fitness
+            ),
+        )?;
+        if let Some(tb) = self.tb.as_mut()
+            && let Some(c) = done.candidates.iter().find(|c| c.id == done.chosen.id)
+        {
+            tb.scalars(
+                done.generation,
+                &[
+                    ("neat/selection/mean_fitness", c.mean_fitness),
+                    ("neat/selection/mean_max_x", c.mean_max_x),
+                    (
+                        "neat/selection/flag_rate",
+                        c.flags as f64 / c.games.max(1) as f64,
+                    ),
+                ],
+            )?;
+            tb.flush()?;
         }
         Ok(())
     }
@@ -211,7 +269,7 @@ impl Recorder {
         self.out.as_deref().or(self.checkpoints.as_deref())
     }
 
-    fn write_best(&self, best: &BestGenome) -> Result<(), RecordError> {
+    fn write_best(&self, best: &BestGenome, title: &str) -> Result<(), RecordError> {
         let Some(dir) = self.out_dir() else {
             return Ok(());
         };
@@ -228,13 +286,9 @@ impl Recorder {
             genome: best.genome.clone(),
         };
         write_atomic(&dir.join(BEST_FILE), file.to_json().as_bytes())?;
-        let title = format!(
-            "best genome {} (generation {}, fitness {:.0})",
-            best.id, best.generation, best.fitness
-        );
         // A drawing is for people: one that cannot be made (too many inputs to show) costs
         // a warning, not the run.
-        match warpzone_plot::network_chart(&title, &network_spec(&file, &self.env)) {
+        match warpzone_plot::network_chart(title, &network_spec(&file, &self.env)) {
             Ok(drawing) => write_rendered(dir, "best-genome", &drawing),
             Err(e) => {
                 tracing::warn!(error = %e, "cannot draw the best genome's network");

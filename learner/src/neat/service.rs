@@ -1,6 +1,6 @@
 //! The NEAT coordinator's gRPC face (`warpzone.v1.NeatService`): leases and reports go to
-//! the [`Coordinator`] under one lock; a finished generation goes to the recorder over a
-//! channel, so no file is written while the lock is held. This module is the one place
+//! the [`Coordinator`] under one lock; a finished generation (or the final selection) goes
+//! to the recorder over a channel, so no file is written while the lock is held. This module is the one place
 //! coordinator errors become `tonic::Status`.
 
 use std::sync::{Arc, Mutex};
@@ -14,7 +14,7 @@ use tonic::{Request, Response, Status};
 use warpzone_proto::net::check_request;
 use warpzone_proto::v1 as pb;
 
-use super::coordinator::{Coordinator, CoordinatorError, GenerationDone, GenomeReport, Outcome};
+use super::coordinator::{Coordinator, CoordinatorError, Done, GenomeReport, Outcome};
 
 /// How long a lease request with nothing to hand out waits for the next generation before
 /// it answers empty (the actor then asks again).
@@ -28,19 +28,19 @@ const MAX_ACTOR_ID: usize = 128;
 pub struct NeatService {
     coordinator: Arc<Mutex<Coordinator>>,
     advanced: Arc<Notify>,
-    done: mpsc::Sender<GenerationDone>,
+    done: mpsc::Sender<Done>,
     lease_ms: u64,
     max_results: usize,
     metrics: Arc<crate::metrics::Metrics>,
 }
 
 impl NeatService {
-    /// Serves `coordinator`; each finished generation is sent on `done`, the agent steps of
+    /// Serves `coordinator`; each finished generation (and the selection) is sent on `done`, the agent steps of
     /// accepted results counted in `metrics.samples`.
     pub fn new(
         coordinator: Arc<Mutex<Coordinator>>,
         lease_for: Duration,
-        done: mpsc::Sender<GenerationDone>,
+        done: mpsc::Sender<Done>,
         metrics: Arc<crate::metrics::Metrics>,
     ) -> NeatService {
         let max_results = lock(&coordinator).pool().config().population;
@@ -78,6 +78,7 @@ impl NeatService {
             genomes,
             lease_ms: self.lease_ms,
             finished: leased.finished,
+            selection: leased.selection,
         })
     }
 }
