@@ -1,7 +1,7 @@
 //! The agent-facing env on the real ROM: observation layout, terminal transitions,
 //! truncation kept apart from termination, tiles, random stages, determinism.
 
-use warpzone_env::config::{GameMode, ObsKind, RewardKind};
+use warpzone_env::config::{ActionSpec, GameMode, ObsKind, RewardKind};
 use warpzone_env::{EnvConfig, MarioEnv, Stage, VecEnv};
 
 #[path = "rom_support.rs"]
@@ -135,6 +135,53 @@ fn tiles_show_ground_and_mario_at_the_start_of_1_1() {
     );
     // Sky above the ground at Mario's start: rows 0..10 of the first screen columns.
     assert!((0..10).all(|r| g[r * 16] == warpzone_env::tiles::EMPTY));
+}
+
+#[test]
+fn the_mario_box_follows_mario_through_1_1() {
+    use warpzone_env::tiles::{BOX_SIDE, EMPTY, SOLID};
+    let cfg = EnvConfig {
+        observation: ObsKind::MarioBox,
+        stack: 1,
+        actions: ActionSpec::Named("right-only".into()),
+        ..EnvConfig::default()
+    };
+    let mut env = MarioEnv::new(&rom(), cfg).unwrap();
+    let at = |b: &[u8], i: usize, j: usize| b[i * BOX_SIDE + j];
+    let ground_row = |b: &[u8]| (0..BOX_SIDE).find(|&i| at(b, i, 6) == SOLID);
+    let b = env.obs().to_vec();
+    assert_eq!(b.len(), 13 * 13);
+    // Standing at the start: the ground just below him, sky above.
+    let standing = ground_row(&b).expect("ground below Mario");
+    assert!((7..=8).contains(&standing), "ground at box row {standing}");
+    assert!((0..6).all(|i| at(&b, i, 6) == EMPTY));
+    // Right + A (right-only's 2): in the air the ground moves down the box.
+    let mut lowest = standing;
+    for _ in 0..6 {
+        env.step(2).unwrap();
+        if let Some(r) = ground_row(env.obs()) {
+            lowest = lowest.max(r);
+        }
+    }
+    assert!(
+        lowest > standing,
+        "the box follows Mario up: ground row {lowest} vs {standing}"
+    );
+    // Running right, the first pipe (level x 448) comes into the box ahead of Mario as
+    // solid cells above the ground row.
+    let mut saw_pipe = false;
+    for _ in 0..60 {
+        let s = env.step(1).unwrap();
+        let b = env.obs();
+        saw_pipe |= (7..BOX_SIDE).any(|j| (0..standing).any(|i| at(b, i, j) == SOLID));
+        if s.done() {
+            break;
+        }
+    }
+    assert!(
+        saw_pipe,
+        "a pipe or block ahead of Mario shows up in the box"
+    );
 }
 
 #[test]

@@ -400,7 +400,9 @@ impl RunConfig {
         self.learner.model.obs = obs;
         self.learner.model.num_actions = actions;
         self.learner.neat.encoding = match self.env.observation {
-            warpzone_env::config::ObsKind::Tiles => warpzone_policy::neat::InputEncoding::Tiles,
+            warpzone_env::config::ObsKind::Tiles | warpzone_env::config::ObsKind::MarioBox => {
+                warpzone_policy::neat::InputEncoding::Tiles
+            }
             warpzone_env::config::ObsKind::Pixels => warpzone_policy::neat::InputEncoding::Pixels,
         };
         self.learner.neat.action_set = match &self.env.actions {
@@ -610,6 +612,13 @@ mod tests {
             warpzone_policy::neat::InputEncoding::Pixels
         );
         assert_eq!(n.learner.model.obs.len(), 16 * 15);
+        // MarI/O's box: the same tile codes, 13x13 inputs.
+        let n = preset("neat-1-1", &["env.observation=\"mario-box\""]).unwrap();
+        assert_eq!(
+            n.learner.neat.encoding,
+            warpzone_policy::neat::InputEncoding::Tiles
+        );
+        assert_eq!(n.learner.model.obs.len(), 13 * 13);
         // PPO presets: the actors' segment length is the learner's.
         let p = preset("ppo-tiles-1-1", &[]).unwrap();
         assert!(p.learner.model.head.actor_critic);

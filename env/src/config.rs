@@ -91,6 +91,9 @@ pub enum ObsKind {
     /// The screen as a 13x16 grid read from RAM: 0 empty, 85 solid tile, 170 enemy,
     /// 255 Mario (uint8 so that pixels and tiles share the replay and the /255 scaling).
     Tiles,
+    /// MarI/O's input box: the 13x13 metatiles around Mario, with the same codes (Mario
+    /// is the centre and not marked); it follows him up and down.
+    MarioBox,
 }
 
 /// Reward variants.
@@ -268,8 +271,11 @@ impl EnvConfig {
                 self.game
             ));
         }
-        if self.observation == ObsKind::Tiles && !self.grayscale {
-            return bad("grayscale = false has no meaning for observation = \"tiles\"".into());
+        if self.observation != ObsKind::Pixels && !self.grayscale {
+            return bad(
+                "grayscale = false has no meaning for a tiles observation (\"tiles\", \"mario-box\")"
+                    .into(),
+            );
         }
         self.actions.build()?;
         Ok(())
@@ -289,6 +295,7 @@ impl EnvConfig {
         match self.observation {
             ObsKind::Pixels => (self.height, self.width),
             ObsKind::Tiles => (crate::tiles::ROWS, crate::tiles::COLS),
+            ObsKind::MarioBox => (crate::tiles::BOX_SIDE, crate::tiles::BOX_SIDE),
         }
     }
 

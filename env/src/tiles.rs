@@ -1,6 +1,6 @@
-//! The tiles observation: the visible screen as a 13x16 grid read from RAM, as
-//! MarI/O-style agents see it. Cheap (no pixels are drawn) and small, so small models
-//! learn from it fast.
+//! The tiles observations, read from RAM: the visible screen as a 13x16 grid
+//! ([`tiles`]), or MarI/O's box, the 13x13 metatiles centred on Mario ([`mario_box`]).
+//! Cheap (no pixels are drawn) and small, so small models learn from them fast.
 
 use crate::ram::{self, Ram};
 
@@ -63,6 +63,59 @@ pub fn tiles(r: &Ram, out: &mut [u8]) {
     }
 }
 
+/// Cells from Mario to an edge of [`mario_box`] (MarI/O's `BoxRadius`).
+pub const BOX_RADIUS: usize = 6;
+/// Rows and columns of [`mario_box`].
+pub const BOX_SIDE: usize = 2 * BOX_RADIUS + 1;
+
+/// Metatile (row, column) in the level of the 16x16 box whose top-left is at `(x, y)`
+/// (the cell its centre is in; row 0 is screen y 32..48, as in the block buffer).
+fn level_cell(x: i32, y: i32) -> (i32, i32) {
+    ((y + 8 - 32).div_euclid(16), (x + 8).div_euclid(16))
+}
+
+/// Writes MarI/O's input box into `out` (row-major, 169 bytes): the 13x13 metatiles of the
+/// level around Mario's cell, solid or empty, with enemies marked; Mario is its centre
+/// and is not marked. Unlike the screen grid it follows Mario up and down, so a pipe ahead
+/// of him is the same input wherever he stands. Cells above or below the level's 13 rows,
+/// and columns the block buffer does not hold (more than 8 behind the screen's left edge
+/// or 16 beyond it), read as empty, as MarI/O reads off-level tiles.
+pub fn mario_box(r: &Ram, out: &mut [u8]) {
+    let out = &mut out[..BOX_SIDE * BOX_SIDE];
+    out.fill(EMPTY);
+    let left_col = screen_left(r).div_euclid(16);
+    let loaded = (left_col - 8)..=(left_col + 16);
+    let (mrow, mcol) = level_cell(ram::x_pos(r) as i32, r[0x00CE] as i32);
+    let radius = BOX_RADIUS as i32;
+    for i in 0..BOX_SIDE {
+        let row = mrow + i as i32 - radius;
+        if !(0..ROWS as i32).contains(&row) {
+            continue;
+        }
+        for j in 0..BOX_SIDE {
+            let col = mcol + j as i32 - radius;
+            if col < 0 || !loaded.contains(&col) {
+                continue;
+            }
+            let (page, c) = ((col as usize / 16) % 2, col as usize % 16);
+            if r[0x0500 + page * 0xD0 + row as usize * 16 + c] != 0 {
+                out[i * BOX_SIDE + j] = SOLID;
+            }
+        }
+    }
+    for slot in 0..5 {
+        if r[0x000F + slot] == 0 {
+            continue;
+        }
+        let x = r[0x006E + slot] as i32 * 256 + r[0x0087 + slot] as i32;
+        let (row, col) = level_cell(x, r[0x00CF + slot] as i32);
+        let (i, j) = (row - mrow + radius, col - mcol + radius);
+        if (0..BOX_SIDE as i32).contains(&i) && (0..BOX_SIDE as i32).contains(&j) {
+            out[i as usize * BOX_SIDE + j as usize] = ENEMY;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,5 +150,48 @@ mod tests {
         assert!((0..8).all(|c| g[12 * COLS + c] == SOLID));
         // Columns 8.. are page 1 which has only the ? block.
         assert_eq!(g[12 * COLS + 9], EMPTY);
+    }
+
+    #[test]
+    fn the_box_is_centred_on_mario_and_follows_him_up() {
+        let mut r = [0u8; 2048];
+        for row in 11..13 {
+            for col in 0..16 {
+                r[0x0500 + row * 16 + col] = 0x54;
+            }
+        }
+        // A ? block at level column 16 (page 1), row 7.
+        r[0x0500 + 0xD0 + 7 * 16] = 0xC0;
+        r[0x071C] = 128;
+        // Mario at level x 160, y 192: level cell (10, 10), the box's centre (6, 6).
+        r[0x86] = 160;
+        r[0xCE] = 192;
+        // A goomba at level x 200 (column 13), y 192 (row 10); another out of the box.
+        r[0x0F] = 1;
+        r[0x87] = 200;
+        r[0xCF] = 192;
+        r[0x10] = 1;
+        r[0x88] = 44;
+        r[0x6F] = 1;
+        r[0xD0] = 192;
+        let at = |b: &[u8], i: usize, j: usize| b[i * BOX_SIDE + j];
+        let mut b = [0u8; BOX_SIDE * BOX_SIDE];
+        mario_box(&r, &mut b);
+        // The ground (level rows 11, 12) is box rows 7, 8, level columns 4..15 box
+        // columns 0..11; column 16 (page 1) has no ground.
+        assert!((0..12).all(|j| at(&b, 7, j) == SOLID && at(&b, 8, j) == SOLID));
+        assert_eq!(at(&b, 7, 12), EMPTY);
+        assert_eq!(at(&b, 3, 12), SOLID, "the ? block");
+        assert_eq!(at(&b, 6, 9), ENEMY);
+        assert_eq!(b.iter().filter(|&&c| c == ENEMY).count(), 1);
+        assert_eq!(at(&b, 6, 6), EMPTY, "Mario is the centre, not marked");
+        // Below the level's 13 rows: empty.
+        assert!((0..BOX_SIDE).all(|j| at(&b, 9, j) == EMPTY));
+        // Mario jumps 32 px: the ground moves 2 rows down the box, the enemy with it.
+        r[0xCE] = 160;
+        mario_box(&r, &mut b);
+        assert!((0..12).all(|j| at(&b, 9, j) == SOLID && at(&b, 10, j) == SOLID));
+        assert_eq!(at(&b, 8, 9), ENEMY);
+        assert!((0..BOX_SIDE).all(|j| at(&b, 7, j) == EMPTY));
     }
 }

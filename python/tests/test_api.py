@@ -131,6 +131,14 @@ def test_pipeline_kwargs_shapes():
     obs, _ = env.reset(seed=0)
     assert obs.shape == (2, 13, 16)
     assert set(np.unique(obs)) <= {0, 85, 170, 255} and (obs == 255).any()
+    # MarI/O's box: 13x13 around Mario, the ground below him, Mario himself not marked.
+    env = gym.make("warpzone/SuperMarioBros-1-1-v0", actions="simple", observation="mario-box",
+                   frame_skip=4)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == (1, 13, 13)
+    assert set(np.unique(obs)) <= {0, 85, 170} and (obs[0, 7:, 6] == 85).any()
+    with pytest.raises(ValueError, match="'pixels', 'tiles' or 'mario-box'"):
+        gym.make("warpzone/SuperMarioBros-1-1-v0", observation="box")
     env = gym.make("warpzone/SuperMarioBros-1-1-v0", gray=False, resize=(120, 128))
     assert env.reset(seed=0)[0].shape == (3, 120, 128)
 

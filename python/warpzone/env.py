@@ -10,6 +10,8 @@ from gymnasium import spaces
 
 from . import _native, actions as _actions, roms
 
+# The env crate's observation kinds (env/src/config.rs `ObsKind`).
+OBSERVATIONS = ("pixels", "tiles", "mario-box")
 REWARDS = ("peer-v9", "peer-v7")
 _WORLD_LETTERS = {"A": 10, "B": 11, "C": 12, "D": 13}
 
@@ -64,8 +66,8 @@ def _resize(resize):
 def pipeline_options(combos, reward, frame_skip, max_pool, gray, resize, stack, observation,
                      one_life, max_episode_steps):
     """The env crate's config keys for the wrapper options (see env/src/config.rs)."""
-    if observation not in ("pixels", "tiles"):
-        raise ValueError(f"observation={observation!r}: use 'pixels' or 'tiles'")
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles' or 'mario-box'")
     k = 1 if frame_skip is None else frame_skip
     if not isinstance(k, int) or k < 1:
         raise ValueError(f"frame_skip={frame_skip!r} must be an int of at least 1")
@@ -77,7 +79,7 @@ def pipeline_options(combos, reward, frame_skip, max_pool, gray, resize, stack, 
         "frame_skip": k,
         "max_pool": bool(k > 1 if max_pool is None else max_pool),
         "observation": observation,
-        "grayscale": True if observation == "tiles" else bool(gray),
+        "grayscale": True if observation != "pixels" else bool(gray),
         "width": w,
         "height": h,
         "stack": 1 if stack is None else int(stack),
@@ -95,7 +97,7 @@ class SuperMarioBrosEnv(gym.Env):
     ('vanilla', 'downsample', 'pixel', 'rectangle'), `actions` ('simple', 'right-only',
     'complex', 'right-jump' or a list of button combinations; None: the pad byte 0..255),
     `reward` ('peer-v9' default, 'peer-v7'), wrapper options `frame_skip`, `max_pool`,
-    `gray`, `resize`, `stack`, `observation` ('pixels' or 'tiles'), `one_life`,
+    `gray`, `resize`, `stack`, `observation` ('pixels', 'tiles' or 'mario-box'), `one_life`,
     `render_mode` ('rgb_array'), `rom` (a ROM path instead of the fetched one).
     """
 
@@ -109,8 +111,8 @@ class SuperMarioBrosEnv(gym.Env):
             raise ValueError(f"render_mode={render_mode!r} is not supported: use 'rgb_array' or None")
         if reward not in REWARDS:
             raise ValueError(f"unknown reward {reward!r}: use 'peer-v9' (9.1's default) or 'peer-v7' (7.4's)")
-        if observation not in ("pixels", "tiles"):
-            raise ValueError(f"observation={observation!r}: use 'pixels' or 'tiles'")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles' or 'mario-box'")
         if target is not None and stages is not None:
             raise ValueError("pass target (one stage) or stages (one drawn per episode), not both")
         self.render_mode = render_mode
@@ -125,7 +127,7 @@ class SuperMarioBrosEnv(gym.Env):
         statics = _statics(task_id, self.lost_levels, rom_mode, target)
         game = "lost-levels" if self.lost_levels else "smb1"
         stage_list = [target] if target is not None else pairs
-        self.pipelined = (observation == "tiles" or any(
+        self.pipelined = (observation != "pixels" or any(
             v is not None for v in (frame_skip, max_pool, gray, resize, stack))
             or one_life or max_episode_steps)
         if self.pipelined:

@@ -42,6 +42,10 @@ pub const EXPERIMENTS: &[(&str, &str)] = &[
         include_str!("../../../configs/experiments/seed-002.toml"),
     ),
     (
+        "neat-inputs",
+        include_str!("../../../configs/experiments/neat-inputs.toml"),
+    ),
+    (
         "smoke",
         include_str!("../../../configs/experiments/smoke.toml"),
     ),

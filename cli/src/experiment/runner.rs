@@ -137,15 +137,25 @@ fn eval_command(
     v
 }
 
-/// The checkpoint to evaluate: the weights the continuous evaluator scored best
+/// The checkpoint to evaluate: a NEAT run's `neat/best-genome.json` (noted when no
+/// selection chose it), else the weights the continuous evaluator scored best
 /// (`eval/best.safetensors`), else the learner's `best.safetensors` (runs without an
 /// evaluator), else the newest `ckpt-*` (their names carry the zero-padded update count),
 /// with a note saying why.
 pub fn pick_checkpoint(run: &Path) -> Option<(PathBuf, Option<String>)> {
     // A NEAT run's best genome is its only policy.
-    let genome = run.join("neat").join("best-genome.json");
+    let neat = run.join("neat");
+    let genome = neat.join(warpzone_learner::neat::recorder::BEST_FILE);
     if genome.is_file() {
-        return Some((genome, None));
+        let selected = neat
+            .join(warpzone_learner::neat::recorder::SELECTION_FILE)
+            .is_file();
+        let note = (!selected).then(|| {
+            "no neat/selection.json: the genome of the fittest single training game (a run \
+             scored without noise, or stopped before its last generation)"
+                .to_owned()
+        });
+        return Some((genome, note));
     }
     let evaluated = run.join("eval").join("best.safetensors");
     if evaluated.is_file() {
@@ -670,6 +680,14 @@ mod tests {
         std::fs::create_dir_all(run.join("final-eval")).unwrap();
         std::fs::write(results::eval_report_path(&run), b"{}").unwrap();
         assert_eq!(status(&run, arm).unwrap(), Status::Done);
+        // A NEAT run's genome comes first; without its selection the note says so.
+        std::fs::create_dir_all(run.join("neat")).unwrap();
+        std::fs::write(run.join("neat/best-genome.json"), b"{}").unwrap();
+        let (ck, note) = pick_checkpoint(&run).unwrap();
+        assert_eq!(ck, run.join("neat/best-genome.json"));
+        assert!(note.unwrap().contains("fittest single training game"));
+        std::fs::write(run.join("neat/selection.json"), b"{}").unwrap();
+        assert_eq!(pick_checkpoint(&run).unwrap().1, None);
     }
 
     #[test]
