@@ -10,6 +10,7 @@ mod ops;
 mod overrides;
 mod record;
 mod rt;
+mod self_exe;
 mod services;
 mod train;
 mod watch;

@@ -554,7 +554,8 @@ impl SoakServer {
     /// MinSize limiter `bench replay` uses), and waits for its `listening on` line.
     fn spawn(a: &BenchSoakArgs) -> Result<Self> {
         use std::io::BufRead as _;
-        let exe = std::env::current_exe().context("finding this binary to run replay-server")?;
+        let exe =
+            crate::self_exe::warpzone_exe().context("finding this binary to run replay-server")?;
         let settings = [
             format!("replay.capacity={}", a.capacity),
             format!("replay.max_open_streams={}", (a.actors * a.envs).max(1024)),

@@ -135,8 +135,8 @@ def test_pipeline_kwargs_shapes():
     env = gym.make("warpzone/SuperMarioBros-1-1-v0", actions="simple", observation="mario-box",
                    frame_skip=4)
     obs, _ = env.reset(seed=0)
-    assert obs.shape == env.observation_space.shape == (1, 13, 13)
-    assert set(np.unique(obs)) <= {0, 85, 170} and (obs[0, 7:, 6] == 85).any()
+    assert obs.shape == env.observation_space.shape == (13, 13)
+    assert set(np.unique(obs)) <= {0, 85, 170} and (obs[7:, 6] == 85).any()
     with pytest.raises(ValueError, match="'pixels', 'tiles' or 'mario-box'"):
         gym.make("warpzone/SuperMarioBros-1-1-v0", observation="box")
     env = gym.make("warpzone/SuperMarioBros-1-1-v0", gray=False, resize=(120, 128))

@@ -47,7 +47,7 @@ struct Planned {
 }
 
 fn exe() -> Result<PathBuf, ExperimentError> {
-    std::env::current_exe().map_err(|source| ExperimentError::Spawn {
+    crate::self_exe::warpzone_exe().map_err(|source| ExperimentError::Spawn {
         what: "the warpzone binary (current_exe)".into(),
         source,
     })

@@ -302,7 +302,7 @@ fn spawn(
     rom: &Path,
     append: bool,
 ) -> Result<(Child, Option<String>)> {
-    let exe = std::env::current_exe().context("cannot find the warpzone binary")?;
+    let exe = crate::self_exe::warpzone_exe().context("cannot find the warpzone binary")?;
     let log_file = std::fs::OpenOptions::new()
         .create(true)
         .write(true)

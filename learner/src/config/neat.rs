@@ -53,7 +53,7 @@ impl Default for NeatSection {
             lease_genomes: 64,
             evolution: NeatConfig::default(),
             evaluation: EvaluationRules::default(),
-            selection_games: 10,
+            selection_games: 100,
             encoding: InputEncoding::Tiles,
             action_set: "neat-14".into(),
             out_dir: None,
@@ -84,7 +84,7 @@ impl NeatSection {
         }
         if self.selection_games > MAX_SELECTION_GAMES {
             return Err(format!(
-                "selection_games is {}, must be at most {MAX_SELECTION_GAMES} (10 to 20 games rank the candidates well)",
+                "selection_games is {}, must be at most {MAX_SELECTION_GAMES} (100, the default, ranks 32 candidates well)",
                 self.selection_games
             ));
         }
@@ -125,7 +125,7 @@ mod tests {
             "no noise: nothing to average"
         );
         s.evaluation.epsilon = 0.05;
-        assert_eq!(s.effective_selection_games(), 10);
+        assert_eq!(s.effective_selection_games(), 100);
         assert!(bad(|s| s.evolution.population = 1).contains("neat.population is 1"));
         assert!(bad(|s| s.evaluation.timeout_frames = 0).contains("timeout_frames"));
         let e = toml::from_str::<NeatSection>("generation = 3").unwrap_err();
