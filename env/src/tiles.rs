@@ -120,22 +120,27 @@ pub fn mario_box(r: &Ram, out: &mut [u8]) {
 mod tests {
     use super::*;
 
-    #[test]
-    fn ground_enemy_and_mario_land_in_their_cells() {
+    /// Ground in rows 11-12 of page 0, a ? block at level column 16 (page 1, column 0)
+    /// row 7, the screen's left edge at level x 128 (screen column 8 is level column 16),
+    /// Mario at level x 160, y 192.
+    fn level_ram() -> [u8; 2048] {
         let mut r = [0u8; 2048];
-        // Ground in rows 11-12 of page 0.
         for row in 11..13 {
             for col in 0..16 {
                 r[0x0500 + row * 16 + col] = 0x54;
             }
         }
-        // A ? block at level column 16 (page 1, column 0), row 7.
         r[0x0500 + 0xD0 + 7 * 16] = 0xC0;
-        // Screen left at level x 128: screen column 8 is level column 16.
         r[0x071C] = 128;
-        // Mario at level x 160, y 192 -> screen column 2, row 10.
         r[0x86] = 160;
         r[0xCE] = 192;
+        r
+    }
+
+    #[test]
+    fn ground_enemy_and_mario_land_in_their_cells() {
+        // Mario: screen column 2, row 10.
+        let mut r = level_ram();
         // A goomba at level x 300, y 192 -> column 11, row 10.
         r[0x0F] = 1;
         r[0x6E] = 1;
@@ -154,18 +159,8 @@ mod tests {
 
     #[test]
     fn the_box_is_centred_on_mario_and_follows_him_up() {
-        let mut r = [0u8; 2048];
-        for row in 11..13 {
-            for col in 0..16 {
-                r[0x0500 + row * 16 + col] = 0x54;
-            }
-        }
-        // A ? block at level column 16 (page 1), row 7.
-        r[0x0500 + 0xD0 + 7 * 16] = 0xC0;
-        r[0x071C] = 128;
-        // Mario at level x 160, y 192: level cell (10, 10), the box's centre (6, 6).
-        r[0x86] = 160;
-        r[0xCE] = 192;
+        // Mario: level cell (10, 10), the box's centre (6, 6).
+        let mut r = level_ram();
         // A goomba at level x 200 (column 13), y 192 (row 10); another out of the box.
         r[0x0F] = 1;
         r[0x87] = 200;

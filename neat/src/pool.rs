@@ -234,7 +234,7 @@ impl Pool {
             .state
             .best
             .as_ref()
-            .is_none_or(|b| ranks_before(&scored, b))
+            .is_none_or(|b| scored.ranks_before(b))
         {
             self.state.best = Some(scored);
         }
@@ -374,27 +374,23 @@ impl Pool {
     }
 }
 
-/// Whether `a` ranks before `b`: fitter, or as fit with the lower id.
-pub(crate) fn ranks_before(a: &BestGenome, b: &BestGenome) -> bool {
-    a.fitness > b.fitness || (a.fitness == b.fitness && a.id < b.id)
-}
-
-/// Puts `scored` in its place in `hall` (kept sorted by [`ranks_before`], `capacity` long,
-/// one entry per distinct genome): a genome already there keeps whichever game ranks first.
+/// Puts `scored` in its place in `hall` (kept sorted by [`BestGenome::ranks_before`],
+/// `capacity` long, one entry per distinct genome): a genome already there keeps whichever
+/// game ranks first.
 fn enter_hall_of_fame(hall: &mut Vec<BestGenome>, capacity: usize, scored: &BestGenome) {
     // Most games rank below a full hall's last entry: they cost one comparison.
     if capacity == 0
-        || hall.len() == capacity && hall.last().is_some_and(|l| !ranks_before(scored, l))
+        || hall.len() == capacity && hall.last().is_some_and(|l| !scored.ranks_before(l))
     {
         return;
     }
     if let Some(i) = hall.iter().position(|h| h.genome == scored.genome) {
-        if !ranks_before(scored, &hall[i]) {
+        if !scored.ranks_before(&hall[i]) {
             return;
         }
         hall.remove(i);
     }
-    let at = hall.partition_point(|h| ranks_before(h, scored));
+    let at = hall.partition_point(|h| h.ranks_before(scored));
     hall.insert(at, scored.clone());
     hall.truncate(capacity);
 }

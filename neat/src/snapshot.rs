@@ -45,6 +45,13 @@ pub struct BestGenome {
     pub genome: Genome,
 }
 
+impl BestGenome {
+    /// Whether this game ranks before `other`: fitter, or as fit with the lower id.
+    pub fn ranks_before(&self, other: &BestGenome) -> bool {
+        self.fitness > other.fitness || (self.fitness == other.fitness && self.id < other.id)
+    }
+}
+
 /// Everything a pool is; equal snapshots continue identically.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -187,7 +194,7 @@ impl PoolSnapshot {
         }
         for (i, g) in hall.iter().enumerate() {
             self.check_scored("hall-of-fame genome", g)?;
-            if i > 0 && !crate::pool::ranks_before(&hall[i - 1], g) {
+            if i > 0 && !hall[i - 1].ranks_before(g) {
                 return Err(refuse(format!(
                     "the hall of fame is not fittest first (genome {} before {})",
                     hall[i - 1].id,
