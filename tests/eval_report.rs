@@ -112,3 +112,70 @@ async fn bad_inputs_get_clear_errors() -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn the_selection_replays_every_candidate_and_exports_the_best() -> Result<()> {
+    use eval::select::{Candidates, SELECTED_FILE, Screening, select};
+    use std::sync::atomic::AtomicBool;
+    let dir = tempfile::tempdir()?;
+    let mut c = Candidates::open(dir.path(), 3)?;
+    let mut files = Vec::new();
+    for v in 1..=4u64 {
+        tch::manual_seed(v as i64);
+        let w = warpzone_actor::bench::initial_weights(&model(5)).map_err(anyhow::Error::msg)?;
+        files.push(w.safetensors.to_vec());
+        // Screening scores rise with the version: 2, 3 and 4 are kept, best first.
+        let s = Screening {
+            win_rate: 0.0,
+            reward_mean: v as f64,
+            max_x_mean: 0.0,
+        };
+        c.offer(v, v * 10, &w.safetensors, s)?;
+    }
+    assert_eq!(c.versions(), [4, 3, 2]);
+    let cfg = EvalConfig {
+        env: env_cfg(),
+        selection: eval::Selection {
+            candidates: 3,
+            episodes: 3,
+        },
+        ..EvalConfig::default()
+    };
+    let no = AtomicBool::new(false);
+    let mut heard = Vec::new();
+    let r = select(&cfg, &rom(), dir.path(), 2, &no, |done, all, s| {
+        heard.push((done, all, s.candidate.version))
+    })?
+    .expect("candidates were kept");
+    assert_eq!(heard.len(), 3);
+    assert!(heard.iter().all(|&(_, all, _)| all == 3));
+    let order: Vec<u64> = r.candidates.iter().map(|s| s.candidate.version).collect();
+    assert_eq!(order, [4, 3, 2], "screening order");
+    assert_eq!((r.episodes, r.seed), (3, cfg.selection_seed()));
+    let best = r
+        .candidates
+        .iter()
+        .map(|s| (s.win_rate, s.reward.mean))
+        .fold((f64::MIN, f64::MIN), |a, b| if b > a { b } else { a });
+    let chosen = r
+        .candidates
+        .iter()
+        .find(|s| s.candidate.version == r.chosen)
+        .unwrap();
+    assert_eq!((chosen.win_rate, chosen.reward.mean), best);
+    assert_eq!(
+        std::fs::read(dir.path().join(SELECTED_FILE))?,
+        files[r.chosen as usize - 1]
+    );
+    // The same draws for the same candidates: one thread or two, the same report.
+    let again = select(&cfg, &rom(), dir.path(), 1, &no, |_, _, _| {})?.unwrap();
+    assert_eq!(again, r);
+    // Cancelled before a candidate starts: nothing chosen.
+    let stop = AtomicBool::new(true);
+    let e = select(&cfg, &rom(), dir.path(), 2, &stop, |_, _, _| {});
+    assert!(matches!(e, Err(eval::EvalError::Shutdown)), "{e:?}");
+    // A folder without candidates has no selection.
+    let empty = tempfile::tempdir()?;
+    assert!(select(&cfg, &rom(), empty.path(), 2, &no, |_, _, _| {})?.is_none());
+    Ok(())
+}

@@ -136,6 +136,32 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         .filter(|e| e.path().join("report.json").exists())
         .collect();
     assert!(!reports.is_empty(), "the evaluator wrote no report");
+    // The final selection: the best-screened versions replayed, the best exported.
+    let eval_dir = run.join("eval");
+    let candidates: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(eval_dir.join("candidates.json")).unwrap()).unwrap();
+    let kept: Vec<u64> = candidates
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["version"].as_u64().unwrap())
+        .collect();
+    assert!((1..=3).contains(&kept.len()), "{candidates}");
+    let selection: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(eval_dir.join("selection.json")).unwrap()).unwrap();
+    assert_eq!(selection["episodes"], 2, "{selection}");
+    assert_eq!(
+        selection["candidates"].as_array().unwrap().len(),
+        kept.len(),
+        "{selection}"
+    );
+    let chosen = selection["chosen"].as_u64().unwrap();
+    assert!(kept.contains(&chosen), "{selection}");
+    assert_eq!(
+        std::fs::read(eval_dir.join("selected.safetensors")).unwrap(),
+        std::fs::read(eval_dir.join(format!("candidates/v{chosen:06}.safetensors"))).unwrap(),
+        "the export is not the chosen candidate"
+    );
     let episodes_before = std::fs::read_to_string(run.join("logs/episodes-actor-0.jsonl"))
         .unwrap()
         .lines()
@@ -222,9 +248,17 @@ assert updates == sorted(updates) and updates[-1] > 0, updates
             .unwrap();
     assert_eq!(report["episodes"], 2, "{report}");
     assert!(
-        report["policy"].as_str().unwrap().contains("safetensors"),
+        report["policy"]
+            .as_str()
+            .unwrap()
+            .contains("eval/selected.safetensors"),
         "{report}"
     );
+    // The selection again, with more episodes, from the files the run left.
+    run_ok(&["select", "--run", &run_arg, "--episodes", "3"]);
+    let again: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval/selection.json")).unwrap()).unwrap();
+    assert_eq!(again["episodes"], 3, "{again}");
     let gif = dir.path().join("watch.gif");
     run_ok(&[
         "play",

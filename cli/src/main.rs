@@ -10,6 +10,7 @@ mod ops;
 mod overrides;
 mod record;
 mod rt;
+mod select_cmd;
 mod self_exe;
 mod services;
 mod train;
@@ -50,6 +51,8 @@ enum Command {
     Actor(services::ActorArgs),
     /// Evaluate a policy and write a report (`--run RUN_DIR`: a trained run as it was trained).
     Eval(services::EvalArgs),
+    /// Rerun a trained run's final selection among its best-screened versions.
+    Select(select_cmd::SelectArgs),
     /// Watch a trained run play: its best weights, the best episode as a GIF (and MP4 with ffmpeg).
     Play(watch::PlayArgs),
     /// Compare arms (presets, the random policy) over seeds: train, evaluate, report.
@@ -202,6 +205,7 @@ fn main() -> ExitCode {
         Command::Actor(a) => report(services::actor(cli.rom.as_deref(), &a)),
         Command::Eval(a) => report(services::eval(cli.rom.as_deref(), &a)),
         Command::Play(a) => report(watch::play(cli.rom.as_deref(), &a)),
+        Command::Select(a) => report(select_cmd::run(cli.rom.as_deref(), &a)),
         Command::Experiment(a) => report(experiment::main(cli.rom.as_deref(), &a)),
         Command::Env { command } => match command {
             EnvCommand::Trace(a) => report(env_cmd::trace(cli.rom.as_deref(), &a)),

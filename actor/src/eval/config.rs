@@ -75,6 +75,31 @@ impl Default for Continuous {
     }
 }
 
+/// The final selection among the versions the continuous evaluator scored best.
+///
+/// A continuous evaluation is a screening: the best of many noisy 20-episode scores
+/// overstates the version it picks. So the `candidates` best-screened versions are kept
+/// (`candidates/` in the report folder), and after training each plays `episodes` more
+/// episodes under exploration noise that no screening and no final evaluation draws; the
+/// best of those is exported as `selected.safetensors`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Selection {
+    /// Versions kept for the selection (0: none; `best.safetensors` is the export).
+    pub candidates: usize,
+    /// Episodes each candidate plays in the selection (at least 1 with candidates).
+    pub episodes: usize,
+}
+
+impl Default for Selection {
+    fn default() -> Self {
+        Selection {
+            candidates: 5,
+            episodes: 20,
+        }
+    }
+}
+
 /// Files the training curves are read from.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -123,7 +148,11 @@ pub struct EvalConfig {
     /// Retry backoff for the learner connection.
     pub backoff: Backoff,
     /// Seed of the exploration and random-agent action RNG (env seeds come from `env.seed`).
+    /// A one-off evaluation draws from it; continuous evaluations and the selection draw
+    /// from seeds derived from it, so a final evaluation replays none of their episodes.
     pub seed: u64,
+    /// The final selection among the best-screened versions (continuous mode).
+    pub selection: Selection,
 }
 
 impl Default for EvalConfig {
@@ -146,8 +175,17 @@ impl Default for EvalConfig {
             model: None,
             backoff: Backoff::default(),
             seed: 0,
+            selection: Selection::default(),
         }
     }
+}
+
+/// A seed of its own for (`salt`, `index`): hashed, so that nearby seeds do not give
+/// overlapping splitmix streams.
+fn derive_seed(seed: u64, salt: u64, index: u64) -> u64 {
+    let mut r = warpzone_common::rng::Rng::new(seed ^ salt);
+    let a = r.next_u64();
+    warpzone_common::rng::Rng::new(a ^ index).next_u64()
 }
 
 /// Parses a comma-separated stage list such as `1-1,1-2,4-1`.
@@ -182,8 +220,25 @@ impl EvalConfig {
                 "needs policy = learner (it watches for new versions)",
             ));
         }
+        if self.selection.candidates > 0 && self.selection.episodes == 0 {
+            return Err(invalid(
+                "selection.episodes",
+                "is 0 with selection.candidates > 0: set it to at least 1, or set selection.candidates = 0 to export the best screening score",
+            ));
+        }
         self.env.validate()?;
         Ok(())
+    }
+
+    /// The exploration seed of the continuous (screening) evaluation of `version`.
+    pub(super) fn screening_seed(&self, version: u64) -> u64 {
+        derive_seed(self.seed, 0x5C8E_E11D, version)
+    }
+
+    /// The exploration seed of the selection's episodes, the same for every candidate so
+    /// that they are compared on the same draws.
+    pub fn selection_seed(&self) -> u64 {
+        derive_seed(self.seed, 0x5E1E_C710, 0)
     }
 
     pub(super) fn stage_list(&self) -> Vec<Option<Stage>> {

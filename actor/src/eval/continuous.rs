@@ -1,5 +1,10 @@
 //! Continuous evaluation: one evaluation per Nth new weights version until shut down,
-//! logged to TensorBoard, reported to the learner, the best version's weights kept.
+//! logged to TensorBoard, reported to the learner, the best version's weights kept, and
+//! the best few kept as candidates for the final selection ([`super::select`]).
+//!
+//! Each version is screened under exploration draws of its own (seeded by its version), so
+//! a later evaluation of the same weights with the configured seed, as the experiment
+//! runner's, replays none of the episodes that chose them.
 
 use serde::{Deserialize, Serialize};
 use warpzone_emu::Rom;
@@ -12,6 +17,7 @@ use super::job::{Job, run_blocking};
 use super::learner::report_eval_episodes;
 use super::metrics::EvalMetrics;
 use super::report::{BaselineSummary, EvalReport, write_file};
+use super::select::{Candidates, Screening};
 
 /// Best evaluation so far (continuous mode), written as `best.json` next to `best.safetensors`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -103,6 +109,10 @@ pub(super) async fn continuous(
         attempt: 0,
     };
     let mut p = Progress::default();
+    let mut candidates = match &cfg.out_dir {
+        Some(d) => Some(Candidates::open(d, cfg.selection.candidates)?),
+        None => None,
+    };
     loop {
         let snap = feed.next(p.version).await;
         if !is_due(&mut p, cont, &snap) {
@@ -115,10 +125,19 @@ pub(super) async fn continuous(
         let r = evaluate(cfg, rom, addr, &snap, &p, dir.clone(), metrics).await?;
         p.baseline = r.baseline.clone();
         p.history.push((snap.version as f64, r.reward.mean));
+        // Kept before the next await, where a shutdown may drop this loop.
+        keep_best(cfg, &mut p.best, &snap, &r, dir.as_deref())?;
+        if let Some(c) = candidates.as_mut() {
+            c.offer(
+                snap.version,
+                snap.agent_steps,
+                &snap.safetensors,
+                Screening::from(&r),
+            )?;
+        }
         log_scalars(tb.as_mut(), &snap, &r);
         // Evaluation episodes drive the learner's best-checkpoint selection.
         report_eval_episodes(&mut feed.client, &r).await;
-        keep_best(cfg, &mut p.best, &snap, &r, dir.as_deref())?;
         p.last = Some(r);
         p.done += 1;
         if cont.max_evaluations.is_some_and(|m| p.done >= m) {
@@ -168,8 +187,10 @@ async fn evaluate(
     dir: Option<std::path::PathBuf>,
     metrics: &EvalMetrics,
 ) -> Result<EvalReport, EvalError> {
+    let mut cfg = cfg.clone();
+    cfg.seed = cfg.screening_seed(snap.version);
     let job = Job {
-        cfg: cfg.clone(),
+        cfg,
         rom: rom.clone(),
         weights: Some(snap.safetensors.to_vec()),
         model: Some(snap.model_config.clone()),

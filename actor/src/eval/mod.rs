@@ -15,7 +15,8 @@
 //! fixed policy), [`report`] (summaries, baseline and the files written), `curves`
 //! (training curves read from the other components' files), `job` (one evaluation of fixed
 //! weights), `learner` (weights from and episodes to a running learner), `continuous` (one
-//! evaluation per new version, keeping the best).
+//! evaluation per new version, keeping the best), [`select`] (the final selection among
+//! the best-screened versions).
 
 mod continuous;
 
@@ -27,6 +28,7 @@ mod metrics;
 pub mod config;
 pub mod play;
 pub mod report;
+pub mod select;
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -38,7 +40,9 @@ use warpzone_policy::weights::WeightsError;
 
 use crate::net::NetError;
 
-pub use config::{Baseline, Continuous, CurveSources, EvalConfig, PolicySource, parse_stages};
+pub use config::{
+    Baseline, Continuous, CurveSources, EvalConfig, PolicySource, Selection, parse_stages,
+};
 pub use continuous::BestRecord;
 pub use metrics::EvalMetrics;
 pub use play::{EpisodeResult, load_checkpoint, play};

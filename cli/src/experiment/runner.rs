@@ -157,7 +157,12 @@ pub fn pick_checkpoint(run: &Path) -> Option<(PathBuf, Option<String>)> {
         });
         return Some((genome, note));
     }
-    let evaluated = run.join("eval").join("best.safetensors");
+    let eval = run.join("eval");
+    let selected = eval.join(warpzone_actor::eval::select::SELECTED_FILE);
+    if selected.is_file() {
+        return Some((selected, None));
+    }
+    let evaluated = eval.join("best.safetensors");
     if evaluated.is_file() {
         return Some((evaluated, None));
     }
@@ -469,7 +474,7 @@ fn print_plan(plan: &[Planned], spec: &ExperimentSpec, dir: &Path) -> Result<(),
         if p.status == Status::Done {
             continue;
         }
-        let ck = p.dir.join("eval/best.safetensors");
+        let ck = p.dir.join("eval/selected.safetensors");
         if p.arm.policy == ArmPolicy::Train {
             if p.status != Status::EvalOnly {
                 let argv = train_command(&exe, p, &results::runs_dir(dir), budget);

@@ -85,6 +85,19 @@ pub fn train(rom_arg: Option<&Path>, a: &TrainArgs) -> Result<()> {
         s
     });
     summary.write(&plan.run_dir);
+    // The weights to export are chosen once nothing else needs the cores; a run stopped
+    // by hand is left for `warpzone select`, so Ctrl-C means stop now.
+    if failed.is_none() && plan.uses_evaluator() && plan.cfg.eval.selection.candidates > 0 {
+        if supervisor::stopped(stop.flag()) {
+            eprintln!(
+                "selection skipped (stopped by a signal): run `warpzone select --run {}` to export eval/selected.safetensors",
+                plan.run_dir.display()
+            );
+        } else {
+            let rom = load_rom(Some(&rom))?;
+            crate::select_cmd::select_run(&plan.run_dir, &plan.cfg.eval, &rom, stop.flag())?;
+        }
+    }
     eprintln!(
         "run directory {}: config.toml, run.json, logs/, checkpoints/, tensorboard/, eval/; continue with `warpzone train --resume {}`",
         plan.run_dir.display(),
