@@ -77,6 +77,41 @@ fn unknown_preset_and_misspelt_key_are_named() {
     assert!(s.contains("lrate"), "{s}");
 }
 
+#[test]
+fn select_names_what_is_missing() {
+    let err = |args: &[&str]| {
+        let out = warpzone().args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let s = err(&["select"]);
+    assert!(
+        s.contains("--run RUN_DIR") && s.contains("--eval-dir"),
+        "{s}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().display().to_string();
+    let s = err(&["select", "--run", &d]);
+    assert!(s.contains("is not a run directory"), "{s}");
+    let s = err(&["select", "--eval-dir", &d, "--preset", "smoke"]);
+    assert!(
+        s.contains("has no selection candidates") && s.contains("candidates.json"),
+        "{s}"
+    );
+    let s = err(&[
+        "select",
+        "--eval-dir",
+        &d,
+        "--preset",
+        "smoke",
+        "--episodes",
+        "0",
+    ]);
+    assert!(s.contains("--episodes must be at least 1"), "{s}");
+    let s = err(&["select", "--run", &d, "--set", "eval.episodes=3"]);
+    assert!(s.contains("cannot be used with"), "{s}");
+}
+
 /// `config show` prints the resolved TOML that a run would start from, overrides applied;
 /// `config presets` names every preset; completions come out for the usual shells.
 #[test]

@@ -3,7 +3,7 @@
 //! `eval/selected.safetensors`). `warpzone train` runs it once training has stopped; the
 //! command reruns it on a finished run, e.g. with more episodes.
 
-use crate::config::RunConfig;
+use crate::config::{ConfigArgs, RunConfig};
 use crate::env_cmd::load_rom;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -14,25 +14,43 @@ use warpzone_emu::Rom;
 
 #[derive(Args, Debug)]
 pub struct SelectArgs {
-    /// The run: a folder made by `warpzone train` or `warpzone experiment run`.
-    #[arg(long, value_name = "RUN_DIR")]
-    run: PathBuf,
-    /// Episodes per candidate (default: the run's eval.selection.episodes).
+    /// The run: a folder made by `warpzone train` or `warpzone experiment run` (its
+    /// config.toml and eval/; a preset, as WARPZONE_PRESET sets in a container, is not read).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["eval_dir", "config", "set"])]
+    run: Option<PathBuf>,
+    /// Instead of --run: a continuous evaluator's --out folder (a deployment's), with the
+    /// config it ran (--preset, --config, --set).
+    #[arg(long, value_name = "DIR")]
+    eval_dir: Option<PathBuf>,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Episodes per candidate (default: the config's eval.selection.episodes).
     #[arg(long)]
     episodes: Option<usize>,
 }
 
 pub fn run(rom: Option<&Path>, a: &SelectArgs) -> Result<()> {
-    let config = a.run.join("config.toml");
-    if !config.is_file() {
-        bail!(
-            "{} is not a run directory (no config.toml): pass a folder that `warpzone train` or `warpzone experiment run` made",
-            a.run.display()
-        );
-    }
-    let cfg = RunConfig::read(&config)
-        .with_context(|| format!("cannot read the run's {}", config.display()))?;
-    let mut e = cfg.eval;
+    let (mut e, out) = match (&a.run, &a.eval_dir) {
+        (Some(run), _) => {
+            let config = run.join("config.toml");
+            if !config.is_file() {
+                bail!(
+                    "{} is not a run directory (no config.toml): pass a folder that `warpzone train` or `warpzone experiment run` made, or --eval-dir with the evaluator's config",
+                    run.display()
+                );
+            }
+            let cfg = RunConfig::read(&config)
+                .with_context(|| format!("cannot read the run's {}", config.display()))?;
+            (cfg.eval, run.join("eval"))
+        }
+        (None, Some(dir)) => (
+            RunConfig::load(&a.config, Some("ddqn-1-1"))?.eval,
+            dir.clone(),
+        ),
+        (None, None) => bail!(
+            "say which candidates: --run RUN_DIR (a trained run), or --eval-dir DIR with --preset/--config (a continuous evaluator's --out folder)"
+        ),
+    };
     if let Some(n) = a.episodes {
         if n == 0 {
             bail!("--episodes must be at least 1");
@@ -48,26 +66,36 @@ pub fn run(rom: Option<&Path>, a: &SelectArgs) -> Result<()> {
         crate::rt::shutdown_signal().await;
         set.store(true, std::sync::atomic::Ordering::SeqCst);
     });
-    if select_run(&a.run, &e, &rom, &cancel)?.is_none() {
+    if select_in(&out, &e, &rom, &cancel)?.is_none() {
         bail!(
-            "{} has no selection candidates (no {}): the continuous evaluator keeps them while a run trains with eval.selection.candidates > 0",
-            a.run.join("eval").display(),
+            "{} has no selection candidates (no {}): the continuous evaluator keeps them while it runs with eval.selection.candidates > 0",
+            out.display(),
             select::CANDIDATES_FILE
         );
     }
     Ok(())
 }
 
-/// Plays the selection of `run`'s candidates with its eval config `e` on every core,
-/// printing a line per candidate; `None` when the run kept no candidates. `cancel` stops
-/// it (an error saying how to rerun it).
+/// [`select_in`] the run directory `run`'s eval/.
 pub fn select_run(
     run: &Path,
     e: &EvalConfig,
     rom: &Rom,
     cancel: &std::sync::atomic::AtomicBool,
 ) -> Result<Option<SelectionReport>> {
-    let out = run.join("eval");
+    select_in(&run.join("eval"), e, rom, cancel)
+}
+
+/// Plays the selection of the candidates in the evaluator folder `out` with the eval
+/// config `e` on every core, printing a line per candidate; `None` when none were kept.
+/// `cancel` stops it (an error saying how to rerun it).
+fn select_in(
+    out: &Path,
+    e: &EvalConfig,
+    rom: &Rom,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<Option<SelectionReport>> {
+    let out = out.to_owned();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     if !out.join(select::CANDIDATES_FILE).is_file() {
         eprintln!(
@@ -96,8 +124,8 @@ pub fn select_run(
     });
     let r = match r {
         Err(warpzone_actor::eval::EvalError::Shutdown) => bail!(
-            "the selection was interrupted, nothing exported: rerun it with `warpzone select --run {}`",
-            run.display()
+            "the selection was interrupted, nothing exported: rerun it with `warpzone select` (--run RUN_DIR, or --eval-dir {})",
+            out.display()
         ),
         r => r.with_context(|| format!("the selection in {} failed", out.display()))?,
     };

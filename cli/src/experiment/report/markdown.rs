@@ -42,7 +42,7 @@ fn md_header(r: &Report, s: &mut String) {
     let seeds: Vec<String> = spec.seeds.iter().map(u64::to_string).collect();
     let _ = writeln!(
         s,
-        "- budget: {} of training per run; seeds {}\n- evaluation: {} episodes per run at epsilon {}, the run's best checkpoint (by the continuous evaluator during training); random arms play the preset's env\n- speed is the final x position per NES frame (`warpzone eval`'s definition)",
+        "- budget: {} of training per run; seeds {}\n- evaluation: {} episodes per run at epsilon {}, the run's export (the final selection's, else the continuous evaluator's best, else a NEAT run's genome; the checkpoint column names it); random arms play the preset's env\n- speed is the final x position per NES frame (`warpzone eval`'s definition)",
         r.budget,
         seeds.join(", "),
         spec.eval.episodes,
