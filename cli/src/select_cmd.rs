@@ -31,18 +31,7 @@ pub struct SelectArgs {
 
 pub fn run(rom: Option<&Path>, a: &SelectArgs) -> Result<()> {
     let (mut e, out) = match (&a.run, &a.eval_dir) {
-        (Some(run), _) => {
-            let config = run.join("config.toml");
-            if !config.is_file() {
-                bail!(
-                    "{} is not a run directory (no config.toml): pass a folder that `warpzone train` or `warpzone experiment run` made, or --eval-dir with the evaluator's config",
-                    run.display()
-                );
-            }
-            let cfg = RunConfig::read(&config)
-                .with_context(|| format!("cannot read the run's {}", config.display()))?;
-            (cfg.eval, run.join("eval"))
-        }
+        (Some(run), _) => (crate::watch::read_run_config(run)?.eval, run.join("eval")),
         (None, Some(dir)) => (
             RunConfig::load(&a.config, Some("ddqn-1-1"))?.eval,
             dir.clone(),

@@ -11,9 +11,8 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 use warpzone_actor::eval::{Baseline, EvalConfig, PolicySource, parse_stages};
 
-/// A run's evaluation config with the weights it scored best: the run's own env, model and
-/// epsilon; nothing sent to a learner, no continuous mode.
-pub fn run_eval_config(run: &Path) -> Result<EvalConfig> {
+/// The resolved config.toml of the run directory `run`.
+pub fn read_run_config(run: &Path) -> Result<RunConfig> {
     let config = run.join("config.toml");
     if !config.is_file() {
         bail!(
@@ -21,8 +20,13 @@ pub fn run_eval_config(run: &Path) -> Result<EvalConfig> {
             run.display()
         );
     }
-    let cfg = RunConfig::read(&config)
-        .with_context(|| format!("cannot read the run's {}", config.display()))?;
+    RunConfig::read(&config).with_context(|| format!("cannot read the run's {}", config.display()))
+}
+
+/// A run's evaluation config with the weights it scored best: the run's own env, model and
+/// epsilon; nothing sent to a learner, no continuous mode.
+pub fn run_eval_config(run: &Path) -> Result<EvalConfig> {
+    let cfg = read_run_config(run)?;
     let Some((path, note)) = pick_checkpoint(run) else {
         bail!(
             "{} has no weights yet (no eval/best.safetensors and nothing in checkpoints/): train it longer, or continue it with `warpzone train --resume {}`",
