@@ -20,7 +20,7 @@ use warpzone_emu::Rom;
 use super::EvalError;
 use super::config::EvalConfig;
 use super::play::play;
-use super::report::{EvalReport, MeanStd, write_file};
+use super::report::{EvalReport, MeanStd, summarise, write_file};
 
 /// The candidates' weights, one file per version.
 pub const CANDIDATES_DIR: &str = "candidates";
@@ -52,10 +52,16 @@ impl Candidate {
     /// Flags first (the point is to clear the stage), then return; as the best version is
     /// chosen.
     fn rank(&self, other: &Candidate) -> Ordering {
-        (other.win_rate, other.reward_mean)
-            .partial_cmp(&(self.win_rate, self.reward_mean))
-            .unwrap_or(Ordering::Equal)
+        by_flags_then_return(
+            (other.win_rate, other.reward_mean),
+            (self.win_rate, self.reward_mean),
+        )
     }
+}
+
+/// The one order of scores, (win rate, mean return), for screening and selection alike.
+fn by_flags_then_return(a: (f64, f64), b: (f64, f64)) -> Ordering {
+    a.partial_cmp(&b).unwrap_or(Ordering::Equal)
 }
 
 /// A version's screening score.
@@ -255,18 +261,16 @@ pub fn select(
         return Err(EvalError::Shutdown);
     }
     let candidates: Vec<Scored> = scored.into_iter().flatten().collect();
+    // Selection scores decide; on equal scores the better-screened one (listed first) wins.
     let best = candidates
         .iter()
         .enumerate()
         .max_by(|(i, a), (j, b)| {
-            (a.win_rate, a.reward.mean)
-                .partial_cmp(&(b.win_rate, b.reward.mean))
-                .unwrap_or(Ordering::Equal)
+            by_flags_then_return((a.win_rate, a.reward.mean), (b.win_rate, b.reward.mean))
                 .then(j.cmp(i))
         })
         .map(|(_, s)| s.clone())
         .ok_or(EvalError::Shutdown)?;
-    // Selection scores decide; on equal scores the better-screened one (listed first) wins.
     let weights = read(&out.join(&best.candidate.file))?;
     write_atomic(&out.join(SELECTED_FILE), &weights)?;
     let report = SelectionReport {
@@ -292,7 +296,7 @@ fn read(path: &Path) -> Result<Vec<u8>, EvalError> {
 
 fn score(cfg: &EvalConfig, rom: &Rom, out: &Path, cand: &Candidate) -> Result<Scored, EvalError> {
     let weights = read(&out.join(&cand.file))?;
-    let (eps, _) = play(
+    let (eps, hist) = play(
         cfg,
         rom,
         Some(&weights),
@@ -300,14 +304,13 @@ fn score(cfg: &EvalConfig, rom: &Rom, out: &Path, cand: &Candidate) -> Result<Sc
         false,
         cfg.seed,
     )?;
-    let flags = eps.iter().filter(|e| e.flag).count();
-    let col = |f: fn(&super::EpisodeResult) -> f64| eps.iter().map(f).collect::<Vec<f64>>();
+    let r = summarise(String::new(), None, None, cfg, eps, hist);
     Ok(Scored {
         candidate: cand.clone(),
-        flags,
-        win_rate: flags as f64 / eps.len().max(1) as f64,
-        reward: MeanStd::of(&col(|e| e.ret)),
-        max_x: MeanStd::of(&col(|e| f64::from(e.max_x))),
+        flags: r.flags,
+        win_rate: r.win_rate,
+        reward: r.reward,
+        max_x: r.max_x,
     })
 }
 
