@@ -141,7 +141,19 @@ fn dry_run_prints_the_plan_and_runs_nothing() {
     let minutes = spec["budget"]["timeout_minutes"].as_integer().unwrap();
     assert!(t.contains(&format!("--minutes {minutes}\n")), "{t}");
     assert!(t.contains("--policy random"), "{t}");
+    assert!(
+        t.contains("runs/tiles-1-1-s1/eval/selected.safetensors"),
+        "a DQN arm is evaluated from its final selection's export: {t}"
+    );
     assert!(!out.exists(), "a dry run creates nothing");
+    // A NEAT arm exports a genome, not weights.
+    let (o, t) = experiment(
+        &["run", "seed-002", "--dry-run", "--only", "neat", "--out"],
+        &tmp.path().join("neat"),
+    );
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("runs/neat-s1/neat/best-genome.json"), "{t}");
+    assert!(!t.contains("neat-s1/eval/selected"), "{t}");
     // Presets that do not exist yet still give a plan, with a warning.
     let (o, t) = experiment(
         &["run", "seed-001", "--dry-run", "--only", "dqn-001", "--out"],

@@ -453,6 +453,24 @@ fn mkdir(d: &Path) -> Result<(), ExperimentError> {
     })
 }
 
+/// The policy file a finished training run of `p` will be evaluated from, the one
+/// [`pick_checkpoint`] finds first: a NEAT run's best genome, else the final selection's
+/// export, or the best screened version when the arm turns the selection off.
+fn planned_policy(p: &Planned, budget: Budget) -> PathBuf {
+    use warpzone_learner::config::Algorithm;
+    match check_arm(&p.arm, &run_keys(&p.arm, p.seed, budget)) {
+        Ok(cfg) if cfg.learner.algorithm == Algorithm::Neat => p
+            .dir
+            .join("neat")
+            .join(warpzone_learner::neat::recorder::BEST_FILE),
+        Ok(cfg) if cfg.eval.selection.candidates == 0 => p.dir.join("eval/best.safetensors"),
+        _ => p
+            .dir
+            .join("eval")
+            .join(warpzone_actor::eval::select::SELECTED_FILE),
+    }
+}
+
 fn print_plan(plan: &[Planned], spec: &ExperimentSpec, dir: &Path) -> Result<(), ExperimentError> {
     let exe = exe()?;
     let budget = spec.budget()?;
@@ -474,7 +492,7 @@ fn print_plan(plan: &[Planned], spec: &ExperimentSpec, dir: &Path) -> Result<(),
         if p.status == Status::Done {
             continue;
         }
-        let ck = p.dir.join("eval/selected.safetensors");
+        let ck = planned_policy(p, budget);
         if p.arm.policy == ArmPolicy::Train {
             if p.status != Status::EvalOnly {
                 let argv = train_command(&exe, p, &results::runs_dir(dir), budget);

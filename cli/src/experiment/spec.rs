@@ -354,8 +354,12 @@ impl ExperimentSpec {
 }
 
 /// Checks that an arm's preset exists and its overrides (with `extra`, the keys the
-/// experiment adds) resolve to a valid run configuration. The error says what to fix.
-pub fn check_arm(arm: &ArmSpec, extra: &[String]) -> Result<(), ExperimentError> {
+/// experiment adds) resolve to a valid run configuration, and returns it. The error says
+/// what to fix.
+pub fn check_arm(
+    arm: &ArmSpec,
+    extra: &[String],
+) -> Result<crate::config::RunConfig, ExperimentError> {
     let fail = |problem: String| ExperimentError::Arm {
         arm: arm.name.clone(),
         problem,
@@ -366,8 +370,7 @@ pub fn check_arm(arm: &ArmSpec, extra: &[String]) -> Result<(), ExperimentError>
         config: None,
         set: arm.set.iter().chain(extra).cloned().collect(),
     };
-    crate::config::RunConfig::load(&args, None).map_err(|e| fail(format!("{e:#}")))?;
-    Ok(())
+    crate::config::RunConfig::load(&args, None).map_err(|e| fail(format!("{e:#}")))
 }
 
 #[cfg(test)]
