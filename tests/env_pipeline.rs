@@ -138,6 +138,56 @@ fn tiles_show_ground_and_mario_at_the_start_of_1_1() {
 }
 
 #[test]
+fn the_state_row_follows_mario_running_and_jumping_on_the_real_rom() {
+    use warpzone_env::tiles::{COLS, ROWS};
+    let cfg = |observation| EnvConfig {
+        observation,
+        stack: 1,
+        actions: ActionSpec::Named("right-only".into()),
+        ..EnvConfig::default()
+    };
+    let mut with_state = MarioEnv::new(&rom(), cfg(ObsKind::TilesState)).unwrap();
+    let mut grid_only = MarioEnv::new(&rom(), cfg(ObsKind::Tiles)).unwrap();
+    let state = |env: &MarioEnv| env.obs()[ROWS * COLS..].to_vec();
+    assert_eq!(with_state.obs().len(), (ROWS + 1) * COLS);
+    let s = state(&with_state);
+    assert_eq!(
+        (s[5], s[6], s[7]),
+        (128, 128, 0),
+        "standing still on the ground"
+    );
+    // Right + B (right-only's 3): running speed passes walking's 24.
+    for _ in 0..25 {
+        with_state.step(3).unwrap();
+        grid_only.step(3).unwrap();
+        assert_eq!(
+            &with_state.obs()[..ROWS * COLS],
+            grid_only.obs(),
+            "the first 13 rows are the tiles grid"
+        );
+    }
+    let s = state(&with_state);
+    assert!(s[5] > 128 + 2 * 24, "running speed cell {}", s[5]);
+    assert_eq!(s[7], 0, "still on the ground");
+    let x0 = s[0];
+    // Right + A + B: in the air and rising, then falling.
+    with_state.step(4).unwrap();
+    let s = state(&with_state);
+    assert_eq!(s[7], 64, "jumping");
+    assert!(s[6] < 128, "rising: vertical speed cell {}", s[6]);
+    let mut fell = false;
+    for _ in 0..20 {
+        with_state.step(1).unwrap();
+        fell |= state(&with_state)[6] > 128;
+    }
+    assert!(fell, "a released jump falls");
+    assert!(
+        state(&with_state)[0] >= x0,
+        "he moved right on the screen or it scrolled"
+    );
+}
+
+#[test]
 fn the_mario_box_follows_mario_through_1_1() {
     use warpzone_env::tiles::{BOX_SIDE, EMPTY, SOLID};
     let cfg = EnvConfig {

@@ -403,7 +403,10 @@ impl RunConfig {
             warpzone_env::config::ObsKind::Tiles | warpzone_env::config::ObsKind::MarioBox => {
                 warpzone_policy::neat::InputEncoding::Tiles
             }
-            warpzone_env::config::ObsKind::Pixels => warpzone_policy::neat::InputEncoding::Pixels,
+            // Its state row holds magnitudes, not tile codes: scaled as pixels are.
+            warpzone_env::config::ObsKind::Pixels | warpzone_env::config::ObsKind::TilesState => {
+                warpzone_policy::neat::InputEncoding::Pixels
+            }
         };
         self.learner.neat.action_set = match &self.env.actions {
             warpzone_env::config::ActionSpec::Named(n) => n.clone(),

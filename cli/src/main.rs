@@ -167,6 +167,8 @@ fn init_logging(format: LogFormat) {
 }
 
 fn main() -> ExitCode {
+    // Before any thread starts, so every thread (libtorch's included) inherits it.
+    warpzone_common::fp::flush_subnormals();
     let cli = Cli::parse();
     init_logging(cli.log_format);
     // Token and TLS apply to every server and client this process starts.

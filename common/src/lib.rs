@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod batch;
+pub mod fp;
 pub mod nstep;
 pub mod rng;
 pub mod rom;

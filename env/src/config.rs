@@ -91,6 +91,9 @@ pub enum ObsKind {
     /// The screen as a 13x16 grid read from RAM: 0 empty, 85 solid tile, 170 enemy,
     /// 255 Mario (uint8 so that pixels and tiles share the replay and the /255 scaling).
     Tiles,
+    /// The tiles grid with a 14th row of Mario's state at pixel precision: position in
+    /// his cell, speeds, jumping or not ([`crate::tiles::tiles_state`]).
+    TilesState,
     /// MarI/O's input box: the 13x13 metatiles around Mario, with the same codes (Mario
     /// is the centre and not marked); it follows him up and down.
     MarioBox,
@@ -273,7 +276,7 @@ impl EnvConfig {
         }
         if self.observation != ObsKind::Pixels && !self.grayscale {
             return bad(
-                "grayscale = false has no meaning for a tiles observation (\"tiles\", \"mario-box\")"
+                "grayscale = false has no meaning for a tiles observation (\"tiles\", \"tiles-state\", \"mario-box\")"
                     .into(),
             );
         }
@@ -295,6 +298,7 @@ impl EnvConfig {
         match self.observation {
             ObsKind::Pixels => (self.height, self.width),
             ObsKind::Tiles => (crate::tiles::ROWS, crate::tiles::COLS),
+            ObsKind::TilesState => (crate::tiles::STATE_ROWS, crate::tiles::COLS),
             ObsKind::MarioBox => (crate::tiles::BOX_SIDE, crate::tiles::BOX_SIDE),
         }
     }

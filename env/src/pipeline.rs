@@ -373,6 +373,7 @@ impl MarioEnv {
     fn process(&mut self, out: &mut [u8], pooled: bool) {
         match self.cfg.observation {
             ObsKind::Tiles => tiles::tiles(self.game().ram(), out),
+            ObsKind::TilesState => tiles::tiles_state(self.game().ram(), out),
             ObsKind::MarioBox => tiles::mario_box(self.game().ram(), out),
             ObsKind::Pixels => {
                 let prev = pooled.then_some(self.prev_frame.as_slice());

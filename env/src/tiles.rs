@@ -1,5 +1,6 @@
 //! The tiles observations, read from RAM: the visible screen as a 13x16 grid
-//! ([`tiles`]), or MarI/O's box, the 13x13 metatiles centred on Mario ([`mario_box`]).
+//! ([`tiles`]), the grid with a row of Mario's exact state under it ([`tiles_state`]), or
+//! MarI/O's box, the 13x13 metatiles centred on Mario ([`mario_box`]).
 //! Cheap (no pixels are drawn) and small, so small models learn from them fast.
 
 use crate::ram::{self, Ram};
@@ -61,6 +62,55 @@ pub fn tiles(r: &Ram, out: &mut [u8]) {
     if let Some((row, col)) = cell(left, ram::x_pos(r) as i32, r[0x00CE] as i32) {
         out[row * COLS + col] = MARIO;
     }
+}
+
+/// Rows of [`tiles_state`]: the grid's and the state row.
+pub const STATE_ROWS: usize = ROWS + 1;
+
+/// Bytes of [`tiles_state`]'s state row that carry a value; the rest are 0.
+pub const STATE_FIELDS: usize = 8;
+
+/// A signed RAM byte as an unsigned cell: `128 + scale * value`, clamped.
+fn signed_cell(b: u8, scale: i32) -> u8 {
+    (128 + scale * i32::from(b as i8)).clamp(0, 255) as u8
+}
+
+/// Writes the [`tiles`] grid and, as row 13, Mario's state at pixel precision (224
+/// bytes). The grid places Mario and the terrain to the nearest 16 pixels, and two
+/// stacked grids show his motion no finer: within a cell he cannot tell whether a jump
+/// taken now clears a pit or how fast he rises. Timing a jump to the pixel is what makes
+/// a run robust to a random action mid-air. The row, as uint8 cells under the model's
+/// /255 scaling:
+///
+/// | cell | value |
+/// |---|---|
+/// | 0 | Mario's screen x ($03AD) |
+/// | 1 | his screen y ($CE) |
+/// | 2 | 16 * (his level x mod 16): where he stands in his metatile column |
+/// | 3 | 16 * ((y + 8) mod 16): where he is in his row |
+/// | 4 | 16 * (screen left mod 16): how far the grid is scrolled into its columns |
+/// | 5 | 128 + 2 * horizontal speed ($57, signed; running is 40) |
+/// | 6 | 128 + 16 * vertical speed ($9F, signed pixels a frame; up is negative) |
+/// | 7 | 64 * float state ($1D: 0 on the ground, 1 jumping, 2 falling, 3 on the pole) |
+///
+/// Cells 8..16 are 0.
+pub fn tiles_state(r: &Ram, out: &mut [u8]) {
+    tiles(r, out);
+    let row = &mut out[ROWS * COLS..STATE_ROWS * COLS];
+    row.fill(0);
+    let x = ram::x_pos(r) as i32;
+    let y = r[0x00CE] as i32;
+    let state = [
+        r[0x03AD],
+        r[0x00CE],
+        (x.rem_euclid(16) * 16) as u8,
+        ((y + 8).rem_euclid(16) * 16) as u8,
+        (screen_left(r).rem_euclid(16) * 16) as u8,
+        signed_cell(r[0x0057], 2),
+        signed_cell(r[0x009F], 16),
+        (i32::from(r[0x001D]) * 64).min(255) as u8,
+    ];
+    row[..STATE_FIELDS].copy_from_slice(&state);
 }
 
 /// Cells from Mario to an edge of [`mario_box`] (MarI/O's `BoxRadius`).
@@ -155,6 +205,33 @@ mod tests {
         assert!((0..8).all(|c| g[12 * COLS + c] == SOLID));
         // Columns 8.. are page 1 which has only the ? block.
         assert_eq!(g[12 * COLS + 9], EMPTY);
+    }
+
+    #[test]
+    fn the_state_row_holds_marios_position_speed_and_state_under_the_grid() {
+        let mut r = level_ram();
+        // Level x 165 (5 px into his column), screen x 34, y 197, screen left 131.
+        r[0x86] = 165;
+        r[0x3AD] = 34;
+        r[0xCE] = 197;
+        r[0x071C] = 131;
+        r[0x57] = 40; // running right
+        r[0x9F] = 0xFC; // rising 4 px a frame
+        r[0x1D] = 1; // jumping
+        let mut grid = [0u8; ROWS * COLS];
+        tiles(&r, &mut grid);
+        let mut g = [0xAAu8; STATE_ROWS * COLS];
+        tiles_state(&r, &mut g);
+        assert_eq!(&g[..ROWS * COLS], &grid[..], "the grid is tiles' grid");
+        let row = &g[ROWS * COLS..];
+        assert_eq!(&row[..STATE_FIELDS], &[34, 197, 80, 208, 48, 208, 64, 64]);
+        assert!(row[STATE_FIELDS..].iter().all(|&c| c == 0));
+        // Extremes clamp instead of wrapping.
+        r[0x57] = 0x80;
+        r[0x9F] = 0x7F;
+        r[0x1D] = 7;
+        tiles_state(&r, &mut g);
+        assert_eq!(&g[ROWS * COLS + 5..ROWS * COLS + 8], &[0, 255, 255]);
     }
 
     #[test]

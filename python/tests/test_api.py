@@ -137,7 +137,13 @@ def test_pipeline_kwargs_shapes():
     obs, _ = env.reset(seed=0)
     assert obs.shape == env.observation_space.shape == (13, 13)
     assert set(np.unique(obs)) <= {0, 85, 170} and (obs[7:, 6] == 85).any()
-    with pytest.raises(ValueError, match="'pixels', 'tiles' or 'mario-box'"):
+    # The grid with Mario's state as a 14th row: standing still, speeds read 128.
+    env = gym.make("warpzone/SuperMarioBros-1-1-v0", actions="simple", observation="tiles-state",
+                   frame_skip=4)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == (14, 16)
+    assert (obs[13, 5], obs[13, 6], obs[13, 7]) == (128, 128, 0)
+    with pytest.raises(ValueError, match="'pixels', 'tiles', 'tiles-state' or 'mario-box'"):
         gym.make("warpzone/SuperMarioBros-1-1-v0", observation="box")
     env = gym.make("warpzone/SuperMarioBros-1-1-v0", gray=False, resize=(120, 128))
     assert env.reset(seed=0)[0].shape == (3, 120, 128)

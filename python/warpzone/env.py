@@ -11,7 +11,7 @@ from gymnasium import spaces
 from . import _native, actions as _actions, roms
 
 # The env crate's observation kinds (env/src/config.rs `ObsKind`).
-OBSERVATIONS = ("pixels", "tiles", "mario-box")
+OBSERVATIONS = ("pixels", "tiles", "tiles-state", "mario-box")
 REWARDS = ("peer-v9", "peer-v7")
 _WORLD_LETTERS = {"A": 10, "B": 11, "C": 12, "D": 13}
 
@@ -67,7 +67,7 @@ def pipeline_options(combos, reward, frame_skip, max_pool, gray, resize, stack, 
                      one_life, max_episode_steps):
     """The env crate's config keys for the wrapper options (see env/src/config.rs)."""
     if observation not in OBSERVATIONS:
-        raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles' or 'mario-box'")
+        raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles', 'tiles-state' or 'mario-box'")
     k = 1 if frame_skip is None else frame_skip
     if not isinstance(k, int) or k < 1:
         raise ValueError(f"frame_skip={frame_skip!r} must be an int of at least 1")
@@ -97,7 +97,7 @@ class SuperMarioBrosEnv(gym.Env):
     ('vanilla', 'downsample', 'pixel', 'rectangle'), `actions` ('simple', 'right-only',
     'complex', 'right-jump' or a list of button combinations; None: the pad byte 0..255),
     `reward` ('peer-v9' default, 'peer-v7'), wrapper options `frame_skip`, `max_pool`,
-    `gray`, `resize`, `stack`, `observation` ('pixels', 'tiles' or 'mario-box'), `one_life`,
+    `gray`, `resize`, `stack`, `observation` ('pixels', 'tiles', 'tiles-state' or 'mario-box'), `one_life`,
     `render_mode` ('rgb_array'), `rom` (a ROM path instead of the fetched one).
     """
 
@@ -112,7 +112,7 @@ class SuperMarioBrosEnv(gym.Env):
         if reward not in REWARDS:
             raise ValueError(f"unknown reward {reward!r}: use 'peer-v9' (9.1's default) or 'peer-v7' (7.4's)")
         if observation not in OBSERVATIONS:
-            raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles' or 'mario-box'")
+            raise ValueError(f"observation={observation!r}: use 'pixels', 'tiles', 'tiles-state' or 'mario-box'")
         if target is not None and stages is not None:
             raise ValueError("pass target (one stage) or stages (one drawn per episode), not both")
         self.render_mode = render_mode

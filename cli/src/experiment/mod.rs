@@ -103,6 +103,10 @@ pub enum ExperimentError {
         log: PathBuf,
         last: String,
     },
+    #[error(
+        "{run}: training was stopped by a signal before its budget, so it is not evaluated and the experiment stops here; run the same `warpzone experiment run` again to train it again from scratch"
+    )]
+    Interrupted { run: String },
     #[error("{run}: training left no checkpoint in checkpoints/; see {log}")]
     NoCheckpoint { run: String, log: PathBuf },
     #[error("{path} does not parse: {problem}")]

@@ -119,6 +119,22 @@ pub fn write_record(run: &Path, r: &RunRecord) -> Result<(), ExperimentError> {
     write(&path, &json)
 }
 
+/// Why a finished `warpzone train` ended, from its summary.json (`agent_steps`, `time`,
+/// `signal`, `failed`); `None` when it wrote none.
+pub fn train_ended(run: &Path) -> Result<Option<String>, ExperimentError> {
+    #[derive(Deserialize)]
+    struct Ended {
+        ended: String,
+    }
+    let path = run.join(crate::train::summary::SUMMARY_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    serde_json::from_str::<Ended>(&read(&path)?)
+        .map(|e| Some(e.ended))
+        .map_err(|e| bad(&path, e))
+}
+
 /// The part of `warpzone eval`'s report.json (actor/src/eval.rs `EvalReport`) a report
 /// uses; other fields are ignored so the two can evolve separately.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -213,4 +229,24 @@ pub fn load(dir: &Path, spec: &ExperimentSpec) -> Result<Vec<RunResult>, Experim
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn train_ended_reads_why_a_run_stopped() {
+        let tmp = tempfile::tempdir().unwrap();
+        assert_eq!(train_ended(tmp.path()).unwrap(), None, "no summary yet");
+        let file = tmp.path().join(crate::train::summary::SUMMARY_FILE);
+        std::fs::write(&file, r#"{"ended": "signal", "elapsed_s": 3.0}"#).unwrap();
+        assert_eq!(
+            train_ended(tmp.path()).unwrap().as_deref(),
+            Some(crate::train::summary::ENDED_BY_SIGNAL)
+        );
+        std::fs::write(&file, "{").unwrap();
+        let e = train_ended(tmp.path()).unwrap_err().to_string();
+        assert!(e.contains("summary.json"), "{e}");
+    }
 }

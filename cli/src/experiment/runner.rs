@@ -401,6 +401,15 @@ fn execute(
             println!("{tag}: training for {budget} (log {})", rel(dir, &log));
             let argv = train_command(&exe, p, &results::runs_dir(dir), budget);
             let elapsed = child("warpzone train", &argv, &log, rom)?;
+            // Stopped early, it holds neither its budget's training nor the final
+            // selection; without a record the next invocation trains it again.
+            if results::train_ended(&p.dir)?.as_deref()
+                == Some(crate::train::summary::ENDED_BY_SIGNAL)
+            {
+                return Err(ExperimentError::Interrupted {
+                    run: rel(dir, &p.dir),
+                });
+            }
             record.train = Some(StepRecord {
                 command: argv,
                 elapsed_s: elapsed,
@@ -573,6 +582,12 @@ pub fn run(mut spec: ExperimentSpec, opts: &Options) -> Result<(), ExperimentErr
         }
         match execute(p, &spec, &dir, opts, &tag) {
             Ok(line) => println!("{tag}: {line}"),
+            Err(e @ ExperimentError::Interrupted { .. }) => {
+                // A signal to a child is meant for the experiment: stop, report what is done.
+                println!("{tag}: stopped: {e}");
+                failed.push(format!("{} seed {}: {e}", p.arm.name, p.seed));
+                break;
+            }
             Err(e) => {
                 println!("{tag}: failed: {e}");
                 failed.push(format!("{} seed {}: {e}", p.arm.name, p.seed));

@@ -4,6 +4,12 @@
 use super::progress::Progress;
 use std::path::Path;
 
+/// The summary's file name in a run directory.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// `ended` of a run that a signal stopped.
+pub const ENDED_BY_SIGNAL: &str = "signal";
+
 /// What a run did, written to `summary.json` in its directory when `train` ends (read by
 /// `warpzone experiment` and the tests).
 #[derive(serde::Serialize)]
@@ -40,7 +46,7 @@ struct ReplaySummary {
 fn ended(failed: bool, signalled: bool, timed_out: bool) -> &'static str {
     match (failed, signalled) {
         (true, _) => "failed",
-        (false, true) => "signal",
+        (false, true) => ENDED_BY_SIGNAL,
         (false, false) if timed_out => "time",
         (false, false) => "agent_steps",
     }
@@ -93,7 +99,7 @@ impl RunSummary {
 
     /// A summary that cannot be written is only warned about: the run itself is done.
     pub(super) fn write(&self, run_dir: &Path) {
-        let path = run_dir.join("summary.json");
+        let path = run_dir.join(SUMMARY_FILE);
         let text = serde_json::to_string_pretty(self).unwrap_or_default();
         if let Err(e) = std::fs::write(&path, text + "\n") {
             tracing::warn!(path = %path.display(), error = %e, "cannot write the run summary");
