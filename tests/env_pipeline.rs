@@ -181,10 +181,13 @@ fn the_state_row_follows_mario_running_and_jumping_on_the_real_rom() {
         fell |= state(&with_state)[6] > 128;
     }
     assert!(fell, "a released jump falls");
-    assert!(
-        state(&with_state)[0] >= x0,
-        "he moved right on the screen or it scrolled"
+    let s = state(&with_state);
+    assert_eq!(
+        u32::from(s[2]),
+        with_state.info().x_pos % 16 * 16,
+        "where he is in his metatile column"
     );
+    assert_ne!(s[0], x0, "his screen x follows him");
 }
 
 #[test]
