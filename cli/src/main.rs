@@ -10,6 +10,7 @@ mod ops;
 mod overrides;
 mod record;
 mod rt;
+mod run_files;
 mod select_cmd;
 mod self_exe;
 mod services;

@@ -126,7 +126,7 @@ pub fn train_ended(run: &Path) -> Result<Option<String>, ExperimentError> {
     struct Ended {
         ended: String,
     }
-    let path = run.join(crate::train::summary::SUMMARY_FILE);
+    let path = run.join(crate::run_files::SUMMARY_FILE);
     if !path.exists() {
         return Ok(None);
     }
@@ -239,11 +239,11 @@ mod tests {
     fn train_ended_reads_why_a_run_stopped() {
         let tmp = tempfile::tempdir().unwrap();
         assert_eq!(train_ended(tmp.path()).unwrap(), None, "no summary yet");
-        let file = tmp.path().join(crate::train::summary::SUMMARY_FILE);
+        let file = tmp.path().join(crate::run_files::SUMMARY_FILE);
         std::fs::write(&file, r#"{"ended": "signal", "elapsed_s": 3.0}"#).unwrap();
         assert_eq!(
             train_ended(tmp.path()).unwrap().as_deref(),
-            Some(crate::train::summary::ENDED_BY_SIGNAL)
+            Some(crate::run_files::ENDED_BY_SIGNAL)
         );
         std::fs::write(&file, "{").unwrap();
         let e = train_ended(tmp.path()).unwrap_err().to_string();

@@ -403,9 +403,7 @@ fn execute(
             let elapsed = child("warpzone train", &argv, &log, rom)?;
             // Stopped early, it holds neither its budget's training nor the final
             // selection; without a record the next invocation trains it again.
-            if results::train_ended(&p.dir)?.as_deref()
-                == Some(crate::train::summary::ENDED_BY_SIGNAL)
-            {
+            if results::train_ended(&p.dir)?.as_deref() == Some(crate::run_files::ENDED_BY_SIGNAL) {
                 return Err(ExperimentError::Interrupted {
                     run: rel(dir, &p.dir),
                 });

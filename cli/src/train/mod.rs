@@ -10,7 +10,7 @@
 
 mod progress;
 mod run_record;
-pub mod summary;
+mod summary;
 mod supervisor;
 
 use crate::config::{ConfigArgs, RunConfig};

@@ -2,13 +2,8 @@
 //! the learner and the replay server still answer.
 
 use super::progress::Progress;
+use crate::run_files::{ENDED_BY_SIGNAL, SUMMARY_FILE};
 use std::path::Path;
-
-/// The summary's file name in a run directory.
-pub const SUMMARY_FILE: &str = "summary.json";
-
-/// `ended` of a run that a signal stopped.
-pub const ENDED_BY_SIGNAL: &str = "signal";
 
 /// What a run did, written to `summary.json` in its directory when `train` ends (read by
 /// `warpzone experiment` and the tests).
