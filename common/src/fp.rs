@@ -3,9 +3,10 @@
 //! Adam's second moments of weights that see almost no gradient (inputs that are nearly
 //! always 0, such as grid cells Mario never reaches) decay by beta2 every update into the
 //! subnormal range. On x86 every arithmetic op that reads or writes a subnormal takes a
-//! microcode assist, tens to hundreds of cycles: a tiles-1-1 learner on an AMD EPYC VM
-//! fell from about 330 updates/s to under 100 within 15 minutes, its profile led by MKL's
-//! subnormal path of the square root in Adam (`vssqrt_cout_rare`). PyTorch offers the
+//! microcode assist, tens to hundreds of cycles: one Adam step over the tiles-1-1 MLP took
+//! 2.9 ms with subnormal moments against 0.24 ms with normal ones (the `subnormal_adam`
+//! example of warpzone-learner), and a learner 17 minutes into a run spent 7% of its time
+//! in MKL's subnormal path of the square root (`vssqrt_cout_rare`). PyTorch offers the
 //! same switch as `torch.set_flush_denormal(True)`; tch does not expose it, so it is set
 //! here. Values below 1.2e-38 carry no information a network or an optimizer uses.
 
