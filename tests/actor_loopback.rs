@@ -401,8 +401,16 @@ async fn replay_learner_two_actors_and_an_evaluator_on_loopback() -> Result<()> 
             "{summary:?}"
         );
     }
+    // The actor meets the outage on a send or a flush with chunks in hand, so some chunk
+    // either waited for the new server (resent) or was given up and counted. Which one
+    // depends on where in an episode the server stopped: a resent chunk that opens a new
+    // episode is accepted by the fresh server and nothing is dropped.
     assert!(
-        summary.dropped_steps + summary.unconfirmed_steps + summary.abandoned_steps > 0,
+        summary.resent_chunks
+            + summary.dropped_steps
+            + summary.unconfirmed_steps
+            + summary.abandoned_steps
+            > 0,
         "the outage is accounted for: {summary:?}"
     );
     let _ = rstop_tx.send(true);
