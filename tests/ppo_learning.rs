@@ -7,7 +7,7 @@ use tch::Device;
 use warpzone_common::rng::Rng;
 use warpzone_learner::config::OptimizerConfig;
 use warpzone_learner::ppo::{PpoConfig, PpoLearner, Segment};
-use warpzone_learner::toy::Chain;
+use warpzone_learner::toy::{Chain, Cliff, ToyEnv};
 use warpzone_policy::model::{HostTensor, snapshot};
 use warpzone_policy::{ActorCriticPolicy, ModelConfig, Policy};
 
@@ -38,11 +38,27 @@ fn optim() -> OptimizerConfig {
 }
 
 /// One env's segment of `len` steps acted by `policy`.
-fn rollout(env: &mut Chain, policy: &ActorCriticPolicy, len: usize, rng: &mut Rng) -> Segment {
+fn rollout(
+    env: &mut impl ToyEnv,
+    policy: &ActorCriticPolicy,
+    len: usize,
+    rng: &mut Rng,
+) -> Segment {
+    mixed_rollout(env, policy, len, 0.0, rng)
+}
+
+/// One env's segment of `len` steps acted by the `epsilon`-mixture of `policy`.
+fn mixed_rollout(
+    env: &mut impl ToyEnv,
+    policy: &ActorCriticPolicy,
+    len: usize,
+    epsilon: f64,
+    rng: &mut Rng,
+) -> Segment {
     let mut s = Segment::empty(policy.version());
     let mut obs = env.obs();
     for _ in 0..len {
-        let step = policy.sample(&obs, 1, rng).unwrap()[0];
+        let step = policy.sample(&obs, 1, epsilon, rng).unwrap()[0];
         s.obs.extend_from_slice(&obs);
         let out = env.step(step.action);
         s.actions.push(step.action);
@@ -119,6 +135,57 @@ fn ppo_learns_the_chain_past_the_trap_with_lagged_actors() {
         learned_at.is_some(),
         "ppo did not learn to walk past the trap in 150 updates"
     );
+}
+
+/// Trains PPO on the cliff with actors and learner at `epsilon`; returns the greedy action
+/// at the start and whether the greedy policy crosses the whole ledge.
+fn cliff_choice(epsilon: f64) -> (u32, bool) {
+    let mut envs: Vec<Cliff> = (0..4).map(|_| Cliff::new(4)).collect();
+    for e in &mut envs {
+        e.reset();
+    }
+    let cfg = PpoConfig {
+        epsilon,
+        gamma: 0.99,
+        ..ppo()
+    };
+    let model = ModelConfig::mlp(envs[0].shape(), 2, vec![32], 1.0).into_actor_critic(0);
+    let mut learner = PpoLearner::new(&model, cfg.clone(), &optim(), 3, Device::Cpu).unwrap();
+    let mut rng = Rng::new(9);
+    for version in 1..=200 {
+        let actor = ActorCriticPolicy::from_safetensors(
+            &learner.weights(version).unwrap(),
+            None,
+            Device::Cpu,
+        )
+        .unwrap();
+        let segments: Vec<Segment> = envs
+            .iter_mut()
+            .map(|e| mixed_rollout(e, &actor, cfg.segment_len, epsilon, &mut rng))
+            .collect();
+        learner.update(&segments, version).unwrap();
+    }
+    let policy =
+        ActorCriticPolicy::from_safetensors(&learner.weights(999).unwrap(), None, Device::Cpu)
+            .unwrap();
+    let cliff = &envs[0];
+    let greedy = |p: usize| policy.greedy(&cliff.obs_of(p), 1).unwrap()[0];
+    (
+        greedy(0),
+        (1..=cliff.ledge).all(|p| greedy(p) == Cliff::RISKY),
+    )
+}
+
+#[test]
+fn ppo_of_the_epsilon_mixture_learns_what_is_best_under_random_actions() {
+    // Its own actions only: the ledge's 1 beats the safe exit's 0.6.
+    let (start, crosses) = cliff_choice(0.0);
+    assert_eq!((start, crosses), (Cliff::RISKY, true), "plain ppo");
+    // A fifth of the actions random: the ledge is crossed 0.9^4 = 66% of the time, worth
+    // about 0.3, so the safe exit is best, and only a learner that optimises the mixture
+    // (ratios and V-trace on its probabilities) sees it.
+    let (start, _) = cliff_choice(0.2);
+    assert_eq!(start, Cliff::SAFE, "ppo of the 0.2-mixture");
 }
 
 #[test]

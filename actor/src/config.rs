@@ -135,6 +135,9 @@ pub struct ActorConfig {
     /// Steps per rollout segment when the learner runs PPO; at most the learner's
     /// `learner.ppo.segment_len`, which refuses longer ones (`warpzone train` sets both).
     pub ppo_segment_len: usize,
+    /// Rate of uniformly random actions mixed into the PPO policy the actor samples, the
+    /// learner's `learner.ppo.epsilon` (`warpzone train` sets both).
+    pub ppo_epsilon: f64,
     /// Chunks sent but not yet acknowledged by the replay server (at most 63); these are
     /// kept and resent after a broken connection.
     pub max_in_flight: usize,
@@ -181,6 +184,7 @@ impl Default for ActorConfig {
             priorities: true,
             chunk_len: 64,
             ppo_segment_len: 128,
+            ppo_epsilon: 0.0,
             max_in_flight: 16,
             queue_chunks: 64,
             backoff: Backoff::default(),
@@ -274,15 +278,7 @@ impl ActorConfig {
                 ),
             ));
         }
-        if !(1..=4096).contains(&self.ppo_segment_len) {
-            return Err(invalid(
-                "ppo_segment_len",
-                format!(
-                    "is {}, must be in 1..=4096 and at most the learner's learner.ppo.segment_len",
-                    self.ppo_segment_len
-                ),
-            ));
-        }
+        self.validate_ppo()?;
         if self.max_in_flight == 0 || self.queue_chunks == 0 {
             return Err(invalid("max_in_flight/queue_chunks", "must be at least 1"));
         }
@@ -315,6 +311,29 @@ impl ActorConfig {
             return Err(invalid(
                 "env.grayscale",
                 "is false, but replay stores one uint8 plane per frame; use grayscale pixels or tiles",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The PPO actor's settings, which `warpzone train` copies from `learner.ppo`.
+    fn validate_ppo(&self) -> Result<(), ConfigError> {
+        if !(1..=4096).contains(&self.ppo_segment_len) {
+            return Err(invalid(
+                "ppo_segment_len",
+                format!(
+                    "is {}, must be in 1..=4096 and at most the learner's learner.ppo.segment_len",
+                    self.ppo_segment_len
+                ),
+            ));
+        }
+        if !(0.0..1.0).contains(&self.ppo_epsilon) {
+            return Err(invalid(
+                "ppo_epsilon",
+                format!(
+                    "is {}, must lie in [0, 1) and match the learner's learner.ppo.epsilon",
+                    self.ppo_epsilon
+                ),
             ));
         }
         Ok(())

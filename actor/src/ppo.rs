@@ -239,7 +239,9 @@ fn acting_loop(mut a: PpoActing) -> Result<(), ActorError> {
             s.refresh_weights(&mut a);
         }
         let obs = s.venv.obs().to_vec();
-        let chosen = timed(&a.stats.times.inference_seconds, || s.choose_actions(&obs))?;
+        let chosen = timed(&a.stats.times.inference_seconds, || {
+            s.choose_actions(&obs, a.cfg.ppo_epsilon)
+        })?;
         let step = timed(&a.stats.times.env_step_seconds, || {
             s.venv.step(&s.actions).cloned()
         })?;
@@ -306,9 +308,16 @@ impl PpoState {
         }
     }
 
-    /// One batched forward pass; each env's action drawn from its policy row.
-    fn choose_actions(&mut self, obs: &[u8]) -> Result<Vec<warpzone_policy::Sampled>, ActorError> {
-        let chosen = self.policy.sample(obs, self.actions.len(), &mut self.rng)?;
+    /// One batched forward pass; each env's action drawn from its row of the policy's
+    /// epsilon-mixture, the policy the learner optimises.
+    fn choose_actions(
+        &mut self,
+        obs: &[u8],
+        epsilon: f64,
+    ) -> Result<Vec<warpzone_policy::Sampled>, ActorError> {
+        let chosen = self
+            .policy
+            .sample(obs, self.actions.len(), epsilon, &mut self.rng)?;
         for (slot, c) in self.actions.iter_mut().zip(&chosen) {
             *slot = c.action as usize;
         }

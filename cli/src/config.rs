@@ -222,6 +222,7 @@ const DERIVED: &[(&[&str], &str)] = &[
     (&["actor", "priorities"], "sampling.prioritized"),
     (&["actor", "max_steps"], "run.max_agent_steps"),
     (&["actor", "ppo_segment_len"], "learner.ppo.segment_len"),
+    (&["actor", "ppo_epsilon"], "learner.ppo.epsilon"),
     (&["replay", "num_actions"], "env.actions"),
 ];
 
@@ -429,6 +430,7 @@ impl RunConfig {
         }
         self.actor.env = self.env.clone();
         self.actor.ppo_segment_len = self.learner.ppo.segment_len;
+        self.actor.ppo_epsilon = self.learner.ppo.epsilon;
         self.actor.n_step = self.replay.n_step;
         self.actor.gamma = self.replay.gamma;
         self.actor.model = Some(self.learner.model.clone());
@@ -626,6 +628,8 @@ mod tests {
         let p = preset("ppo-tiles-1-1", &[]).unwrap();
         assert!(p.learner.model.head.actor_critic);
         assert_eq!(p.actor.ppo_segment_len, p.learner.ppo.segment_len);
+        let mixed = preset("ppo-tiles-1-1", &["learner.ppo.epsilon=0.125"]).unwrap();
+        assert_eq!(mixed.actor.ppo_epsilon, 0.125);
         let e = preset("ppo-tiles-1-1", &["actor.ppo_segment_len=7"]).unwrap_err();
         assert!(
             format!("{e:#}").contains("learner.ppo.segment_len"),

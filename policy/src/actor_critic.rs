@@ -1,6 +1,7 @@
 //! Acting with PPO's actor-critic: [`ActorCriticPolicy`] samples actions from the policy's
-//! categorical distribution and reports what the learner needs with each step (the
-//! behaviour log-probability and the value estimate). Evaluators use it through the
+//! categorical distribution, optionally mixed with uniform random actions at rate epsilon
+//! (the policy `(1 - e) pi + e / n` that learner and actors then share), and reports what
+//! the learner needs with each step (the behaviour log-probability and the value estimate). Evaluators use it through the
 //! [`Policy`] seam, where the logits are the scores and the argmax is the greedy action.
 
 use tch::{Device, nn};
@@ -82,12 +83,14 @@ impl ActorCriticPolicy {
         Ok((flat(out.logits)?, flat(out.value)?))
     }
 
-    /// Draws one action per observation from the policy with `rng` (the caller's generator,
-    /// so an actor's choices reproduce from its seed whatever other threads draw).
+    /// Draws one action per observation from the epsilon-mixture of the policy (see
+    /// [`sample_categorical`]) with `rng` (the caller's generator, so an actor's choices
+    /// reproduce from its seed whatever other threads draw).
     pub fn sample(
         &self,
         obs: &[u8],
         batch: usize,
+        epsilon: f64,
         rng: &mut Rng,
     ) -> Result<Vec<Sampled>, ModelError> {
         let (logits, values) = self.evaluate(obs, batch)?;
@@ -96,7 +99,7 @@ impl ActorCriticPolicy {
             .chunks(n)
             .zip(values)
             .map(|(row, value)| {
-                let (action, log_prob) = sample_categorical(row, rng.next_f64());
+                let (action, log_prob) = sample_categorical(row, epsilon, rng.next_f64());
                 Sampled {
                     action,
                     log_prob,
@@ -119,20 +122,31 @@ pub fn log_softmax(row: &[f32]) -> Vec<f32> {
     row.iter().map(|&l| (l as f64 - lse) as f32).collect()
 }
 
-/// The action whose cumulative probability first exceeds `u` (uniform in [0, 1)), and its
-/// log-probability. Non-finite logits (a diverged network) fall back to the last action
-/// rather than panic.
-pub fn sample_categorical(row: &[f32], u: f64) -> (u32, f32) {
+/// Log-probability of an action under the epsilon-mixture `(1 - e) pi + e / n`, from its
+/// log-probability `log_pi` under the policy; `epsilon` 0 gives `log_pi` back exactly.
+pub fn mixture_log_prob(log_pi: f32, epsilon: f64, num_actions: usize) -> f32 {
+    if epsilon <= 0.0 {
+        return log_pi;
+    }
+    ((1.0 - epsilon) * (log_pi as f64).exp() + epsilon / num_actions.max(1) as f64).ln() as f32
+}
+
+/// The action whose cumulative probability under `(1 - epsilon) softmax(row) + epsilon / n`
+/// first exceeds `u` (uniform in [0, 1)), and its log-probability under that mixture.
+/// Non-finite logits (a diverged network) fall back to the last action rather than panic.
+pub fn sample_categorical(row: &[f32], epsilon: f64, u: f64) -> (u32, f32) {
     let lp = log_softmax(row);
+    let n = lp.len();
     let mut acc = 0.0f64;
     for (i, &l) in lp.iter().enumerate() {
-        acc += (l as f64).exp();
+        acc += (1.0 - epsilon) * (l as f64).exp() + epsilon / n as f64;
         if u < acc {
-            return (i as u32, l);
+            return (i as u32, mixture_log_prob(l, epsilon, n));
         }
     }
-    let last = lp.len().saturating_sub(1);
-    (last as u32, lp.get(last).copied().unwrap_or(0.0))
+    let last = n.saturating_sub(1);
+    let l = lp.get(last).copied().unwrap_or(0.0);
+    (last as u32, mixture_log_prob(l, epsilon, n))
 }
 
 impl Policy for ActorCriticPolicy {
@@ -172,16 +186,16 @@ mod tests {
     fn sampling_follows_the_probabilities() {
         // p = [0.1, 0.2, 0.7]
         let row: Vec<f32> = [0.1f32, 0.2, 0.7].iter().map(|p| p.ln()).collect();
-        assert_eq!(sample_categorical(&row, 0.05).0, 0);
-        assert_eq!(sample_categorical(&row, 0.15).0, 1);
-        assert_eq!(sample_categorical(&row, 0.31).0, 2);
-        let (a, lp) = sample_categorical(&row, 0.99);
+        assert_eq!(sample_categorical(&row, 0.0, 0.05).0, 0);
+        assert_eq!(sample_categorical(&row, 0.0, 0.15).0, 1);
+        assert_eq!(sample_categorical(&row, 0.0, 0.31).0, 2);
+        let (a, lp) = sample_categorical(&row, 0.0, 0.99);
         assert_eq!(a, 2);
         assert!((lp - 0.7f32.ln()).abs() < 1e-6);
         let mut rng = Rng(3);
         let mut counts = [0usize; 3];
         for _ in 0..20_000 {
-            counts[sample_categorical(&row, rng.next_f64()).0 as usize] += 1;
+            counts[sample_categorical(&row, 0.0, rng.next_f64()).0 as usize] += 1;
         }
         let freq: Vec<f64> = counts.iter().map(|&c| c as f64 / 20_000.0).collect();
         for (f, p) in freq.iter().zip([0.1, 0.2, 0.7]) {
@@ -190,8 +204,37 @@ mod tests {
     }
 
     #[test]
+    fn the_epsilon_mixture_samples_and_scores_its_own_probabilities() {
+        // pi = [0.1, 0.2, 0.7] mixed at epsilon 0.3 over 3 actions: [0.17, 0.24, 0.59].
+        let row: Vec<f32> = [0.1f32, 0.2, 0.7].iter().map(|p| p.ln()).collect();
+        let want = [0.17f64, 0.24, 0.59];
+        assert_eq!(sample_categorical(&row, 0.3, 0.16).0, 0);
+        assert_eq!(sample_categorical(&row, 0.3, 0.18).0, 1);
+        assert_eq!(sample_categorical(&row, 0.3, 0.42).0, 2);
+        let mut rng = Rng(11);
+        let mut counts = [0usize; 3];
+        for _ in 0..20_000 {
+            let (a, lp) = sample_categorical(&row, 0.3, rng.next_f64());
+            assert!(
+                ((lp as f64).exp() - want[a as usize]).abs() < 1e-6,
+                "{a} {lp}"
+            );
+            counts[a as usize] += 1;
+        }
+        for (c, p) in counts.iter().zip(want) {
+            assert!((*c as f64 / 20_000.0 - p).abs() < 0.02, "{counts:?}");
+        }
+        // A deterministic policy still gives every action at least epsilon / n.
+        let sure = [0.0f32, -1e9, -1e9];
+        let (a, lp) = sample_categorical(&sure, 0.3, 0.99);
+        assert_eq!(a, 2);
+        assert!(((lp as f64).exp() - 0.1).abs() < 1e-6, "{lp}");
+        assert_eq!(mixture_log_prob(-0.5, 0.0, 3), -0.5);
+    }
+
+    #[test]
     fn nan_logits_give_an_action_not_a_panic() {
-        let (a, _) = sample_categorical(&[f32::NAN, f32::NAN], 0.5);
+        let (a, _) = sample_categorical(&[f32::NAN, f32::NAN], 0.0, 0.5);
         assert!(a < 2);
     }
 

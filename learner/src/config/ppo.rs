@@ -47,6 +47,13 @@ pub struct PpoConfig {
     /// Segments acted with weights more than this many versions behind the learner are
     /// dropped and counted, not learned from.
     pub max_lag: u64,
+    /// Rate of uniformly random actions in the policy PPO optimises: actors act with
+    /// `(1 - epsilon) pi + epsilon / n`, and the learner's ratios, V-trace weights and
+    /// surrogate use that mixture's probabilities, so what is learned is the return of the
+    /// policy an evaluation at this epsilon plays. 0 is plain PPO (SB3). Actors take it from
+    /// here (`warpzone train` copies it); one acting with another value is only off-policy,
+    /// which V-trace corrects.
+    pub epsilon: f64,
 }
 
 impl Default for PpoConfig {
@@ -67,6 +74,7 @@ impl Default for PpoConfig {
             rho_bar: 1.0,
             c_bar: 1.0,
             max_lag: 4,
+            epsilon: 0.0,
         }
     }
 }
@@ -132,6 +140,12 @@ impl PpoConfig {
                 ));
             }
         }
+        if !(0.0..1.0).contains(&self.epsilon) {
+            return Err(format!(
+                "epsilon is {}: it must lie in [0, 1), such as the evaluation's 0.05 (0 is plain PPO)",
+                self.epsilon
+            ));
+        }
         Ok(())
     }
 
@@ -183,6 +197,13 @@ mod tests {
                     ..PpoConfig::default()
                 },
                 "reward_scale is 0",
+            ),
+            (
+                PpoConfig {
+                    epsilon: 1.0,
+                    ..PpoConfig::default()
+                },
+                "epsilon is 1",
             ),
         ];
         for (cfg, want) in cases {

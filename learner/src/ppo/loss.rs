@@ -39,12 +39,24 @@ pub struct LossTerms {
     pub clip_fraction: Tensor,
 }
 
-/// PPO's loss for forward pass `out` on the minibatch `mb`.
+/// Log-probabilities `[b]` of `actions` under the epsilon-mixture of the policy whose
+/// log-softmax is `log_probs` `[b, n]` (`epsilon` 0: the policy's own).
+pub fn taken_log_probs(log_probs: &Tensor, actions: &Tensor, epsilon: f64) -> Tensor {
+    let taken = log_probs
+        .gather(1, &actions.unsqueeze(1), false)
+        .squeeze_dim(1);
+    if epsilon <= 0.0 {
+        return taken;
+    }
+    let n = log_probs.size()[1].max(1) as f64;
+    (taken.exp() * (1.0 - epsilon) + epsilon / n).log()
+}
+
+/// PPO's loss for forward pass `out` on the minibatch `mb`. The ratio is that of the
+/// epsilon-mixture policy (`cfg.epsilon`); the entropy bonus stays the policy's own.
 pub fn ppo_loss(out: &PolicyValue, mb: &Minibatch, cfg: &PpoConfig) -> LossTerms {
     let log_probs = out.logits.log_softmax(-1, Kind::Float);
-    let taken = log_probs
-        .gather(1, &mb.actions.unsqueeze(1), false)
-        .squeeze_dim(1);
+    let taken = taken_log_probs(&log_probs, &mb.actions, cfg.epsilon);
     let log_ratio = &taken - &mb.old_log_probs;
     let ratio = log_ratio.exp();
 
@@ -153,6 +165,33 @@ mod tests {
         assert_eq!(terms.clip_fraction.double_value(&[]), 1.0);
         let kl = (1.8 - 1.0) - 1.8f64.ln();
         assert!((terms.approx_kl.double_value(&[]) - kl).abs() < 1e-5);
+    }
+
+    #[test]
+    fn the_mixture_ratio_uses_the_mixture_probabilities() {
+        // pi(0) goes 0.5 -> 0.9 over two actions; at epsilon 0.2 the mixture goes
+        // 0.5 -> 0.82, a ratio of 1.64 instead of 1.8.
+        let logits = t(&[0.9f32.ln(), 0.1f32.ln()]).view([1, 2]);
+        let out = PolicyValue {
+            logits,
+            value: t(&[0.0]),
+        };
+        let mb = Minibatch {
+            actions: Tensor::from_slice(&[0i64]),
+            old_log_probs: t(&[0.5f32.ln()]),
+            old_values: t(&[0.0]),
+            advantages: t(&[-1.0]),
+            returns: t(&[0.0]),
+        };
+        let mixed = PpoConfig {
+            epsilon: 0.2,
+            ..cfg()
+        };
+        // A negative advantage keeps the unclipped ratio: the loss is the ratio itself.
+        let got = ppo_loss(&out, &mb, &mixed).policy.double_value(&[]);
+        assert!((got - 1.64).abs() < 1e-5, "{got}");
+        let plain = ppo_loss(&out, &mb, &cfg()).policy.double_value(&[]);
+        assert!((plain - 1.8).abs() < 1e-5, "{plain}");
     }
 
     #[test]

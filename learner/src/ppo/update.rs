@@ -10,7 +10,7 @@ use warpzone_policy::model::{
 };
 
 use super::advantage::{SegmentView, TraceParams, advantages};
-use super::loss::{Minibatch, explained_variance, ppo_loss};
+use super::loss::{Minibatch, explained_variance, ppo_loss, taken_log_probs};
 use super::{PpoError, Segment};
 use crate::config::OptimizerConfig;
 use crate::config::PpoConfig;
@@ -240,12 +240,11 @@ impl PpoLearner {
             for start in (0..steps).step_by(EVAL_CHUNK) {
                 let len = EVAL_CHUNK.min(steps - start) as i64;
                 let out = self.net.forward(&obs.f_narrow(0, start as i64, len)?);
-                let lp = out.logits.log_softmax(-1, Kind::Float).gather(
-                    1,
-                    &actions.narrow(0, start as i64, len).unsqueeze(1),
-                    false,
-                );
-                lps.push(lp.squeeze_dim(1));
+                lps.push(taken_log_probs(
+                    &out.logits.log_softmax(-1, Kind::Float),
+                    &actions.narrow(0, start as i64, len),
+                    self.cfg.epsilon,
+                ));
                 vals.push(out.value);
             }
             Ok((Tensor::f_cat(&lps, 0)?, Tensor::f_cat(&vals, 0)?))
