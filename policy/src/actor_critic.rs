@@ -1,8 +1,9 @@
 //! Acting with PPO's actor-critic: [`ActorCriticPolicy`] samples actions from the policy's
 //! categorical distribution, optionally mixed with uniform random actions at rate epsilon
 //! (the policy `(1 - e) pi + e / n` that learner and actors then share), and reports what
-//! the learner needs with each step (the behaviour log-probability and the value estimate). Evaluators use it through the
-//! [`Policy`] seam, where the logits are the scores and the argmax is the greedy action.
+//! the learner needs with each step (the behaviour log-probability and the value estimate).
+//! Evaluators use it through the [`Policy`] seam, where the logits are the scores and the
+//! argmax is the greedy action.
 
 use tch::{Device, nn};
 use warpzone_common::rng::Rng;
@@ -123,7 +124,8 @@ pub fn log_softmax(row: &[f32]) -> Vec<f32> {
 }
 
 /// Log-probability of an action under the epsilon-mixture `(1 - e) pi + e / n`, from its
-/// log-probability `log_pi` under the policy; `epsilon` 0 gives `log_pi` back exactly.
+/// log-probability `log_pi` under the policy; `epsilon` 0 gives `log_pi` back exactly. The
+/// learner's `taken_log_probs` is the same formula on tensors, for batches with gradients.
 pub fn mixture_log_prob(log_pi: f32, epsilon: f64, num_actions: usize) -> f32 {
     if epsilon <= 0.0 {
         return log_pi;

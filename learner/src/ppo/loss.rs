@@ -40,7 +40,8 @@ pub struct LossTerms {
 }
 
 /// Log-probabilities `[b]` of `actions` under the epsilon-mixture of the policy whose
-/// log-softmax is `log_probs` `[b, n]` (`epsilon` 0: the policy's own).
+/// log-softmax is `log_probs` `[b, n]` (`epsilon` 0: the policy's own); the tensor form of
+/// the actors' `warpzone_policy::actor_critic::mixture_log_prob`, so both score one policy.
 pub fn taken_log_probs(log_probs: &Tensor, actions: &Tensor, epsilon: f64) -> Tensor {
     let taken = log_probs
         .gather(1, &actions.unsqueeze(1), false)
