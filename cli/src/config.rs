@@ -207,6 +207,8 @@ fn merge(base: &mut toml::Table, top: toml::Table) {
     }
 }
 
+const SEED_FROM_RUN: &str = "run.seed (or remove run.seed to seed each part)";
+
 /// Keys that resolving derives from another section; setting them by hand would fork the
 /// authority, so they are refused with the key to set instead.
 const DERIVED: &[(&[&str], &str)] = &[
@@ -224,6 +226,13 @@ const DERIVED: &[(&[&str], &str)] = &[
     (&["actor", "ppo_segment_len"], "learner.ppo.segment_len"),
     (&["actor", "ppo_epsilon"], "learner.ppo.epsilon"),
     (&["replay", "num_actions"], "env.actions"),
+    // With run.seed every component's seed derives from it; one set by hand beside it was
+    // silently replaced, so an evaluation "with other draws" replayed the same games.
+    (&["learner", "seed"], SEED_FROM_RUN),
+    (&["actor", "seed"], SEED_FROM_RUN),
+    (&["env", "seed"], SEED_FROM_RUN),
+    (&["replay", "seed"], SEED_FROM_RUN),
+    (&["eval", "seed"], SEED_FROM_RUN),
 ];
 
 fn lookup<'a>(t: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
@@ -679,6 +688,23 @@ mod tests {
         c.resolve().unwrap();
         assert_eq!(c.actor.max_steps, Some(501));
         assert!(preset("smoke", &["run.max_agent_steps=0"]).is_err());
+    }
+
+    #[test]
+    fn a_component_seed_beside_run_seed_is_refused_and_alone_is_kept() {
+        let e = preset("smoke", &["run.seed=7", "eval.seed=11"]).unwrap_err();
+        assert!(format!("{e:#}").contains("eval.seed") && format!("{e:#}").contains("run.seed"));
+        let e = preset("smoke", &["run.seed=7", "env.seed=11"]).unwrap_err();
+        assert!(format!("{e:#}").contains("env.seed"), "{e:#}");
+        // A resolved file holds the derived seeds: loading it again is accepted.
+        let a = preset("smoke", &["run.seed=7"]).unwrap();
+        let again = preset(
+            "smoke",
+            &["run.seed=7", &format!("eval.seed={}", a.eval.seed)],
+        );
+        assert_eq!(again.unwrap().eval.seed, a.eval.seed);
+        // Without run.seed a component's seed is its own.
+        assert_eq!(preset("smoke", &["eval.seed=11"]).unwrap().eval.seed, 11);
     }
 
     #[test]
