@@ -333,8 +333,20 @@ impl RunConfig {
                 .with_context(|| format!("{} is not valid TOML", path.display()))?;
             merge(&mut doc, t);
         }
-        for s in &args.set {
-            let (path, value) = overrides::parse(s)?;
+        let sets = args
+            .set
+            .iter()
+            .map(|s| overrides::parse(s))
+            .collect::<Result<Vec<_>>>()?;
+        // A new run.seed derives every component's seed afresh: a resolved file's go.
+        if sets.iter().any(|(path, _)| path == &["run", "seed"]) {
+            for (path, _) in DERIVED.iter().filter(|(_, from)| *from == SEED_FROM_RUN) {
+                if let Some(toml::Value::Table(t)) = doc.get_mut(path[0]) {
+                    t.remove(path[1]);
+                }
+            }
+        }
+        for (path, value) in sets {
             overrides::apply(&mut doc, &path, value)?;
         }
         let explicit = derived_values(&doc);
@@ -703,6 +715,24 @@ mod tests {
             &["run.seed=7", &format!("eval.seed={}", a.eval.seed)],
         );
         assert_eq!(again.unwrap().eval.seed, a.eval.seed);
+        // A resolved file loaded with a new run.seed re-derives them all.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("config.toml");
+        std::fs::write(&file, a.to_toml().unwrap()).unwrap();
+        let reseeded = RunConfig::load(
+            &ConfigArgs {
+                config: Some(file),
+                set: vec!["run.seed=8".into()],
+                ..Default::default()
+            },
+            None,
+        )
+        .unwrap();
+        assert_eq!(
+            reseeded.eval.seed,
+            preset("smoke", &["run.seed=8"]).unwrap().eval.seed
+        );
+        assert_ne!(reseeded.eval.seed, a.eval.seed);
         // Without run.seed a component's seed is its own.
         assert_eq!(preset("smoke", &["eval.seed=11"]).unwrap().eval.seed, 11);
     }
