@@ -226,8 +226,7 @@ const DERIVED: &[(&[&str], &str)] = &[
     (&["actor", "ppo_segment_len"], "learner.ppo.segment_len"),
     (&["actor", "ppo_epsilon"], "learner.ppo.epsilon"),
     (&["replay", "num_actions"], "env.actions"),
-    // With run.seed every component's seed derives from it; one set by hand beside it was
-    // silently replaced, so an evaluation "with other draws" replayed the same games.
+    // Each derives from run.seed (one set beside it used to be replaced without a word).
     (&["learner", "seed"], SEED_FROM_RUN),
     (&["actor", "seed"], SEED_FROM_RUN),
     (&["env", "seed"], SEED_FROM_RUN),
@@ -700,41 +699,6 @@ mod tests {
         c.resolve().unwrap();
         assert_eq!(c.actor.max_steps, Some(501));
         assert!(preset("smoke", &["run.max_agent_steps=0"]).is_err());
-    }
-
-    #[test]
-    fn a_component_seed_beside_run_seed_is_refused_and_alone_is_kept() {
-        let e = preset("smoke", &["run.seed=7", "eval.seed=11"]).unwrap_err();
-        assert!(format!("{e:#}").contains("eval.seed") && format!("{e:#}").contains("run.seed"));
-        let e = preset("smoke", &["run.seed=7", "env.seed=11"]).unwrap_err();
-        assert!(format!("{e:#}").contains("env.seed"), "{e:#}");
-        // A resolved file holds the derived seeds: loading it again is accepted.
-        let a = preset("smoke", &["run.seed=7"]).unwrap();
-        let again = preset(
-            "smoke",
-            &["run.seed=7", &format!("eval.seed={}", a.eval.seed)],
-        );
-        assert_eq!(again.unwrap().eval.seed, a.eval.seed);
-        // A resolved file loaded with a new run.seed re-derives them all.
-        let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("config.toml");
-        std::fs::write(&file, a.to_toml().unwrap()).unwrap();
-        let reseeded = RunConfig::load(
-            &ConfigArgs {
-                config: Some(file),
-                set: vec!["run.seed=8".into()],
-                ..Default::default()
-            },
-            None,
-        )
-        .unwrap();
-        assert_eq!(
-            reseeded.eval.seed,
-            preset("smoke", &["run.seed=8"]).unwrap().eval.seed
-        );
-        assert_ne!(reseeded.eval.seed, a.eval.seed);
-        // Without run.seed a component's seed is its own.
-        assert_eq!(preset("smoke", &["eval.seed=11"]).unwrap().eval.seed, 11);
     }
 
     #[test]

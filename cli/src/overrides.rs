@@ -46,6 +46,7 @@ pub fn apply(doc: &mut toml::Table, path: &[String], value: Value) -> Result<()>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::ConfigArgs;
 
     #[test]
     fn typed_values_and_bare_strings() {
@@ -83,5 +84,54 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("'env.stage' is a value"), "{err}");
+    }
+
+    // Overrides against run.seed: the seeds' one authority (config.rs's DERIVED).
+    fn preset(name: &str, set: &[&str]) -> Result<crate::config::RunConfig> {
+        crate::config::RunConfig::load(
+            &ConfigArgs {
+                preset: Some(name.into()),
+                set: set.iter().map(|s| s.to_string()).collect(),
+                ..Default::default()
+            },
+            None,
+        )
+    }
+
+    #[test]
+    fn a_component_seed_beside_run_seed_is_refused_and_alone_is_kept() {
+        for set in [
+            ["run.seed=7", "eval.seed=11"],
+            ["run.seed=7", "env.seed=11"],
+        ] {
+            let e = format!("{:#}", preset("smoke", &set).unwrap_err());
+            assert!(
+                e.contains(&set[1][..set[1].len() - 3]) && e.contains("run.seed"),
+                "{e}"
+            );
+        }
+        // A resolved file holds the derived seeds: it loads, and a new run.seed re-derives.
+        let a = preset("smoke", &["run.seed=7"]).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("config.toml");
+        std::fs::write(&file, a.to_toml().unwrap()).unwrap();
+        let load = |set: &str| {
+            let set = vec![set.to_owned()];
+            let config = Some(file.clone());
+            crate::config::RunConfig::load(
+                &ConfigArgs {
+                    config,
+                    set,
+                    ..Default::default()
+                },
+                None,
+            )
+            .unwrap()
+        };
+        assert_eq!(load("run.seed=7").eval.seed, a.eval.seed);
+        let b = preset("smoke", &["run.seed=8"]).unwrap();
+        assert_eq!(load("run.seed=8").eval.seed, b.eval.seed);
+        // Without run.seed a component's seed is its own.
+        assert_eq!(preset("smoke", &["eval.seed=11"]).unwrap().eval.seed, 11);
     }
 }
