@@ -538,7 +538,7 @@ impl RunConfig {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -576,7 +576,8 @@ mod tests {
         }
     }
 
-    fn preset(name: &str, set: &[&str]) -> Result<RunConfig> {
+    /// A preset resolved with `--set` overrides, as `warpzone train` loads it.
+    pub(crate) fn preset(name: &str, set: &[&str]) -> Result<RunConfig> {
         RunConfig::load(
             &ConfigArgs {
                 preset: Some(name.into()),

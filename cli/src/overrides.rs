@@ -47,6 +47,7 @@ pub fn apply(doc: &mut toml::Table, path: &[String], value: Value) -> Result<()>
 mod tests {
     use super::*;
     use crate::config::ConfigArgs;
+    use crate::config::tests::preset;
 
     #[test]
     fn typed_values_and_bare_strings() {
@@ -87,17 +88,6 @@ mod tests {
     }
 
     // Overrides against run.seed: the seeds' one authority (config.rs's DERIVED).
-    fn preset(name: &str, set: &[&str]) -> Result<crate::config::RunConfig> {
-        crate::config::RunConfig::load(
-            &ConfigArgs {
-                preset: Some(name.into()),
-                set: set.iter().map(|s| s.to_string()).collect(),
-                ..Default::default()
-            },
-            None,
-        )
-    }
-
     #[test]
     fn a_component_seed_beside_run_seed_is_refused_and_alone_is_kept() {
         for set in [
