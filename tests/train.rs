@@ -128,6 +128,21 @@ fn train_runs_a_budget_holds_the_ratio_and_resumes() {
         (realised - 64.0).abs() <= slack * (1.0 + 1e-9),
         "realised ratio {realised}, allowed 64 +- {slack}: {s}"
     );
+    // The episode logs' agent steps: at most the budget, and short of it by no more than
+    // each actor's unfinished episodes (the smoke env cuts them at 400 steps, 2 envs each).
+    let steps = s["agent_steps"].as_f64().unwrap();
+    assert!((500.0..=4000.0).contains(&steps), "{s}");
+    let skip = 4.0; // the smoke preset's frame skip, the peer's
+    assert_eq!(s["env_frames"].as_f64().unwrap(), steps * skip, "{s}");
+    let elapsed = s["elapsed_s"].as_f64().unwrap();
+    let fps = s["env_frames_per_s"].as_f64().unwrap();
+    assert!((fps - steps * skip / elapsed).abs() < 1e-6 * fps, "{s}");
+    let ups = s["learner_updates_per_s"].as_f64().unwrap();
+    let updates = s["learner_updates"].as_f64().unwrap();
+    assert!(
+        updates > 0.0 && (ups - updates / elapsed).abs() < 1e-6 * ups,
+        "{s}"
+    );
     let ckpts = checkpoints(&run);
     assert!(!ckpts.is_empty(), "no learner checkpoint");
     let reports: Vec<_> = std::fs::read_dir(run.join("eval"))

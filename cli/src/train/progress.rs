@@ -88,6 +88,11 @@ pub(super) struct EpisodeTail {
 }
 
 impl EpisodeTail {
+    /// Agent steps of the whole fleet up to each actor's newest finished episode.
+    pub(super) fn agent_steps(&self) -> u64 {
+        self.actor_steps.iter().sum()
+    }
+
     /// Reads lines appended to the actors' episode logs since the last call.
     fn poll(&mut self, logs: &[PathBuf]) {
         self.offsets.resize(logs.len(), 0);
@@ -263,7 +268,7 @@ pub(super) struct Progress {
     bar: Option<ProgressBar>,
     budget: Budget,
     every: Duration,
-    frame_skip: u32,
+    pub(super) frame_skip: u32,
     neat: bool,
     last_print: Instant,
     last_inserts: u64,

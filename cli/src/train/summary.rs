@@ -16,6 +16,14 @@ pub(super) struct RunSummary {
     best_x: u64,
     flags: u64,
     learner_updates: Option<f64>,
+    /// The fleet's agent steps up to each actor's newest finished episode (from the episode
+    /// logs, so PPO and NEAT runs, which have no replay counters, report them too).
+    agent_steps: u64,
+    /// Those agent steps in emulator frames (x the frame skip).
+    env_frames: u64,
+    /// Whole-run rates over `elapsed_s`, the figures a throughput claim is made with.
+    env_frames_per_s: f64,
+    learner_updates_per_s: Option<f64>,
     replay: Option<ReplaySummary>,
 }
 
@@ -52,13 +60,21 @@ fn ended(failed: bool, signalled: bool, timed_out: bool) -> &'static str {
 pub(super) fn summarise(progress: &mut Progress, failed: bool, signalled: bool) -> RunSummary {
     let tail = progress.episodes();
     let (episodes, best_x, flags) = (tail.episodes, tail.best_x, tail.flags);
+    let agent_steps = tail.agent_steps();
+    let env_frames = agent_steps * u64::from(progress.frame_skip);
+    let elapsed_s = progress.clock.elapsed().as_secs_f64();
+    let learner_updates = progress.learner_status().map(|s| s.updates as f64);
     RunSummary {
         ended: ended(failed, signalled, progress.clock.timed_out()),
-        elapsed_s: progress.clock.elapsed().as_secs_f64(),
+        elapsed_s,
         episodes,
         best_x,
         flags,
-        learner_updates: progress.learner_status().map(|s| s.updates as f64),
+        learner_updates,
+        agent_steps,
+        env_frames,
+        env_frames_per_s: per_second(env_frames as f64, elapsed_s),
+        learner_updates_per_s: learner_updates.map(|u| per_second(u, elapsed_s)),
         replay: progress.replay_info().map(|i| ReplaySummary {
             inserts_total: i.inserts_total,
             samples_total: i.samples_total,
@@ -74,6 +90,15 @@ pub(super) fn summarise(progress: &mut Progress, failed: bool, signalled: bool) 
             sample_blocked_s: i.sample_blocked_seconds,
             restored_items: i.restored_items,
         }),
+    }
+}
+
+/// A count over a run's wall time; 0 for a run that never started its clock.
+fn per_second(count: f64, elapsed_s: f64) -> f64 {
+    if elapsed_s > 0.0 {
+        count / elapsed_s
+    } else {
+        0.0
     }
 }
 
@@ -112,5 +137,11 @@ mod tests {
         assert_eq!(ended(false, true, true), "signal");
         assert_eq!(ended(false, false, true), "time");
         assert_eq!(ended(false, false, false), "agent_steps");
+    }
+
+    #[test]
+    fn rates_are_counts_over_the_wall_time_and_zero_before_it_starts() {
+        assert_eq!(per_second(50_000.0, 2.0), 25_000.0);
+        assert_eq!(per_second(7.0, 0.0), 0.0);
     }
 }
