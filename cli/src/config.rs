@@ -458,6 +458,11 @@ impl RunConfig {
         // One protocol for every algorithm: evaluations score the peer's own reward,
         // whatever reward (clipped, shaped) the agent was trained on.
         self.eval.env.reward = warpzone_env::config::RewardKind::Peer;
+        // ...and play the peer's episode rules: a stage ends on death or the flag (the game's
+        // clock kills a Mario who stands still), so the stuck and step cut-offs, which only
+        // shorten training games, do not count a pause the game allows as a loss.
+        self.eval.env.stuck_steps = 0;
+        self.eval.env.max_episode_steps = 0;
         self.eval.model = Some(self.learner.model.clone());
         self.replay.validate().context("invalid [replay] section")?;
         self.learner
@@ -703,11 +708,17 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn evaluations_score_the_peer_reward_whatever_the_training_reward() {
+    fn evaluations_score_the_peer_reward_and_rules_whatever_the_training_ones() {
         use warpzone_env::config::RewardKind;
         let c = preset("dqn-neat", &[]).unwrap();
         assert_eq!(c.env.reward, RewardKind::Clipped);
         assert_eq!(c.eval.env.reward, RewardKind::Peer);
+        let t = preset("tiles-1-1", &[]).unwrap();
+        assert_eq!((t.env.stuck_steps, t.env.max_episode_steps), (80, 1500));
+        assert_eq!(
+            (t.eval.env.stuck_steps, t.eval.env.max_episode_steps),
+            (0, 0)
+        );
         assert_eq!(c.env.crop_rows, [8, 8]);
         assert_eq!(c.learner.algo.n_step, 3);
         let c = preset("dqn-001-custom", &[]).unwrap();
