@@ -58,23 +58,20 @@ step "20 fresh episodes at epsilon 0.05 of the chosen version"
   --set eval.baseline.kind=none --episodes 20 --epsilon 0.05 --out "$run/final-eval"
 
 "$py" - "$run" <<'EOF'
-import json, os, statistics, sys
+import json, os, sys
 
 run = sys.argv[1]
 summary = json.load(open(os.path.join(run, "summary.json")))
 report = json.load(open(os.path.join(run, "final-eval", "report.json")))
-games = report["per_episode"]
-xs = [g["max_x"] for g in games]
-flags = sum(1 for g in games if g["flag"])
-sd = statistics.stdev(xs) if len(xs) > 1 else 0.0
+flags, games, x = report["flags"], report["episodes"], report["max_x"]
 print(f"run {run}: ended by {summary['ended']} after {summary['elapsed_s']:.0f} s")
 print(f"  agent steps {summary['agent_steps']:,}  env frames {summary['env_frames']:,}")
 print(f"  whole system: {summary['env_frames_per_s']:,.0f} env frames/s, "
       f"{summary.get('learner_updates_per_s') or 0:,.1f} learner updates/s "
       f"({summary.get('learner_updates') or 0:,.0f} updates)")
 print(f"  training episodes {summary['episodes']:,}, {summary['flags']:,} reached the flag")
-print(f"  evaluation (20 fresh episodes, epsilon 0.05): flags {flags}/{len(games)} "
-      f"({100 * flags / len(games):.0f}%), max x {statistics.mean(xs):,.0f} +- {sd:,.0f}")
+print(f"  evaluation (20 fresh episodes, epsilon 0.05): flags {flags}/{games} "
+      f"({100 * flags / games:.0f}%), max x {x['mean']:,.0f} +- {x['std']:,.0f}")
 EOF
 
 if [ -n "${OUT:-}" ]; then
