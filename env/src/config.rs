@@ -92,7 +92,7 @@ pub enum ObsKind {
     /// 255 Mario (uint8 so that pixels and tiles share the replay and the /255 scaling).
     Tiles,
     /// The tiles grid with a 14th row of Mario's state at pixel precision: position in
-    /// his cell, speeds, jumping or not ([`crate::tiles::tiles_state`]).
+    /// his cell, speeds, jumping or not, A held or not ([`crate::tiles::tiles_state`]).
     TilesState,
     /// MarI/O's input box: the 13x13 metatiles around Mario, with the same codes (Mario
     /// is the centre and not marked); it follows him up and down.

@@ -68,7 +68,10 @@ pub fn tiles(r: &Ram, out: &mut [u8]) {
 pub const STATE_ROWS: usize = ROWS + 1;
 
 /// Bytes of [`tiles_state`]'s state row that carry a value; the rest are 0.
-pub const STATE_FIELDS: usize = 8;
+pub const STATE_FIELDS: usize = 9;
+
+/// PreviousA_B_Buttons' bit for A (the game's own order: A is bit 7, B bit 6).
+const A_HELD: u8 = 0x80;
 
 /// A signed RAM byte as an unsigned cell: `128 + scale * value`, clamped.
 fn signed_cell(b: u8, scale: i32) -> u8 {
@@ -92,8 +95,12 @@ fn signed_cell(b: u8, scale: i32) -> u8 {
 /// | 5 | 128 + 2 * horizontal speed ($57, signed; running is 40) |
 /// | 6 | 128 + 16 * vertical speed ($9F, signed pixels a frame; up is negative) |
 /// | 7 | 64 * float state ($1D: 0 on the ground, 1 jumping, 2 falling, 3 on the pole) |
+/// | 8 | 255 when A was held on the last frame (PreviousA_B_Buttons, $0D), else 0 |
 ///
-/// Cells 8..16 are 0.
+/// Cells 9..16 are 0. Cell 8 is there because the game jumps only on a fresh press of A
+/// (A now and not on the frame before): with a frame skip every frame of a step holds the
+/// same buttons, so a jump action right after another action with A does not jump, and
+/// the grid alone cannot tell an agent which of the two it is in.
 pub fn tiles_state(r: &Ram, out: &mut [u8]) {
     tiles(r, out);
     let row = &mut out[ROWS * COLS..STATE_ROWS * COLS];
@@ -109,6 +116,7 @@ pub fn tiles_state(r: &Ram, out: &mut [u8]) {
         signed_cell(r[0x0057], 2),
         signed_cell(r[0x009F], 16),
         (i32::from(r[0x001D]) * 64).min(255) as u8,
+        if r[0x000D] & A_HELD != 0 { 255 } else { 0 },
     ];
     row[..STATE_FIELDS].copy_from_slice(&state);
 }
@@ -218,20 +226,25 @@ mod tests {
         r[0x57] = 40; // running right
         r[0x9F] = 0xFC; // rising 4 px a frame
         r[0x1D] = 1; // jumping
+        r[0x0D] = 0xC0; // A and B held on the last frame
         let mut grid = [0u8; ROWS * COLS];
         tiles(&r, &mut grid);
         let mut g = [0xAAu8; STATE_ROWS * COLS];
         tiles_state(&r, &mut g);
         assert_eq!(&g[..ROWS * COLS], &grid[..], "the grid is tiles' grid");
         let row = &g[ROWS * COLS..];
-        assert_eq!(&row[..STATE_FIELDS], &[34, 197, 80, 208, 48, 208, 64, 64]);
+        assert_eq!(
+            &row[..STATE_FIELDS],
+            &[34, 197, 80, 208, 48, 208, 64, 64, 255]
+        );
         assert!(row[STATE_FIELDS..].iter().all(|&c| c == 0));
         // Extremes clamp instead of wrapping.
         r[0x57] = 0x80;
         r[0x9F] = 0x7F;
         r[0x1D] = 7;
+        r[0x0D] = 0x40; // B alone
         tiles_state(&r, &mut g);
-        assert_eq!(&g[ROWS * COLS + 5..ROWS * COLS + 8], &[0, 255, 255]);
+        assert_eq!(&g[ROWS * COLS + 5..ROWS * COLS + 9], &[0, 255, 255, 0]);
     }
 
     #[test]
