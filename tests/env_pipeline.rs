@@ -204,19 +204,22 @@ fn holding_a_does_not_jump_again_and_the_state_row_says_it_is_held() {
     )
     .unwrap();
     // right-only: 1 right, 2 right + A.
-    // (float state cell, A-held cell)
-    let float = |env: &MarioEnv| {
+    let float_and_held = |env: &MarioEnv| {
         let s = &env.obs()[ROWS * COLS..];
         (s[7], s[8])
     };
-    assert_eq!(float(&env).1, 0, "nothing held at the start");
+    assert_eq!(float_and_held(&env).1, 0, "nothing held at the start");
     env.step(2).unwrap();
-    assert_eq!(float(&env), (64, 255), "a fresh press jumps; A is held");
+    assert_eq!(
+        float_and_held(&env),
+        (64, 255),
+        "a fresh press jumps; A is held"
+    );
     // Keep A held until he is back on the ground.
     let mut landed = false;
     for _ in 0..40 {
         env.step(2).unwrap();
-        if float(&env).0 == 0 {
+        if float_and_held(&env).0 == 0 {
             landed = true;
             break;
         }
@@ -225,12 +228,12 @@ fn holding_a_does_not_jump_again_and_the_state_row_says_it_is_held() {
     // Still holding A on the ground: no new jump, and the row says why.
     for _ in 0..5 {
         env.step(2).unwrap();
-        assert_eq!(float(&env), (0, 255), "held A does not jump again");
+        assert_eq!(float_and_held(&env), (0, 255), "held A does not jump again");
     }
     env.step(1).unwrap();
-    assert_eq!(float(&env), (0, 0), "released");
+    assert_eq!(float_and_held(&env), (0, 0), "released");
     env.step(2).unwrap();
-    assert_eq!(float(&env).0, 64, "pressed again, he jumps");
+    assert_eq!(float_and_held(&env).0, 64, "pressed again, he jumps");
 }
 
 #[test]
