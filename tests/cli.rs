@@ -175,6 +175,35 @@ fn config_show_presets_and_completions() {
     }
 }
 
+/// A report piped into a reader that has gone (`warpzone config presets | head -1`) ends
+/// quietly, as other Unix tools do, instead of panicking on the broken pipe. The read end is
+/// closed before the child starts, so its first line meets the closed pipe every time.
+#[test]
+fn a_closed_pipe_on_stdout_ends_a_report_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    for args in [
+        &["config", "presets"][..],
+        &["experiment", "run", "tiles-1-1", "--dry-run"][..],
+    ] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = warpzone()
+            .args(args)
+            .stdout(writer)
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert_eq!(
+            out.status.signal(),
+            Some(libc::SIGPIPE),
+            "{args:?} should end by SIGPIPE: {:?}, {stderr}",
+            out.status
+        );
+    }
+}
+
 /// Log lines are JSON objects with --log-format json, and text lines carry no colour escapes
 /// when stderr is not a terminal (as in `train`'s logs/).
 #[test]

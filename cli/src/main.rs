@@ -183,6 +183,9 @@ fn main() -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::FAILURE;
     }
+    if cli.command.reports_and_exits() {
+        end_quietly_on_a_closed_pipe();
+    }
     match cli.command {
         Command::Doctor => doctor::run(cli.rom.as_deref()),
         Command::Certs(a) => report(certs::run(&a)),
@@ -224,6 +227,42 @@ fn main() -> ExitCode {
             BenchCommand::Actor(a) => report(services::bench_actor(cli.rom.as_deref(), &a)),
             BenchCommand::Neat(a) => report(bench_neat::bench_neat(cli.rom.as_deref(), &a)),
         },
+    }
+}
+
+impl Command {
+    /// Commands that print a report or a listing and exit: their output is what one pipes into
+    /// `head`, `grep` or `jq`. Services, training and evaluation are left out: they own child
+    /// processes and files that an abrupt end would strand.
+    fn reports_and_exits(&self) -> bool {
+        matches!(
+            self,
+            Command::Doctor
+                | Command::Certs(_)
+                | Command::Health(_)
+                | Command::Status(_)
+                | Command::Config { .. }
+                | Command::Completions { .. }
+                | Command::Select(_)
+                | Command::Experiment(_)
+                | Command::Env { .. }
+                | Command::Bench { .. }
+        )
+    }
+}
+
+/// Rust starts every program with SIGPIPE ignored, so that a write to a closed pipe returns
+/// an error, and `println!` turns that error into a panic ("failed printing to stdout: Broken
+/// pipe") when a reader such as `head` goes away early. For the commands above the reader
+/// leaving is not an error: like other Unix tools they take the signal's default and end
+/// without a word. Children inherit the default, but each `warpzone` child ignores SIGPIPE
+/// again as it starts, and sockets are unaffected (the standard library sends with
+/// MSG_NOSIGNAL).
+fn end_quietly_on_a_closed_pipe() {
+    // SAFETY: signal(2) with SIG_DFL touches no memory of this process; it only sets how the
+    // kernel delivers SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 
