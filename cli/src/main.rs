@@ -231,9 +231,12 @@ fn main() -> ExitCode {
 }
 
 impl Command {
-    /// Commands that print a report or a listing and exit: their output is what one pipes into
-    /// `head`, `grep` or `jq`. Services, training and evaluation are left out: they own child
-    /// processes and files that an abrupt end would strand.
+    /// Commands that print a report, a listing or progress lines: their output is what one
+    /// pipes into `head`, `grep` or `jq`. `experiment` and `select` are among them although
+    /// they run for long: a closed pipe already ended them (by the panic), now it ends them
+    /// without one. Services, `train`, `eval` and `play` keep the ignored signal: they own
+    /// children, sockets and checkpoints, and stop through their own shutdown, never by a
+    /// signal from their output.
     fn reports_and_exits(&self) -> bool {
         matches!(
             self,
