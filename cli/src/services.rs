@@ -549,14 +549,20 @@ struct SoakServer {
 }
 
 impl SoakServer {
-    /// Starts it with 84x84 pixel frames (the ddqn-1-1 preset's env), prioritised sampling
-    /// and no ratio between inserts and samples (an error buffer nothing reaches: the
-    /// MinSize limiter `bench replay` uses), and waits for its `listening on` line.
+    /// Starts it with 4 stacked 84x84 pixel frames (the Nature DQN's observation, named
+    /// here because ddqn-1-1's pixels are smaller), prioritised sampling and no ratio
+    /// between inserts and samples (an error buffer nothing reaches: the MinSize limiter
+    /// `bench replay` uses), and waits for its `listening on` line.
     fn spawn(a: &BenchSoakArgs) -> Result<Self> {
         use std::io::BufRead as _;
         let exe =
             crate::self_exe::warpzone_exe().context("finding this binary to run replay-server")?;
         let settings = [
+            "env.observation=\"pixels\"".into(),
+            "env.width=84".into(),
+            "env.height=84".into(),
+            "env.crop_rows=[0,0]".into(),
+            "env.stack=4".into(),
             format!("replay.capacity={}", a.capacity),
             format!("replay.max_open_streams={}", (a.actors * a.envs).max(1024)),
             format!("replay.max_streams_per_connection={}", a.envs.max(256)),
