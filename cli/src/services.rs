@@ -563,6 +563,12 @@ impl SoakServer {
             "env.height=84".into(),
             "env.crop_rows=[0,0]".into(),
             "env.stack=4".into(),
+            // The server's default byte budget, not the 1 GB ddqn-1-1 sets for its smaller
+            // frames: the soak's table holds `capacity` items of these.
+            format!(
+                "replay.byte_budget={}",
+                warpzone_replay::config::ReplayConfig::default().byte_budget
+            ),
             format!("replay.capacity={}", a.capacity),
             format!("replay.max_open_streams={}", (a.actors * a.envs).max(1024)),
             format!("replay.max_streams_per_connection={}", a.envs.max(256)),
