@@ -237,6 +237,44 @@ fn holding_a_does_not_jump_again_and_the_state_row_says_it_is_held() {
 }
 
 #[test]
+fn the_a_held_row_sits_on_top_of_an_unchanged_pixel_frame() {
+    let plain_cfg = EnvConfig {
+        crop_rows: [32, 0],
+        width: 64,
+        height: 52,
+        stack: 1,
+        actions: ActionSpec::Named("right-only".into()),
+        ..EnvConfig::default()
+    };
+    let held_cfg = EnvConfig {
+        a_held_row: true,
+        ..plain_cfg.clone()
+    };
+    let mut plain = MarioEnv::new(&rom(), plain_cfg).unwrap();
+    let mut held = MarioEnv::new(&rom(), held_cfg).unwrap();
+    assert_eq!(held.obs().len(), 53 * 64);
+    let row = |env: &MarioEnv| {
+        let r = &env.obs()[..64];
+        assert!(
+            r.iter().all(|&v| v == r[0]),
+            "one value across the row: {r:?}"
+        );
+        r[0]
+    };
+    // right-only: 1 right, 2 right + A.
+    assert_eq!(row(&held), 0, "nothing held at the start");
+    for (action, want) in [(2, 255), (2, 255), (1, 0), (1, 0), (2, 255)] {
+        plain.step(action).unwrap();
+        held.step(action).unwrap();
+        assert_eq!(row(&held), want, "after action {action}");
+        assert!(
+            held.obs()[64..] == *plain.obs(),
+            "the image under the row is the plain frame"
+        );
+    }
+}
+
+#[test]
 fn the_mario_box_follows_mario_through_1_1() {
     use warpzone_env::tiles::{BOX_SIDE, EMPTY, SOLID};
     let cfg = EnvConfig {

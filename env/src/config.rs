@@ -196,6 +196,12 @@ pub struct EnvConfig {
     pub crop_rows: [usize; 2],
     /// Frames stacked into one observation.
     pub stack: usize,
+    /// Prepend a row to each grayscale pixel frame, 255 across when A was held on the
+    /// game's last frame and 0 when not. A jump starts only on a fresh press of A and no
+    /// frame shows whether it is held, so after a random action with A an agent on pixels
+    /// alone presses jump and nothing happens; the row is its own last input, as R2D2 and
+    /// Agent57 feed the previous action to the network (tiles-state has the same bit).
+    pub a_held_row: bool,
     /// End the episode at the first life lost (only changes full-game mode; stage episodes
     /// already end on death).
     pub one_life: bool,
@@ -227,6 +233,7 @@ impl Default for EnvConfig {
             height: 84,
             crop_rows: [0, 0],
             stack: 4,
+            a_held_row: false,
             one_life: true,
             max_episode_steps: 0,
             stuck_steps: 0,
@@ -280,6 +287,12 @@ impl EnvConfig {
                     .into(),
             );
         }
+        if self.a_held_row && (self.observation != ObsKind::Pixels || !self.grayscale) {
+            return bad(
+                "a_held_row needs observation = \"pixels\" with grayscale = true (tiles-state holds the same bit in its state row): drop a_held_row or observe gray pixels"
+                    .into(),
+            );
+        }
         self.actions.build()?;
         Ok(())
     }
@@ -296,7 +309,7 @@ impl EnvConfig {
     /// (height, width) of one processed frame.
     pub fn frame_hw(&self) -> (usize, usize) {
         match self.observation {
-            ObsKind::Pixels => (self.height, self.width),
+            ObsKind::Pixels => (self.height + usize::from(self.a_held_row), self.width),
             ObsKind::Tiles => (crate::tiles::ROWS, crate::tiles::COLS),
             ObsKind::TilesState => (crate::tiles::STATE_ROWS, crate::tiles::COLS),
             ObsKind::MarioBox => (crate::tiles::BOX_SIDE, crate::tiles::BOX_SIDE),
@@ -382,5 +395,29 @@ mod tests {
             ..EnvConfig::default()
         };
         assert!(c.validate().unwrap_err().to_string().contains("width"));
+        let held = EnvConfig {
+            a_held_row: true,
+            height: 52,
+            ..EnvConfig::default()
+        };
+        held.validate().unwrap();
+        assert_eq!(
+            held.frame_hw(),
+            (53, 84),
+            "the row is on top of the 52 image rows"
+        );
+        for c in [
+            EnvConfig {
+                grayscale: false,
+                ..held.clone()
+            },
+            EnvConfig {
+                observation: ObsKind::Tiles,
+                ..held.clone()
+            },
+        ] {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("a_held_row"), "{e}");
+        }
     }
 }

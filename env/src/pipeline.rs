@@ -376,6 +376,17 @@ impl MarioEnv {
             ObsKind::TilesState => tiles::tiles_state(self.game().ram(), out),
             ObsKind::MarioBox => tiles::mario_box(self.game().ram(), out),
             ObsKind::Pixels => {
+                let out = if self.cfg.a_held_row {
+                    let (row, image) = out.split_at_mut(self.cfg.width);
+                    row.fill(if tiles::a_held(self.game().ram()) {
+                        255
+                    } else {
+                        0
+                    });
+                    image
+                } else {
+                    out
+                };
                 let prev = pooled.then_some(self.prev_frame.as_slice());
                 let screen = self.game.frame();
                 if self.cfg.grayscale {
