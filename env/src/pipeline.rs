@@ -378,11 +378,7 @@ impl MarioEnv {
             ObsKind::Pixels => {
                 let out = if self.cfg.a_held_row {
                     let (row, image) = out.split_at_mut(self.cfg.width);
-                    row.fill(if tiles::a_held(self.game().ram()) {
-                        255
-                    } else {
-                        0
-                    });
+                    row.fill(tiles::a_held_cell(self.game().ram()));
                     image
                 } else {
                     out

@@ -73,10 +73,10 @@ pub const STATE_FIELDS: usize = 9;
 /// PreviousA_B_Buttons' bit for A (the game's own order: A is bit 7, B bit 6).
 const A_HELD: u8 = 0x80;
 
-/// Whether A was held on the game's last frame: a jump starts only on a fresh press, so
-/// with A held a jump action does not jump.
-pub fn a_held(r: &Ram) -> bool {
-    r[0x000D] & A_HELD != 0
+/// 255 when A was held on the game's last frame, else 0: a jump starts only on a fresh
+/// press, so with A held a jump action does not jump.
+pub fn a_held_cell(r: &Ram) -> u8 {
+    if r[0x000D] & A_HELD != 0 { 255 } else { 0 }
 }
 
 /// A signed RAM byte as an unsigned cell: `128 + scale * value`, clamped.
@@ -122,7 +122,7 @@ pub fn tiles_state(r: &Ram, out: &mut [u8]) {
         signed_cell(r[0x0057], 2),
         signed_cell(r[0x009F], 16),
         (i32::from(r[0x001D]) * 64).min(255) as u8,
-        if a_held(r) { 255 } else { 0 },
+        a_held_cell(r),
     ];
     row[..STATE_FIELDS].copy_from_slice(&state);
 }
